@@ -1,0 +1,1 @@
+"""Export: checkpoint + chosen receivers -> ONNX graph, manifest and channel configuration."""

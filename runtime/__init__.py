@@ -1,0 +1,1 @@
+"""The lean on-vehicle runtime: numpy, onnxruntime, python-can, cantools. Never torch."""

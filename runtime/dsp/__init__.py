@@ -1,0 +1,1 @@
+"""Numpy reference DSP chain: ADC -> range-Doppler -> virtual channels -> RA map."""

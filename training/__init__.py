@@ -1,0 +1,1 @@
+"""Training: data, the MIMO design module, the detector, evaluation and experiments."""

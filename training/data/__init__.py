@@ -1,0 +1,1 @@
+"""Datasets: the synthetic multi-modal simulator and the RADIal readers (numpy only)."""
