@@ -1,0 +1,193 @@
+"""Property tests of the MIMO design module (DESIGN 4.2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig.errors import ConfigError
+from deeperradar.training.mimo import (
+    POOL_SIZE,
+    MimoConfig,
+    MimoDesign,
+    hard_topk,
+    heuristic_pool,
+    relaxed_topk,
+    round_half_up,
+    temperature_at,
+)
+from scipy import stats
+
+PROFILE = load_profile("mini")
+RX_AZ = PROFILE.rx_az
+N = PROFILE.n_rx
+
+
+def _design(**kw: object) -> MimoDesign:
+    torch.manual_seed(0)
+    return MimoDesign(RX_AZ, MimoConfig(**kw))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("kappa", [2.0, 2.37, 5.5, 8.91, 12.02, 15.5, 15.999, 16.0])
+@pytest.mark.parametrize("tau", [0.05, 0.5, 1.0, 4.0])
+def test_relaxed_topk_sums_to_kappa_and_stays_in_unit_box(kappa: float, tau: float) -> None:
+    gen = torch.Generator().manual_seed(1)
+    scores = 3.0 * torch.randn(256, N, generator=gen)
+    m = relaxed_topk(scores, torch.tensor(kappa), tau, 1e-6)
+    assert torch.allclose(m.sum(-1), torch.full((256,), kappa), atol=1e-5)
+    assert float(m.min()) >= 0.0
+    assert float(m.max()) <= 1.0
+
+
+def test_plain_softmax_steps_would_exceed_one_but_capped_version_does_not() -> None:
+    # N = K = 2 at tau = 1: plain Xie-Ermon steps give m = (p + 1/2, 3/2 - p).
+    scores = torch.tensor([[2.0, 0.0]])
+    m = relaxed_topk(scores, torch.tensor(2.0), 1.0, 1e-6)
+    assert torch.allclose(m, torch.ones(1, 2), atol=1e-6)
+
+
+@pytest.mark.parametrize("mode,n_active", [("budget", 6.4), ("learned", 5)])
+@pytest.mark.parametrize("straight_through", [False, True])
+def test_gradients_reach_log_alpha_l_and_w(
+    mode: str, n_active: float, straight_through: bool
+) -> None:
+    d = _design(mode=mode, n_active=n_active, straight_through=straight_through, tau=0.7)
+    with torch.no_grad():
+        d.l_offdiag.normal_(0.0, 0.3)
+    weights = torch.linspace(-1.0, 1.0, N)
+    m = d.sample(8)
+    loss = (m * weights).pow(2).sum() + d.budget_loss()
+    loss.backward()
+    assert d.log_alpha.grad is not None and float(d.log_alpha.grad.abs().sum()) > 0
+    assert d.l_offdiag.grad is not None
+    assert float(torch.tril(d.l_offdiag.grad, -1).abs().sum()) > 0
+    if mode == "budget":
+        assert d.w_logit.grad is not None and float(d.w_logit.grad.abs()) > 0
+    else:
+        assert d.w_logit.grad is None
+
+
+def test_u_is_uniform_ks() -> None:
+    d = _design(mode="learned", n_active=4)
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        d.l_offdiag.copy_(torch.randn(N, N, generator=gen))
+        d.l_logdiag.copy_(torch.randn(N, generator=gen))
+        u = d.sample_u(4000, torch.Generator().manual_seed(4)).numpy()  # (S, N)
+    for r in (0, 5, 11, 15):  # a few rows with very different marginal variances
+        assert stats.kstest(u[:, r], "uniform").pvalue > 0.01
+    # and the variance-instead-of-std defect would fail that test:
+    lower = d.cholesky_factor().detach()
+    z = torch.randn(4000, N, generator=torch.Generator().manual_seed(4))
+    wrong = torch.special.ndtr((z @ lower.T) / (lower**2).sum(1)).numpy()
+    assert min(stats.kstest(wrong[:, r], "uniform").pvalue for r in range(N)) < 1e-6
+
+
+def test_eps_does_not_underflow_in_float32() -> None:
+    cfg = MimoConfig(mode="learned", n_active=3)
+    assert np.float32(1.0) - np.float32(cfg.eps) < np.float32(1.0)
+    with pytest.raises(ConfigError):
+        MimoConfig(mode="learned", n_active=3, eps=1e-9)
+    d = _design(mode="learned", n_active=3)
+    with torch.no_grad():
+        d.log_alpha.fill_(0.0)
+        s = d.scores(20000)
+    assert torch.isfinite(s).all()
+
+
+@pytest.mark.parametrize("kappa", [2.0, 2.49, 2.5, 7.5, 9.2, 15.51, 16.0])
+def test_hard_mask_has_round_kappa_ones(kappa: float) -> None:
+    d = _design(mode="budget", n_active=kappa)
+    with torch.no_grad():
+        d.log_alpha.copy_(torch.randn(N))
+    k = d.n_deploy()
+    assert k == round_half_up(float(d.kappa().detach()))
+    mask = d.hard_mask()
+    assert int(mask.sum()) == k
+    assert set(mask.unique().tolist()) <= {0.0, 1.0}
+    assert len(d.selected_rx()) == k
+
+
+def test_straight_through_forward_is_hard() -> None:
+    d = _design(mode="budget", n_active=6.7, straight_through=True)
+    m = d.sample(5)
+    assert torch.all((m.detach() == 0) | (m.detach() == 1))
+    assert torch.all(m.detach().sum(-1) == 7)
+
+
+def test_kappa_never_leaves_interval_after_huge_steps() -> None:
+    d = _design(mode="budget", n_active=8.0)
+    opt = torch.optim.SGD(d.parameters(), lr=1e6)
+    for sign in (1.0, -1.0, 1.0, -1.0):
+        opt.zero_grad()
+        (sign * 1e6 * d.kappa()).backward()
+        opt.step()
+        k = float(d.kappa().detach())
+        assert 2.0 <= k <= 16.0
+        assert 2 <= d.n_deploy() <= 16
+        m = d.sample(3)
+        assert torch.allclose(m.sum(-1), torch.full((3,), k), atol=1e-5)
+
+
+def test_heuristic_pool_is_fixed_and_valid() -> None:
+    for n in (2, 3, 5, 7, 9, 12, 16):
+        pool = heuristic_pool(RX_AZ, n)
+        assert len(pool) == POOL_SIZE
+        assert pool == heuristic_pool(RX_AZ, n)  # deterministic
+        for layout in pool:
+            assert len(layout) == n == len(set(layout))
+            assert list(layout) == sorted(layout)
+            assert all(0 <= r < N for r in layout)
+        if n < N - 1:
+            assert len(set(pool)) == POOL_SIZE
+    d = _design(mode="heuristic", n_active=5, layout=4)
+    assert d.selected_rx() == list(heuristic_pool(RX_AZ, 5)[4])
+    assert torch.equal(d.sample(2), d.hard_mask().expand(2, -1))
+    assert not any(p.requires_grad for p in d.parameters())
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ConfigError):
+        MimoConfig(mode="oops")
+    with pytest.raises(ConfigError):
+        MimoConfig(mode="learned")
+    with pytest.raises(ConfigError):
+        MimoConfig(mode="heuristic", n_active=3, layout=POOL_SIZE)
+    with pytest.raises(ConfigError):
+        MimoDesign(RX_AZ, MimoConfig(mode="learned", n_active=1))
+    with pytest.raises(ConfigError):
+        MimoConfig(mode="learned", n_active=3, tau=0.0)
+
+
+def test_temperature_schedule() -> None:
+    assert temperature_at(0, 100, 2.0, 0.1) == pytest.approx(2.0)
+    assert temperature_at(99, 100, 2.0, 0.1) == pytest.approx(0.1)
+    mids = [temperature_at(s, 100, 2.0, 0.1) for s in range(100)]
+    assert all(a > b for a, b in zip(mids, mids[1:], strict=False))
+
+
+def test_hard_topk_exact_count() -> None:
+    m = hard_topk(torch.randn(4, N), 5)
+    assert torch.all(m.sum(-1) == 5)
+
+
+@pytest.mark.parametrize("mode", ["learned", "budget"])
+def test_toy_task_finds_the_informative_rx(mode: str) -> None:
+    """Only Rx {2, 7, 13} carry signal; the learned subset of 3 must find them."""
+    torch.manual_seed(0)
+    informative = [2, 7, 13]
+    signal = torch.zeros(N)
+    signal[informative] = 1.0
+    cfg = MimoConfig(mode=mode, n_active=3.0 if mode == "learned" else 9.0, tau=0.5, lam=0.05)
+    d = MimoDesign(RX_AZ, cfg)
+    opt = torch.optim.Adam([p for p in d.parameters() if p.requires_grad], lr=0.1)
+    for _ in range(300):
+        opt.zero_grad()
+        m = d.sample(16)  # (S, N)
+        captured = (m * signal).sum(-1)  # (S,)
+        wasted = (m * (1 - signal)).sum(-1)
+        loss = -captured.mean() + 0.2 * wasted.mean() + d.budget_loss()
+        loss.backward()
+        opt.step()
+    assert d.selected_rx() == informative

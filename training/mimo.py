@@ -1,0 +1,294 @@
+"""The MIMO design module R_{psi,kappa}: which receivers to keep, and how many (DESIGN 4.2).
+
+The module produces a mask ``m`` in [0, 1]^N_R over the physical receivers. Three modes:
+
+- ``heuristic``: a fixed layout of ``n_active`` Rx from a pool of 9 (3 uniform + 6 Sobol);
+  nothing is learned.
+- ``learned``: a learned subset of fixed size ``n_active``.
+- ``budget``: a learned subset *and* a learned size ``kappa = w * N_R`` in
+  ``[kappa_min, kappa_max]``, traded against the task by ``lambda * kappa``.
+
+Learned modes draw Gaussian-copula scores: ``g = L z`` with ``z ~ N(0, I)`` so
+``g ~ N(0, L L^T)``; ``u = Phi(g / sigma)`` with ``sigma`` the row norms of ``L`` (the marginal
+std, not the variance) so each ``u_r`` is exactly uniform; ``l = log alpha + logit(u)``. A
+fractional relaxed top-K turns ``l`` into ``m`` with ``sum(m) = kappa`` and ``m_r <= 1``.
+At deployment the module is replaced by :meth:`MimoDesign.hard_mask`, the top-round(kappa)
+receivers by learned score ``log alpha``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from deeperradar.hwconfig.errors import ConfigError
+from scipy.stats import qmc
+from torch import Tensor, nn
+
+MODES = ("heuristic", "learned", "budget")
+POOL_SIZE = 9
+N_UNIFORM = 3
+SOBOL_SEED_BASE = 7000  # the Sobol layouts for n_R use seed SOBOL_SEED_BASE + n_R
+_FLOAT32_EPS = float(np.finfo(np.float32).eps)
+
+
+@dataclass(frozen=True)
+class MimoConfig:
+    """Configuration of the design module (one per training run).
+
+    ``n_active`` is the fixed n_R of the ``heuristic`` and ``learned`` modes and the initial
+    kappa of ``budget`` (None there: the middle of the interval). ``kappa_max`` None means
+    the number of physical Rx. ``eps`` clips u to [eps, 1 - eps]; it must exceed float32's
+    machine epsilon so that ``1 - eps`` is not rounded to 1 (the reference code's defect).
+    """
+
+    mode: str = "budget"
+    n_active: float | None = None
+    layout: int = 0
+    kappa_min: float = 2.0
+    kappa_max: float | None = None
+    tau: float = 0.5
+    straight_through: bool = False
+    lam: float = 5e-4
+    eps: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"MimoConfig.mode must be one of {MODES}, got {self.mode!r}")
+        if self.mode != "budget" and self.n_active is None:
+            raise ConfigError(f"MimoConfig.n_active is required in mode {self.mode!r}")
+        if self.mode != "budget" and self.n_active != int(self.n_active or 0):
+            raise ConfigError(f"MimoConfig.n_active must be an integer, got {self.n_active!r}")
+        if not 0 <= self.layout < POOL_SIZE:
+            raise ConfigError(f"MimoConfig.layout must be in 0..{POOL_SIZE - 1}, got {self.layout}")
+        if not 1.0 <= self.kappa_min:
+            raise ConfigError(f"MimoConfig.kappa_min must be >= 1, got {self.kappa_min}")
+        if self.kappa_max is not None and self.kappa_max <= self.kappa_min:
+            raise ConfigError(
+                f"MimoConfig.kappa_max must exceed kappa_min={self.kappa_min}, got {self.kappa_max}"
+            )
+        if not (self.tau > 0 and math.isfinite(self.tau)):
+            raise ConfigError(f"MimoConfig.tau must be a positive number, got {self.tau}")
+        if not self.lam >= 0:
+            raise ConfigError(f"MimoConfig.lam must be >= 0, got {self.lam}")
+        if not _FLOAT32_EPS < self.eps < 0.5:
+            raise ConfigError(
+                f"MimoConfig.eps must lie in ({_FLOAT32_EPS:.3g}, 0.5) so that 1 - eps != 1 "
+                f"in float32, got {self.eps}"
+            )
+
+
+# --------------------------------------------------------------------------- heuristics
+def uniform_layouts(rx_az: Sequence[float], n_active: int) -> list[tuple[int, ...]]:
+    """The 3 uniform layouts: every (N/n)-th Rx along the aperture, at phases 0, 1/3, 2/3.
+
+    Rx are ordered by azimuth position (stable for ties); layout ``p`` keeps the Rx of rank
+    ``floor((j + p/3) * N / n)`` for ``j < n``, which are distinct because the stride is >= 1.
+    """
+    n_rx = len(rx_az)
+    order = np.argsort(np.asarray(rx_az, dtype=np.float64), kind="stable")
+    out = []
+    for phase in range(N_UNIFORM):
+        ranks = np.floor((np.arange(n_active) + phase / N_UNIFORM) * n_rx / n_active)
+        out.append(tuple(sorted(int(order[int(k)]) for k in ranks)))
+    return out
+
+
+def sobol_layouts(n_rx: int, n_active: int, count: int) -> list[tuple[int, ...]]:
+    """``count`` quasi-random layouts of ``n_active`` Rx from a scrambled Sobol sequence.
+
+    Each Sobol point in [0, 1)^N_R scores every Rx; the layout keeps the ``n_active`` Rx with
+    the smallest coordinates (a quasi-random subset, uniform over subsets in the limit).
+    Seed ``SOBOL_SEED_BASE + n_active`` makes the pool fixed. Duplicate subsets are skipped
+    while distinct ones remain (for n_R = N_R there is only one subset, which then repeats).
+    """
+    points = qmc.Sobol(d=n_rx, scramble=True, rng=SOBOL_SEED_BASE + n_active).random_base2(6)
+    out: list[tuple[int, ...]] = []
+    for point in points:  # (N_R,)
+        subset = tuple(sorted(int(r) for r in np.argsort(point, kind="stable")[:n_active]))
+        if subset not in out:
+            out.append(subset)
+        if len(out) == count:
+            return out
+    while len(out) < count:  # fewer distinct subsets exist than asked for
+        out.append(out[len(out) % max(len(out), 1)])
+    return out
+
+
+def heuristic_pool(rx_az: Sequence[float], n_active: int) -> list[tuple[int, ...]]:
+    """The fixed pool of 9 layouts for ``n_active`` Rx: 3 uniform, then 6 Sobol."""
+    n_rx = len(rx_az)
+    if not 1 <= n_active <= n_rx:
+        raise ConfigError(f"n_active must be in 1..{n_rx}, got {n_active}")
+    return uniform_layouts(rx_az, n_active) + sobol_layouts(n_rx, n_active, POOL_SIZE - N_UNIFORM)
+
+
+# --------------------------------------------------------------------------- relaxations
+def relaxed_topk(scores: Tensor, kappa: Tensor, tau: float, eps: float) -> Tensor:
+    """Fractional relaxed top-K of ``scores`` (..., N): a soft mask with sum kappa, entries <= 1.
+
+    floor(kappa) soft top-1 steps ``a = softmax(l / tau)``, ``m += a``,
+    ``l += log(max(1 - a, eps))``, then one more step weighted by
+    ``delta = kappa - floor(kappa)`` (Xie & Ermon extended to fractional K). The softmax
+    steps alone can give ``m_r > 1`` when kappa is a large fraction of N (e.g. N = K = 2 at
+    tau = 1 gives m = (p + 1/2, 3/2 - p)), so the excess above 1 is cut and handed to the
+    other entries in proportion to their remaining room ``1 - m_r``. Because
+    ``sum(room) = N - kappa + excess >= excess``, no entry passes 1 and the sum stays kappa.
+    """
+    n = scores.shape[-1]
+    k_floor = int(math.floor(float(kappa.detach())))
+    delta = kappa - k_floor  # () carries the gradient to kappa
+    logits = scores
+    m = torch.zeros_like(scores)  # (..., N)
+    for _ in range(k_floor):
+        a = torch.softmax(logits / tau, dim=-1)  # (..., N)
+        m = m + a
+        logits = logits + torch.log(torch.clamp(1.0 - a, min=eps))
+    if k_floor < n:
+        m = m + delta * torch.softmax(logits / tau, dim=-1)
+    excess = torch.relu(m - 1.0).sum(dim=-1, keepdim=True)  # (..., 1)
+    m = torch.clamp(m, max=1.0)
+    room = 1.0 - m  # (..., N)
+    m = m + excess * room / room.sum(dim=-1, keepdim=True).clamp_min(eps)
+    return m.clamp(0.0, 1.0)
+
+
+def hard_topk(scores: Tensor, k: int) -> Tensor:
+    """0/1 mask (..., N) with exactly ``k`` ones at the largest ``scores``."""
+    idx = torch.topk(scores, k, dim=-1).indices  # (..., k)
+    return torch.zeros_like(scores).scatter(-1, idx, 1.0)
+
+
+def round_half_up(x: float) -> int:
+    """round() without banker's rounding, so 2.5 -> 3 (the deploy-time n_R of kappa)."""
+    return int(math.floor(x + 0.5))
+
+
+def temperature_at(step: int, total_steps: int, tau_start: float, tau_end: float) -> float:
+    """Exponential temperature schedule from ``tau_start`` (step 0) to ``tau_end`` (last)."""
+    if tau_start <= 0 or tau_end <= 0:
+        raise ConfigError(f"temperatures must be positive, got {tau_start}, {tau_end}")
+    frac = min(max(step / max(total_steps - 1, 1), 0.0), 1.0)
+    return float(tau_start * (tau_end / tau_start) ** frac)
+
+
+# --------------------------------------------------------------------------- module
+class MimoDesign(nn.Module):
+    """R_{psi,kappa}: learnable scores (log alpha, L) and budget (w) -> Rx mask (S, N_R).
+
+    ``rx_az`` are the physical Rx azimuth positions (any unit; take them from the profile),
+    used to order the uniform heuristic layouts along the aperture.
+    """
+
+    def __init__(self, rx_az: Sequence[float], config: MimoConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.n_rx = len(rx_az)
+        self.kappa_min = float(config.kappa_min)
+        self.kappa_max = float(config.kappa_max if config.kappa_max is not None else self.n_rx)
+        if self.kappa_max > self.n_rx:
+            raise ConfigError(f"kappa_max must be <= {self.n_rx} Rx, got {self.kappa_max}")
+        if config.mode != "budget":
+            n = int(config.n_active or 0)
+            if not self.kappa_min <= n <= self.kappa_max:
+                raise ConfigError(
+                    f"n_active must be in [{self.kappa_min:g}, {self.kappa_max:g}], got {n}"
+                )
+        self.tau = config.tau
+        self.layout = (
+            heuristic_pool(rx_az, int(config.n_active or 0))[config.layout]
+            if config.mode == "heuristic"
+            else None
+        )
+        n = self.n_rx
+        self.log_alpha = nn.Parameter(torch.zeros(n))  # alpha = exp(log_alpha) > 0
+        self.l_offdiag = nn.Parameter(torch.zeros(n, n))  # strictly lower part of L
+        self.l_logdiag = nn.Parameter(torch.zeros(n))  # diag(L) = exp(.) > 0: sigma_r > 0
+        init = (
+            config.n_active
+            if config.n_active is not None
+            else 0.5 * (self.kappa_min + self.kappa_max)
+        )
+        frac = (float(init) - self.kappa_min) / (self.kappa_max - self.kappa_min)
+        frac = min(max(frac, 1e-3), 1.0 - 1e-3)
+        self.w_logit = nn.Parameter(torch.tensor(math.log(frac / (1.0 - frac))))
+        if config.mode != "learned" and config.mode != "budget":
+            for p in self.parameters():
+                p.requires_grad_(False)
+        if config.mode == "learned":
+            self.w_logit.requires_grad_(False)
+
+    # ------------------------------------------------------------- parameters
+    @property
+    def learned(self) -> bool:
+        return self.config.mode != "heuristic"
+
+    def cholesky_factor(self) -> Tensor:
+        """L, lower triangular with a positive diagonal, (N_R, N_R)."""
+        return torch.tril(self.l_offdiag, diagonal=-1) + torch.diag(torch.exp(self.l_logdiag))
+
+    def kappa(self) -> Tensor:
+        """The budget: learned in [kappa_min, kappa_max] (sigmoid), else n_active. ()"""
+        if self.config.mode == "budget":
+            span = self.kappa_max - self.kappa_min
+            return self.kappa_min + span * torch.sigmoid(self.w_logit)
+        return torch.tensor(float(self.config.n_active or 0))
+
+    def w(self) -> Tensor:
+        """kappa / N_R, the budget as a fraction of the array. ()"""
+        return self.kappa() / self.n_rx
+
+    def n_deploy(self) -> int:
+        """Deploy-time n_R: round(kappa), half up."""
+        return round_half_up(float(self.kappa().detach()))
+
+    def budget_loss(self) -> Tensor:
+        """``lambda * kappa``, the loss term that buys receivers (constant in fixed modes)."""
+        return self.config.lam * self.kappa()
+
+    # ------------------------------------------------------------- sampling
+    def sample_u(self, n_samples: int, generator: torch.Generator | None = None) -> Tensor:
+        """Uniform marginals u = Phi(g / sigma), g = L z, clipped to [eps, 1-eps]. (S, N_R)"""
+        z = torch.randn(n_samples, self.n_rx, generator=generator)  # (S, N)
+        lower = self.cholesky_factor()  # (N, N)
+        g = z @ lower.T  # (S, N), g ~ N(0, L L^T)
+        sigma = torch.linalg.vector_norm(lower, dim=1)  # (N,) marginal std
+        u = torch.special.ndtr(g / sigma)  # (S, N)
+        return u.clamp(self.config.eps, 1.0 - self.config.eps)
+
+    def scores(self, n_samples: int = 1, generator: torch.Generator | None = None) -> Tensor:
+        """Logistic scores l = log alpha + log u - log(1 - u). (S, N_R)"""
+        u = self.sample_u(n_samples, generator)
+        return self.log_alpha + torch.log(u) - torch.log1p(-u)
+
+    def sample(self, n_samples: int = 1, generator: torch.Generator | None = None) -> Tensor:
+        """Train-time mask (S, N_R): relaxed top-kappa (straight-through if configured)."""
+        if not self.learned:
+            return self.hard_mask().expand(n_samples, -1)
+        kappa = self.kappa()
+        soft = relaxed_topk(self.scores(n_samples, generator), kappa, self.tau, self.config.eps)
+        if not self.config.straight_through:
+            return soft
+        hard = hard_topk(soft.detach(), self.n_deploy())  # (S, N)
+        return (soft - soft.detach()) + hard  # exactly hard forward, soft gradient
+
+    def hard_mask(self) -> Tensor:
+        """Deploy-time 0/1 mask (N_R,): the layout, or top-round(kappa) by log alpha."""
+        if self.layout is not None:
+            mask = torch.zeros(self.n_rx)
+            mask[list(self.layout)] = 1.0
+            return mask
+        return hard_topk(self.log_alpha.detach(), self.n_deploy())
+
+    def selected_rx(self) -> list[int]:
+        """Ascending profile indices of the Rx the hard mask keeps."""
+        return [int(i) for i in torch.nonzero(self.hard_mask()).flatten()]
+
+    def forward(self, n_samples: int = 1) -> Tensor:
+        """Mask (S, N_R): a relaxed sample in training mode, the hard mask in eval mode."""
+        if self.training:
+            return self.sample(n_samples)
+        return self.hard_mask().expand(n_samples, -1)
