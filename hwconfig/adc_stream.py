@@ -1,0 +1,284 @@
+"""The emulated radar's ADC streamer: frames of the enabled Rx over UDP, at the frame rate.
+
+A thread sends one frame record (``hwconfig.udp_packets``: 32-byte frame header + ADC in
+the ``hwconfig.adc`` layout) per frame period as DCA1000-style datagrams to a loopback
+address. Frames start on absolute deadlines (``t0 + k * period``), so work time never
+accumulates as drift; a frame that would start more than one period late is skipped and
+counted as an overrun. Within a frame the datagrams are paced over ``send_fraction`` of
+the period, as a gigabit link would spread them, instead of bursting 8 MiB into the
+receiver's socket buffer at once.
+
+The sequence number, byte count and frame counter run on for the life of the streamer
+(across ``stop()``/``start()``), so a receiver sees one continuous stream; a radar reboot
+shows up as a pause and, until the host re-pushes it, the default channel set.
+
+Fault injection for tests (``StreamFaults``, seeded): drop, duplicate or reorder
+datagrams, and send chosen frames with one Rx missing (the header tells the truth, so a
+receiver sees a mask other than the one it configured).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import socket
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TypeVar
+
+import numpy as np
+
+from .adc_sources import AdcSource, ReplaySource, SimulatedSource
+from .errors import ConfigError, FrameError
+from .geometry import validate_rx
+from .profile import Profile
+from .udp_packets import (
+    BYTE_COUNT_MOD,
+    SEQ_MOD,
+    FrameHeader,
+    indices_to_mask,
+    iter_packets,
+    pack_frame_header,
+)
+
+__all__ = ["AdcStreamer", "ReplaySource", "SimulatedSource", "StreamFaults", "inject_faults"]
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class StreamFaults:
+    """Seeded transport faults: per-datagram probabilities and frames with a wrong Rx set."""
+
+    drop: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    reorder_depth: int = 8  # a reordered datagram is sent up to this many datagrams late
+    wrong_rx_frames: frozenset[int] = field(default_factory=frozenset)  # frame counters
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("drop", "duplicate", "reorder"):
+            p = getattr(self, name)
+            if not 0.0 <= p <= 1.0:
+                raise ConfigError(f"StreamFaults.{name} must be a probability, got {p}")
+        if self.reorder_depth < 1:
+            raise ConfigError(f"StreamFaults.reorder_depth must be >= 1, got {self.reorder_depth}")
+
+    @property
+    def any_packet_fault(self) -> bool:
+        return self.drop > 0 or self.duplicate > 0 or self.reorder > 0
+
+
+def inject_faults(items: Sequence[T], faults: StreamFaults, rng: np.random.Generator) -> list[T]:
+    """The order in which ``items`` go on the wire under ``faults``: some dropped, some sent
+    twice, some moved up to ``reorder_depth`` places later."""
+    n = len(items)
+    keep = rng.random(n) >= faults.drop
+    dup = rng.random(n) < faults.duplicate
+    late = rng.random(n) < faults.reorder
+    shift = rng.integers(1, faults.reorder_depth + 1, size=n)
+    # Sort key: position, plus a delay for reordered items; ties keep the original order.
+    keys: list[tuple[float, int, T]] = []
+    for i in range(n):
+        if not keep[i]:
+            continue
+        pos = i + (float(shift[i]) + 0.5 if late[i] else 0.0)
+        keys.append((pos, len(keys), items[i]))
+        if dup[i]:
+            keys.append((pos + 0.25, len(keys), items[i]))
+    keys.sort(key=lambda k: (k[0], k[1]))
+    return [k[2] for k in keys]
+
+
+def _loopback(host: str) -> str:
+    if host == "localhost":
+        return "127.0.0.1"
+    try:
+        addr = ipaddress.ip_address(host)
+    except ValueError as err:
+        raise ConfigError(f"ADC stream destination must be a loopback IP, got {host!r}") from err
+    if not addr.is_loopback:
+        raise ConfigError(f"the emulated radar streams on loopback only, got {host!r}")
+    return host
+
+
+class AdcStreamer:
+    """Thread that streams frames of the enabled Rx to ``dest`` at ``profile.frame_rate_hz``."""
+
+    def __init__(
+        self,
+        profile: Profile,
+        source: AdcSource,
+        dest: tuple[str, int],
+        *,
+        rx: Sequence[int] | None = None,
+        tx: Sequence[int] | None = None,
+        faults: StreamFaults | None = None,
+        send_fraction: float = 0.5,
+        sndbuf_bytes: int = 4 << 20,
+    ) -> None:
+        if source.profile.hash != profile.hash:
+            raise ConfigError(
+                f"source runs profile {source.profile.name!r} ({source.profile.hash}), "
+                f"streamer {profile.name!r} ({profile.hash})"
+            )
+        if not 0.0 < send_fraction <= 1.0:
+            raise ConfigError(f"send_fraction must be in (0, 1], got {send_fraction}")
+        host, port = dest
+        if not 0 < port < 65536:
+            raise ConfigError(f"ADC stream destination port must be in 1..65535, got {port}")
+        self.profile = profile
+        self.source = source
+        self.dest = (_loopback(host), port)
+        self.faults = faults or StreamFaults()
+        self.send_fraction = send_fraction
+        self._rng = np.random.default_rng(self.faults.seed)
+        self._lock = threading.Lock()
+        self._rx: tuple[int, ...] = tuple(validate_rx(profile, rx))
+        self._tx: tuple[int, ...] = self._check_tx(tx)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, sndbuf_bytes)
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._closed = False
+        self._seq = 0
+        self._byte = 0
+        self._frames = 0
+        self.packets_sent = 0
+        self.bytes_sent = 0
+        self.overruns = 0
+        self.send_errors = 0
+        self.source_errors = 0
+
+    def _check_tx(self, tx: Sequence[int] | None) -> tuple[int, ...]:
+        out = tuple(range(self.profile.n_tx)) if tx is None else tuple(int(t) for t in tx)
+        if (
+            not out
+            or sorted(set(out)) != list(out)
+            or not 0 <= out[0] <= out[-1] < self.profile.n_tx
+        ):
+            raise ConfigError(f"Tx must be ascending, distinct, in 0..{self.profile.n_tx - 1}")
+        return out
+
+    # ----------------------------------------------------------------- control
+    def set_channels(self, rx: Sequence[int] | None, tx: Sequence[int] | None = None) -> None:
+        """Stream these Rx (ascending) with these Tx from the next frame on (None: all)."""
+        new_rx, new_tx = tuple(validate_rx(self.profile, rx)), self._check_tx(tx)
+        with self._lock:
+            self._rx, self._tx = new_rx, new_tx
+        log.info("ADC stream channels: rx=%s tx=%s", list(new_rx), list(new_tx))
+
+    @property
+    def channels(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """The (rx, tx) being streamed."""
+        with self._lock:
+            return self._rx, self._tx
+
+    @property
+    def frame_counter(self) -> int:
+        """Frames sent so far (the counter the next frame header will carry)."""
+        return self._frames
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def start(self) -> None:
+        """Start streaming (no-op when already running); counters continue from before."""
+        if self._closed:
+            raise ConfigError("AdcStreamer is closed")
+        if self.running:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="adc-streamer", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop after the frame in flight; returns when the thread has ended."""
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join()
+
+    def close(self) -> None:
+        self.stop()
+        if not self._closed:
+            self._closed = True
+            self._sock.close()
+
+    def __enter__(self) -> AdcStreamer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- thread
+    def _run(self) -> None:
+        period_ns = round(1e9 / self.profile.frame_rate_hz)
+        deadline = time.monotonic_ns()
+        while not self._stop.is_set():
+            self._send_frame(deadline, period_ns)
+            deadline += period_ns
+            now = time.monotonic_ns()
+            if now - deadline > period_ns:
+                skipped = (now - deadline) // period_ns
+                self.overruns += int(skipped)
+                deadline += skipped * period_ns
+                log.warning("ADC streamer fell %d frame(s) behind; skipping them", skipped)
+            self._stop.wait(max(0.0, (deadline - now) / 1e9))
+
+    def _send_frame(self, t0_ns: int, period_ns: int) -> None:
+        rx, tx = self.channels
+        counter = self._frames % SEQ_MOD
+        if counter in self.faults.wrong_rx_frames:
+            rx = rx[:-1] if len(rx) > 1 else tuple(sorted({rx[0], (rx[0] + 1) % self.profile.n_rx}))
+        try:
+            adc = self.source.frame(self._frames, rx, tx)
+        except FrameError as err:
+            self.source_errors += 1
+            log.error("ADC source failed on frame %d: %s", self._frames, err)
+            return
+        header = FrameHeader(
+            frame_counter=counter,
+            rx_mask=indices_to_mask(rx),
+            tx_mask=indices_to_mask(tx),
+            adc_nbytes=len(adc),
+            profile_id=self.profile.profile_id,
+            timestamp_ns=time.time_ns(),
+        )
+        record = pack_frame_header(header) + adc
+        packets = list(iter_packets(record, self._seq, self._byte))
+        self._seq = (self._seq + len(packets)) % SEQ_MOD
+        self._byte = (self._byte + len(record)) % BYTE_COUNT_MOD
+        self._frames += 1
+        if self.faults.any_packet_fault:
+            packets = inject_faults(packets, self.faults, self._rng)
+        self._send_paced(packets, t0_ns, period_ns * self.send_fraction)
+
+    def _send_paced(
+        self, packets: list[tuple[bytes, memoryview]], t0_ns: int, window_ns: float
+    ) -> None:
+        burst = 32
+        n = len(packets)
+        for i in range(0, n, burst):
+            target = t0_ns + window_ns * i / n
+            wait = (target - time.monotonic_ns()) / 1e9
+            # After stop() the frame in flight still goes out whole (unpaced): a radar never
+            # emits half a frame.
+            if wait > 0 and not self._stop.is_set():
+                self._stop.wait(wait)
+            for head, payload in packets[i : i + burst]:
+                try:
+                    self.bytes_sent += self._sock.sendmsg([head, payload], [], 0, self.dest)
+                    self.packets_sent += 1
+                except OSError as err:
+                    self.send_errors += 1
+                    if self.send_errors == 1 or self.send_errors % 1000 == 0:
+                        log.warning(
+                            "ADC datagram send failed (%d so far): %s", self.send_errors, err
+                        )

@@ -1,0 +1,195 @@
+"""DCA1000-style UDP packets and the frame records they carry: pure pack/parse functions.
+
+Packet (one UDP datagram), little-endian::
+
+    u32 sequence      -- counts datagrams, +1 per packet, wraps at 2**32
+    u48 byte count    -- bytes of the stream sent *before* this packet's payload
+    payload           -- 1..1456 bytes of the stream
+
+The stream is a sequence of *frame records* sent back to back, so a record's start offset
+is the sum of the sizes of every earlier record. Each record is one radar frame::
+
+    FRAME HEADER (32 bytes, little-endian)
+      0  4s  magic          b"DRF1"
+      4  u8  version        1
+      5  u8  header_nbytes  32
+      6  u8  profile_id     the profile the radar runs (Profile.profile_id)
+      7  u8  reserved       0
+      8  u32 frame_counter  +1 per frame the radar emits (wraps at 2**32)
+     12  u16 rx_mask        bit i = profile Rx i is in the frame (ascending order)
+     14  u16 tx_mask        bit t = profile Tx t transmitted
+     16  u32 adc_nbytes     ADC bytes that follow = adc.frame_nbytes(profile, popcount(rx_mask))
+     20  u64 timestamp_ns   sender wall clock (time.time_ns) when the frame left the radar
+     28  u32 crc32          zlib CRC-32 of bytes 0..27
+    ADC                     adc_nbytes in the one wire layout of ``hwconfig.adc``
+
+The header is how a receiver finds frame boundaries and each frame's Rx set without
+knowing the sender's state: the record is packetized on its own 1456-byte grid starting
+at its first byte, so a record always starts at a packet's payload start, and that
+packet's payload begins with the magic and a valid CRC. The receiver checks ``rx_mask``
+against the configuration it pushed and ``adc_nbytes`` against the mask; a frame with the
+wrong Rx is dropped with a reason, never passed on.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from .errors import FrameError
+
+PACKET_HEADER = struct.Struct("<IIH")  # seq, byte count low 32, byte count high 16
+PACKET_HEADER_NBYTES = PACKET_HEADER.size  # 10
+MAX_PAYLOAD = 1456
+MAX_DATAGRAM = PACKET_HEADER_NBYTES + MAX_PAYLOAD
+SEQ_MOD = 1 << 32
+BYTE_COUNT_MOD = 1 << 48
+
+FRAME_MAGIC = b"DRF1"
+FRAME_VERSION = 1
+_FRAME_HEADER = struct.Struct("<4sBBBBIHHIQI")
+FRAME_HEADER_NBYTES = _FRAME_HEADER.size  # 32
+_CRC_SPAN = 28  # the CRC covers everything before itself
+
+
+@dataclass(frozen=True)
+class FrameHeader:
+    """The per-frame header at the start of every frame record in the stream."""
+
+    frame_counter: int
+    rx_mask: int
+    tx_mask: int
+    adc_nbytes: int
+    profile_id: int
+    timestamp_ns: int
+
+    @property
+    def rx(self) -> tuple[int, ...]:
+        """Profile Rx indices in the frame, ascending (the order of the ADC layout)."""
+        return mask_to_indices(self.rx_mask)
+
+    @property
+    def tx(self) -> tuple[int, ...]:
+        return mask_to_indices(self.tx_mask)
+
+    @property
+    def record_nbytes(self) -> int:
+        """Bytes of the whole record in the stream: header + ADC."""
+        return FRAME_HEADER_NBYTES + self.adc_nbytes
+
+
+def indices_to_mask(indices: tuple[int, ...] | list[int]) -> int:
+    """Bit mask with bit i set for every index i (indices in 0..15)."""
+    mask = 0
+    for i in indices:
+        if not 0 <= i < 16:
+            raise FrameError(f"channel index must be in 0..15, got {i}")
+        mask |= 1 << i
+    return mask
+
+
+def mask_to_indices(mask: int) -> tuple[int, ...]:
+    """Ascending indices of the set bits of a 16-bit mask."""
+    return tuple(i for i in range(16) if mask >> i & 1)
+
+
+def pack_frame_header(header: FrameHeader) -> bytes:
+    """Serialise a frame header (32 bytes) with its CRC-32."""
+    for name, value, bits in (
+        ("frame_counter", header.frame_counter, 32),
+        ("rx_mask", header.rx_mask, 16),
+        ("tx_mask", header.tx_mask, 16),
+        ("adc_nbytes", header.adc_nbytes, 32),
+        ("profile_id", header.profile_id, 8),
+        ("timestamp_ns", header.timestamp_ns, 64),
+    ):
+        if not 0 <= value < 1 << bits:
+            raise FrameError(f"frame header {name} must fit in {bits} bits, got {value}")
+    head = _FRAME_HEADER.pack(
+        FRAME_MAGIC,
+        FRAME_VERSION,
+        FRAME_HEADER_NBYTES,
+        header.profile_id,
+        0,
+        header.frame_counter,
+        header.rx_mask,
+        header.tx_mask,
+        header.adc_nbytes,
+        header.timestamp_ns,
+        0,
+    )
+    return head[:_CRC_SPAN] + struct.pack("<I", zlib.crc32(head[:_CRC_SPAN]))
+
+
+def parse_frame_header(buf: bytes | bytearray | memoryview) -> FrameHeader | None:
+    """Parse a frame header at the start of ``buf``; None when it is not one (magic or CRC).
+
+    Payload bytes that merely resemble a header fail the CRC-32, so a packet in the middle
+    of a frame is never mistaken for a frame start.
+    """
+    if len(buf) < FRAME_HEADER_NBYTES or bytes(buf[:4]) != FRAME_MAGIC:
+        return None
+    (_, version, hdr_len, pid, _, counter, rx_mask, tx_mask, adc_nbytes, ts, crc) = (
+        _FRAME_HEADER.unpack_from(buf)
+    )
+    if version != FRAME_VERSION or hdr_len != FRAME_HEADER_NBYTES:
+        return None
+    if zlib.crc32(buf[:_CRC_SPAN]) != crc:
+        return None
+    return FrameHeader(counter, rx_mask, tx_mask, adc_nbytes, pid, ts)
+
+
+def iter_packets(
+    record: bytes | bytearray | memoryview, first_seq: int, first_byte: int
+) -> Iterator[tuple[bytes, memoryview]]:
+    """Yield ``(packet header, payload view)`` for one record, zero-copy (for ``sendmsg``)."""
+    if not 0 <= first_byte < BYTE_COUNT_MOD:
+        raise FrameError(f"first_byte must be in 0..2**48-1, got {first_byte}")
+    if not 0 <= first_seq < SEQ_MOD:
+        raise FrameError(f"first_seq must be in 0..2**32-1, got {first_seq}")
+    view = memoryview(record).cast("B")
+    if len(view) == 0:
+        raise FrameError("cannot packetize an empty record")
+    for i, start in enumerate(range(0, len(view), MAX_PAYLOAD)):
+        count = (first_byte + start) % BYTE_COUNT_MOD
+        seq = (first_seq + i) % SEQ_MOD
+        yield (
+            PACKET_HEADER.pack(seq, count & 0xFFFFFFFF, count >> 32),
+            view[start : start + MAX_PAYLOAD],
+        )
+
+
+def packetize(
+    record: bytes | bytearray | memoryview, first_seq: int, first_byte: int
+) -> list[bytes]:
+    """Split one frame record into datagrams: sequence ``first_seq...``, byte count from
+    ``first_byte`` (bytes of the stream before this record)."""
+    return [head + bytes(payload) for head, payload in iter_packets(record, first_seq, first_byte)]
+
+
+def n_packets(record_nbytes: int) -> int:
+    """Datagrams one record of ``record_nbytes`` takes."""
+    return -(-record_nbytes // MAX_PAYLOAD)
+
+
+def parse_packet(datagram: bytes | bytearray | memoryview) -> tuple[int, int, memoryview]:
+    """Split a datagram into ``(sequence, byte offset, payload view)``; FrameError if malformed."""
+    n = len(datagram)
+    if n <= PACKET_HEADER_NBYTES:
+        raise FrameError(
+            f"datagram of {n} bytes is too short: need a {PACKET_HEADER_NBYTES}-byte header "
+            "and at least 1 payload byte"
+        )
+    if n > MAX_DATAGRAM:
+        raise FrameError(f"datagram of {n} bytes exceeds {MAX_DATAGRAM} (payload > {MAX_PAYLOAD})")
+    seq, lo, hi = PACKET_HEADER.unpack_from(datagram)
+    return seq, lo | hi << 32, memoryview(datagram)[PACKET_HEADER_NBYTES:]
+
+
+def frame_record(header: FrameHeader, adc: bytes | bytearray | memoryview) -> bytes:
+    """One frame record: header + ADC bytes (checks the header's length field)."""
+    if len(adc) != header.adc_nbytes:
+        raise FrameError(f"header says {header.adc_nbytes} ADC bytes, got {len(adc)}")
+    return pack_frame_header(header) + bytes(adc)
