@@ -1,0 +1,229 @@
+"""ADC frame -> normalised range-azimuth (RA) map: the numpy reference chain (DESIGN 3.3).
+
+Chain, for the complex ADC ``(n_chirp, n_sample, n_rx_sel)`` of the selected Rx:
+
+1. move to the channel-first cube (n_rx_sel, n_chirp, n_sample) and remove each
+   (Rx, chirp)'s mean over samples (``remove_dc``);
+2. range FFT over samples with the profile's window (sum-normalised);
+3. Doppler FFT over chirps, same window kind -> RD cube (n_rx_sel, n_range, n_chirp);
+4. DDM decoding: Tx0 candidates by the gap test (``method="gap"``, default; slot_width
+   candidates per range bin) or every Doppler bin (``method="full"``, the RADIal
+   reference), then the virtual-channel gather (see ``ddm``);
+5. beamforming ``y = S (m ⊙ x)`` with the (sub)steering matrix of the selected Rx, one
+   complex64 matmul;
+6. ``RA[theta, range] = (D / sum(m ⊙ 1)) * mean_c |y|`` over the method's candidates c,
+   with D = n_tx * n_rx (the full array) and m the Rx mask repeated per Tx.
+
+Normalisation: a Rx subset of n_R receivers is a 0/1 mask with sum(m ⊙ 1) = n_tx * n_R,
+so its map is scaled by n_rx / n_R; masking the full array with that 0/1 mask gives the
+same map (to float32 rounding), and a point target's peak stays on one scale for every
+n_R (coherent gain restored; the noise floor rises as sqrt(n_rx / n_R)). The mean runs
+over the candidates the method beamforms (slot_width for ``gap``, n_chirp for ``full``),
+so for one target a ``full`` map's peak is roughly n_slots times lower than ``gap``'s.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from deeperradar.hwconfig.errors import ConfigError, FrameError
+from deeperradar.hwconfig.geometry import validate_rx
+from deeperradar.hwconfig.profile import WINDOWS, Profile
+
+from .beamform import ChainConstants, beamform_rx_major, chain_constants, mean_magnitude
+from .ddm import ddm_decode, doppler_power, full_tx0_bins, gap_tx0_bins
+from .spectra import fft_last
+
+Complex64Array = npt.NDArray[np.complex64]
+Float32Array = npt.NDArray[np.float32]
+RxList = Sequence[int] | npt.NDArray[np.integer] | None
+
+METHODS = ("gap", "full")
+# Candidate rows per beamforming call in the "full" method: bounds the gathered operand
+# to ~n_tx*n_rx*8192*8 B (12.6 MB at 16 Rx) while keeping the matmul large.
+_FULL_ROWS_PER_BLOCK = 8192
+
+
+def _check_adc(adc: object, profile: Profile, n_rx_sel: int) -> Complex64Array:
+    if not isinstance(adc, np.ndarray):
+        raise FrameError(f"ADC must be a numpy array, got {type(adc).__name__}")
+    expected = (profile.n_chirp, profile.n_sample, n_rx_sel)
+    if adc.shape != expected:
+        raise FrameError(
+            f"ADC for profile {profile.name!r} with {n_rx_sel} Rx must have shape "
+            f"(n_chirp, n_sample, n_rx)={expected}, got {adc.shape}"
+        )
+    if adc.dtype != np.complex64:
+        raise FrameError(
+            f"ADC must be complex64 (hwconfig.adc.to_complex converts int16 I/Q), got {adc.dtype}"
+        )
+    return adc
+
+
+def _check_options(profile: Profile, method: str, window: str | None) -> str:
+    if method not in METHODS:
+        raise ConfigError(f"method must be one of {METHODS}, got {method!r}")
+    win = profile.window if window is None else window
+    if win not in WINDOWS:
+        raise ConfigError(f"window must be one of {WINDOWS}, got {win!r}")
+    return win
+
+
+def range_doppler(
+    adc: Complex64Array, profile: Profile, rx: RxList = None, window: str | None = None
+) -> Complex64Array:
+    """Range-Doppler cube of the listed Rx, complex64 (n_rx_sel, n_range, n_chirp).
+
+    ``adc`` is complex64 (n_chirp, n_sample, n_rx_sel), validated as in ``range_azimuth``.
+
+    Steps 1-3 of the chain; complex64; Doppler bins unshifted (bin k = k / n_chirp cycles
+    per chirp), so Tx t of a target with Doppler bin f_D sits at (f_D + o_t) mod n_chirp.
+    """
+    rx_idx = validate_rx(profile, rx)
+    win = _check_options(profile, "gap", window)
+    _check_adc(adc, profile, len(rx_idx))
+    consts = chain_constants(profile, tuple(rx_idx), win)
+    return _range_doppler(adc, consts, None)
+
+
+def _range_doppler(
+    adc: Complex64Array, consts: ChainConstants, times: dict[str, float] | None
+) -> Complex64Array:
+    # Fused form of remove_dc -> range_fft -> doppler_fft on the channel-first cube (same
+    # numbers, tested): each pass writes straight into the layout the next FFT wants, so
+    # the frame is transposed twice in total instead of copied five times.
+    t0 = time.perf_counter()
+    n_c, n_s, n_r = adc.shape
+    dc = adc.mean(axis=1, dtype=np.complex64)  # (C, R)
+    cube = np.empty((n_r, n_c, n_s), dtype=np.complex64)
+    np.subtract(adc.transpose(2, 0, 1), dc.T[:, :, None], out=cube)  # (R, C, N)
+    cube *= consts.range_window
+    rc = fft_last(cube)  # (R, C, n_range)
+    t1 = time.perf_counter()
+    cube_t = np.empty((n_r, n_s, n_c), dtype=np.complex64)
+    np.multiply(rc.transpose(0, 2, 1), consts.doppler_window, out=cube_t)  # (R, n_range, C)
+    rd = fft_last(cube_t)  # (R, n_range, n_chirp)
+    if times is not None:
+        times["range_fft"] = t1 - t0
+        times["doppler_fft"] = time.perf_counter() - t1
+    return rd
+
+
+def _ra_core(
+    adc: Complex64Array,
+    profile: Profile,
+    consts: ChainConstants,
+    weights: Float32Array | None,
+    method: str,
+    times: dict[str, float] | None,
+) -> Float32Array:
+    rd = _range_doppler(adc, consts, times)  # (R, n_range, C)
+    s = consts.steering_rx_major  # (A, R*T), column r*T + t
+    if weights is not None:
+        # m ⊙ x folded into the steering columns: cheaper than scaling the RD cube
+        s = s * np.repeat(weights, profile.n_tx)[None, :].astype(np.complex64)
+    n_rx_sel, n_range, n_chirp = rd.shape
+    sum_m = float(n_rx_sel if weights is None else weights.sum())
+    norm = np.float32(profile.n_rx / sum_m)  # D / sum(m ⊙ 1); the n_tx factor cancels
+    t_ddm = t_bf = 0.0
+    if method == "gap":
+        t0 = time.perf_counter()
+        bins = gap_tx0_bins(doppler_power(rd, weights), profile)  # (n_range, W)
+        x = ddm_decode(rd, consts.tx_offsets, bins)  # (R, T, n_range, W)
+        t1 = time.perf_counter()
+        ra = mean_magnitude(beamform_rx_major(x, s))  # (A, n_range)
+        t_ddm, t_bf = t1 - t0, time.perf_counter() - t1
+    else:
+        ra = np.empty((s.shape[0], n_range), dtype=np.float32)
+        block = max(1, _FULL_ROWS_PER_BLOCK // n_chirp)
+        for i0 in range(0, n_range, block):
+            i1 = min(n_range, i0 + block)
+            t0 = time.perf_counter()
+            x = ddm_decode(rd[:, i0:i1], consts.tx_offsets, full_tx0_bins(i1 - i0, n_chirp))
+            t1 = time.perf_counter()
+            ra[:, i0:i1] = mean_magnitude(beamform_rx_major(x, s))
+            t_ddm += t1 - t0
+            t_bf += time.perf_counter() - t1
+    ra *= norm
+    if times is not None:
+        times["ddm_decode"] = t_ddm
+        times["beamform"] = t_bf
+    return ra
+
+
+def range_azimuth(
+    adc: Complex64Array,
+    profile: Profile,
+    rx: RxList = None,
+    method: str = "gap",
+    window: str | None = None,
+    stage_times: dict[str, float] | None = None,
+) -> Float32Array:
+    """Normalised RA map of one frame from the ADC of the listed Rx, float32 (n_angle, n_range).
+
+    ``adc``: complex64 (n_chirp, n_sample, len(rx)) of the Rx ``rx`` (ascending profile
+    indices; all n_rx when None), as the radar streams them. ``method``: ``"gap"``
+    (default) or ``"full"`` (see ``ddm``). ``window``: overrides the profile's window
+    kind for both FFTs. Rows follow ``profile.angles``, columns ``profile.range_bins``.
+    Scale: see the module docstring (linear magnitude, ADC counts). When
+    ``stage_times`` is a dict it is filled with seconds per stage (range_fft,
+    doppler_fft, ddm_decode, beamform) for benchmarks.
+    Raises ConfigError for bad ``rx``/``method``/``window`` and FrameError for an ADC of
+    the wrong type, shape or dtype.
+    """
+    rx_idx = validate_rx(profile, rx)
+    win = _check_options(profile, method, window)
+    _check_adc(adc, profile, len(rx_idx))
+    consts = chain_constants(profile, tuple(rx_idx), win)
+    return _ra_core(adc, profile, consts, None, method, stage_times)
+
+
+def range_azimuth_masked(
+    adc: Complex64Array,
+    profile: Profile,
+    mask: Sequence[float] | npt.NDArray[np.floating],
+    method: str = "gap",
+    window: str | None = None,
+) -> Float32Array:
+    """RA map of the full array under a soft Rx mask m in [0, 1]^n_rx, float32 (n_angle, n_range).
+
+    ``adc``: complex64 (n_chirp, n_sample, n_rx), all Rx. Computes
+    ``(D / sum(m ⊙ 1)) * mean_c |S (m ⊙ x)|`` with m repeated per Tx; the gap test weighs
+    each Rx's power by m_r^2. Rx with m_r = 0 are skipped entirely, so a 0/1 mask equals
+    ``range_azimuth(adc[..., rx], profile, rx)`` for the Rx it keeps.
+    """
+    m = np.asarray(mask, dtype=np.float64)
+    if m.shape != (profile.n_rx,):
+        raise ConfigError(f"mask must have shape ({profile.n_rx},), got {m.shape}")
+    if not np.all(np.isfinite(m)) or np.any(m < 0) or np.any(m > 1):
+        raise ConfigError(f"mask values must lie in [0, 1], got {m.tolist()}")
+    active = [int(r) for r in np.flatnonzero(m > 0)]
+    if not active:
+        raise ConfigError("mask is all zero: at least one receiver must be kept")
+    win = _check_options(profile, method, window)
+    _check_adc(adc, profile, profile.n_rx)
+    consts = chain_constants(profile, tuple(active), win)
+    weights = m[active].astype(np.float32)
+    return _ra_core(adc[:, :, active], profile, consts, weights, method, None)
+
+
+def log_compress(ra: Float32Array, profile: Profile, floor_db: float = -40.0) -> Float32Array:
+    """Map an RA map to [0, 1] on a fixed dB scale (for the network), float32, same shape.
+
+    ``db = 20 log10(ra)`` in dB re one ADC count (a tone of amplitude 1 count on an exact
+    bin has RD magnitude 1 after the sum-normalised windows). The output is
+    ``(db - floor_db) / (ceil_db - floor_db)`` clipped to [0, 1] with
+    ``ceil_db = 20 log10(profile.full_scale * profile.n_virtual)``, the beamformed
+    magnitude of a full-scale tone on all virtual channels. Uses no statistic of the
+    frame, so maps of different frames and n_R stay comparable.
+    """
+    ceil_db = 20.0 * np.log10(float(profile.full_scale) * profile.n_virtual)
+    if not floor_db < ceil_db:
+        raise ConfigError(f"floor_db must be below {ceil_db:.1f} dB, got {floor_db}")
+    tiny = np.float32(10.0 ** (floor_db / 20.0))
+    db = 20.0 * np.log10(np.maximum(ra, tiny, dtype=np.float32))
+    out: Float32Array = np.clip((db - floor_db) / (ceil_db - floor_db), 0.0, 1.0).astype(np.float32)
+    return out
