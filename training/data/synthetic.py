@@ -1,0 +1,224 @@
+"""The synthetic multi-modal dataset: radar ADC, camera image, LiDAR and 3D boxes per scene.
+
+``SyntheticDataset(profile, split, seed, size, config)[i]`` is a ``Sample``, generated on
+the fly and deterministic per (seed, split, index): each sample's generator comes from
+``np.random.SeedSequence([seed, split_id, index])`` and is split into independent streams per
+stage (layout, radar, camera, LiDAR), so switching one modality off never changes another.
+Splits use disjoint seed spaces; scenes drawn from the RADIal labels also use disjoint
+frame sets (blocks of consecutive frames, see ``scenes.split_of_frame``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from deeperradar.hwconfig.errors import DataError
+from deeperradar.hwconfig.profile import Profile, load_profile
+
+from .camera import CameraConfig, render_image
+from .lidar import LidarConfig, polar_pillars, scan_lidar
+from .radar_scene import RadarSceneConfig, simulate_radar
+from .scenes import (
+    SPLITS,
+    LayoutConfig,
+    Scene,
+    boxes_in_radar_view,
+    find_radial_labels,
+    frames_of_split,
+    random_scene,
+    scene_from_boxes,
+)
+from .weather import Weather
+
+log = logging.getLogger(__name__)
+
+SPLIT_IDS = {"train": 0, "val": 1, "test": 2}
+DEFAULT_SIZES = {"train": 4000, "val": 500, "test": 500}
+MODALITIES = ("radar", "camera", "lidar")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Knobs of the simulated scenes. The flat levels override the same fields of ``radar``.
+
+    ``modalities`` lists what to simulate; a modality left out yields zeros of the contract
+    shape (empty LiDAR points), which saves time for single-modality training.
+    """
+
+    n_cars: tuple[int, int] = (1, 6)
+    min_range_m: float = 5.0
+    max_range_m: float = 100.0
+    clutter_level: float = 1.0
+    ghost_level: float = 1.0
+    noise_level: float = 1.0
+    weather: Weather = field(default_factory=Weather)
+    use_radial_labels: bool = False
+    radial_labels_path: str | None = None
+    modalities: tuple[str, ...] = MODALITIES
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
+    radar: RadarSceneConfig = field(default_factory=RadarSceneConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+
+    def __post_init__(self) -> None:
+        unknown = set(self.modalities) - set(MODALITIES)
+        if unknown:
+            raise ValueError(
+                f"SceneConfig.modalities must be among {MODALITIES}, got {sorted(unknown)}"
+            )
+        # Validate the flat knobs through the stage configs they feed.
+        self.layout_config()
+        self.radar_config()
+
+    def layout_config(self) -> LayoutConfig:
+        return replace(
+            self.layout,
+            n_cars=self.n_cars,
+            min_range_m=self.min_range_m,
+            max_range_m=self.max_range_m,
+        )
+
+    def radar_config(self) -> RadarSceneConfig:
+        return replace(
+            self.radar,
+            clutter_level=self.clutter_level,
+            ghost_level=self.ghost_level,
+            noise_level=self.noise_level,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Sample:
+    """One multi-modal frame (docs/notes/CONTRACTS.md).
+
+    ``adc`` complex64 (n_chirp, n_sample, n_rx) in ADC counts, all Rx in profile order;
+    ``image`` uint8 (H, W, 3); ``lidar_points`` float32 (P, 4) x, y, z, intensity in the radar
+    frame; ``lidar_grid`` float32 (C, n_angle, n_range) polar pillars; ``boxes`` float32 (M, 7)
+    (x, y, z, w, l, h, yaw); ``velocity`` float32 (M,) radial velocity of each box centre
+    (m/s, positive = receding); ``source_frame`` the RADIal frame of the layout (-1 random);
+    ``saturated`` how many ADC I/Q values clipped.
+    """
+
+    adc: npt.NDArray[np.complex64]
+    image: npt.NDArray[np.uint8]
+    lidar_points: npt.NDArray[np.float32]
+    lidar_grid: npt.NDArray[np.float32]
+    boxes: npt.NDArray[np.float32]
+    index: int
+    split: str
+    velocity: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
+    source_frame: int = -1
+    saturated: int = 0
+
+
+class SyntheticDataset:
+    """Map-style dataset of simulated frames; ``len(ds)`` and ``ds[i] -> Sample``."""
+
+    def __init__(
+        self,
+        profile: Profile | str | Path,
+        split: str,
+        seed: int = 0,
+        size: int | None = None,
+        config: SceneConfig | None = None,
+    ) -> None:
+        if split not in SPLIT_IDS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        if size is not None and size < 0:
+            raise ValueError(f"size must be >= 0, got {size}")
+        self.profile = profile if isinstance(profile, Profile) else load_profile(profile)
+        self.split = split
+        self.seed = int(seed)
+        self.config = config if config is not None else SceneConfig()
+        self._fov = float(np.max(np.abs(self.profile.angles)))
+        self._frames: dict[int, npt.NDArray[np.float64]] = {}
+        self._order = np.zeros(0, dtype=np.int64)
+        if self.config.use_radial_labels:
+            self._load_radial_frames()
+            default = len(self._order)
+        else:
+            default = DEFAULT_SIZES[split]
+        self.size = default if size is None else int(size)
+
+    def _load_radial_frames(self) -> None:
+        from .radial import read_label_csv
+
+        path = find_radial_labels(self.config.radial_labels_path)
+        if path is None:
+            raise DataError(
+                "use_radial_labels=True but no RADIal label CSV was found: pass "
+                "radial_labels_path or set $DEERADAR_RADIAL_LABELS"
+            )
+        table = read_label_csv(path)
+        max_range = min(self.profile.max_range_m, self.config.max_range_m)
+        for frame, boxes in table.frames.items():
+            self._frames[frame] = boxes_in_radar_view(boxes, max_range, self._fov)
+        frames = frames_of_split(np.fromiter(self._frames, dtype=np.int64), self.split)
+        if len(frames) == 0:
+            raise DataError(f"{path}: no labelled frames fall in split {self.split!r}")
+        perm_rng = np.random.default_rng(np.random.SeedSequence([self.seed, SPLIT_IDS[self.split]]))
+        self._order = frames[perm_rng.permutation(len(frames))]
+        log.info("RADIal layouts: %d frames in split %s from %s", len(frames), self.split, path)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def scene(self, index: int) -> Scene:
+        """The scene layout of sample ``index`` (what ``ds[index]`` renders)."""
+        return self._scene(self._streams(index)[0], index)
+
+    def _streams(self, index: int) -> list[np.random.Generator]:
+        if not 0 <= index < self.size:
+            raise IndexError(f"index {index} out of range for a dataset of {self.size}")
+        ss = np.random.SeedSequence([self.seed, SPLIT_IDS[self.split], int(index)])
+        return [np.random.default_rng(s) for s in ss.spawn(4)]
+
+    def _scene(self, rng: np.random.Generator, index: int) -> Scene:
+        layout = self.config.layout_config()
+        if self.config.use_radial_labels:
+            frame = int(self._order[index % len(self._order)])
+            return scene_from_boxes(rng, self._frames[frame], layout, source_frame=frame)
+        fov = min(self._fov, self.config.camera.half_fov_rad)
+        return random_scene(rng, layout, fov, self.profile.max_range_m)
+
+    def __getitem__(self, index: int) -> Sample:
+        index = int(index)
+        if index < 0:
+            index += self.size
+        rng_layout, rng_radar, rng_camera, rng_lidar = self._streams(index)
+        scene = self._scene(rng_layout, index)
+        cfg, p = self.config, self.profile
+        weather = cfg.weather
+        if "radar" in cfg.modalities:
+            adc, saturated = simulate_radar(scene, p, rng_radar, cfg.radar_config(), weather)
+        else:
+            adc, saturated = np.zeros((p.n_chirp, p.n_sample, p.n_rx), np.complex64), 0
+        if "camera" in cfg.modalities:
+            image = render_image(scene, cfg.camera, weather, rng_camera)
+        else:
+            image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
+        if "lidar" in cfg.modalities:
+            points = scan_lidar(scene, cfg.lidar, weather, rng_lidar)
+        else:
+            points = np.zeros((0, 4), np.float32)
+        grid = polar_pillars(points, p)
+        centre = scene.boxes[:, :3]
+        rel_v = scene.velocity - np.array([scene.ego_speed_mps, 0.0])  # (M, 2)
+        dist = np.maximum(np.linalg.norm(centre, axis=1), 1e-6)
+        v_r = np.einsum("mi,mi->m", centre[:, :2], rel_v) / dist  # (M,)
+        return Sample(
+            adc=adc,
+            image=image,
+            lidar_points=points,
+            lidar_grid=grid,
+            boxes=scene.boxes.astype(np.float32),
+            index=index,
+            split=self.split,
+            velocity=v_r.astype(np.float32),
+            source_frame=scene.source_frame,
+            saturated=saturated,
+        )
