@@ -1,0 +1,103 @@
+"""Opening a CAN bus and logging its traffic: the runtime's one place that touches python-can I/O.
+
+`open_bus` takes python-can's usual triple (interface, channel, bitrate), e.g.
+``("socketcan", "can0")`` on a vehicle, ``("virtual", "test")`` in tests or
+``("udp_multicast", "239.74.163.2")`` between processes, and turns python-can's and the OS's
+errors into the project's `CanError`. `TrafficLog` writes every frame the link sends or
+receives in any format `can.Logger` knows (.asc, .blf, .log, .csv, .trc), so python-can's
+`can.LogReader` (and Vector tools) read it back.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+from deeperradar.hwconfig.errors import CanError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BITRATE = 500_000
+# Interfaces whose python-can backend has no bit rate to set (software buses).
+_NO_BITRATE = {"virtual", "udp_multicast"}
+
+
+def open_bus(
+    interface: str, channel: str | int | None, bitrate: int = DEFAULT_BITRATE, **kwargs: Any
+) -> can.BusABC:
+    """Open a python-can bus; extra keyword arguments go to the interface unchanged."""
+    if interface not in can.VALID_INTERFACES:
+        raise CanError(
+            f"unknown CAN interface {interface!r}; python-can knows {sorted(can.VALID_INTERFACES)}"
+        )
+    if not isinstance(bitrate, int) or bitrate <= 0:
+        raise CanError(f"CAN bit rate must be a positive integer, got {bitrate!r}")
+    if interface not in _NO_BITRATE:
+        kwargs["bitrate"] = bitrate
+    try:
+        bus = can.Bus(interface=interface, channel=channel, **kwargs)
+    except (can.CanError, OSError, ImportError, ValueError, TypeError) as err:
+        raise CanError(
+            f"cannot open CAN bus interface={interface!r} channel={channel!r} "
+            f"bitrate={bitrate}: {err}"
+        ) from err
+    log.info("opened CAN bus %s", bus.channel_info)
+    return bus
+
+
+class TrafficLog:
+    """A CAN log file of every frame sent and received, readable by `can.LogReader`."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = can.Logger(str(self.path))
+        except (OSError, ValueError) as err:
+            raise CanError(f"cannot write CAN log {self.path}: {err}") from err
+        self.frames = 0
+
+    def sent(self, msg: can.Message) -> None:
+        """Record a frame this node transmitted (direction Tx)."""
+        self._write(msg, is_rx=False)
+
+    def received(self, msg: can.Message) -> None:
+        """Record a frame read from the bus (direction Rx)."""
+        self._write(msg, is_rx=True)
+
+    def _write(self, msg: can.Message, is_rx: bool) -> None:
+        copy = can.Message(
+            timestamp=msg.timestamp or time.time(),
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            data=bytes(msg.data),
+            is_rx=is_rx,
+            channel=msg.channel,
+        )
+        try:
+            self._writer.on_message_received(copy)
+        except (OSError, ValueError) as err:
+            raise CanError(f"cannot write CAN log {self.path}: {err}") from err
+        self.frames += 1
+
+    def close(self) -> None:
+        """Flush and close the file (a log may be incomplete before this)."""
+        self._writer.stop()
+
+    def __enter__(self) -> TrafficLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_log(path: str | Path) -> list[can.Message]:
+    """Every frame of a CAN log file, in file order, via python-can's `can.LogReader`."""
+    try:
+        with can.LogReader(str(path)) as reader:
+            return list(reader)
+    except (OSError, ValueError) as err:
+        raise CanError(f"cannot read CAN log {path}: {err}") from err

@@ -1,0 +1,240 @@
+"""The emulated radar's CAN node: configuration, rejections with reasons, status, faults."""
+
+from __future__ import annotations
+
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+
+import can
+import pytest
+from deeperradar.hwconfig import can_codec as cc
+from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig.emulator import EmulatorFaults, RadarEmulator
+
+MINI = load_profile("mini")
+
+
+class Recorder:
+    """A streamer that records what the emulator asks of it."""
+
+    def __init__(self) -> None:
+        self.rx: tuple[int, ...] = ()
+        self.tx: tuple[int, ...] = ()
+        self.running = False
+        self.frames = 0
+
+    def set_channels(self, rx: Sequence[int], tx: Sequence[int]) -> None:
+        self.rx, self.tx = tuple(rx), tuple(tx)
+
+    def start(self) -> None:
+        self.running = True
+
+    def stop(self) -> None:
+        self.running = False
+
+    @property
+    def frame_counter(self) -> int:
+        return self.frames
+
+
+class Host:
+    """Sends host frames straight into the emulator and reads its answers off the bus."""
+
+    def __init__(self, emu: RadarEmulator, bus: can.BusABC) -> None:
+        self.emu, self.bus, self.counter = emu, bus, cc.RollingCounter()
+
+    def send(self, name: str, signals: dict[str, float], counter: int | None = None) -> int:
+        c = self.counter.next() if counter is None else counter
+        self.emu.handle(*cc.encode(name, signals, c))
+        return c
+
+    def frames(self, name: str, wait: float = 0.2, first: bool = False) -> list[cc.Decoded]:
+        """Frames ``name`` read within ``wait`` s (others are discarded); stop at one if first."""
+        out, deadline = [], time.monotonic() + wait
+        while (msg := self.bus.recv(max(0.0, deadline - time.monotonic()))) is not None:
+            frame = cc.decode(msg.arbitration_id, bytes(msg.data))
+            if frame.name == name:
+                out.append(frame)
+            if out and first:
+                break
+        return out
+
+    def ack(self) -> cc.Decoded:
+        acks = self.frames("RADAR_CFG_ACK", first=True)
+        assert len(acks) == 1, "no RADAR_CFG_ACK"
+        return acks[0]
+
+    def status(self) -> cc.Decoded:
+        statuses = self.frames("RADAR_STATUS", wait=0.05)
+        assert statuses, "no RADAR_STATUS"
+        return statuses[-1]
+
+    def configure(
+        self, rx_mask: int, tx_mask: int = 0xFFF, profile_id: int = 2
+    ) -> list[cc.Decoded]:
+        acks = []
+        chan = {"PROFILE_ID": profile_id, "RX_EN_MASK": rx_mask, "TX_EN_MASK": tx_mask}
+        for name, values in [
+            ("RADAR_CMD", {"CMD": cc.Command.STOP}),
+            ("RADAR_CFG_CHANNELS", chan),
+            *[("RADAR_CFG_PROFILE", p) for p in cc.profile_pages(MINI)],
+            ("RADAR_CMD", {"CMD": cc.Command.APPLY}),
+        ]:
+            self.send(name, values)
+            acks.append(self.ack())
+        return acks
+
+
+@pytest.fixture
+def node() -> Iterator[tuple[RadarEmulator, Recorder, Host]]:
+    channel = f"emu-{uuid.uuid4().hex}"
+    radar_bus = can.Bus(interface="virtual", channel=channel)
+    host_bus = can.Bus(interface="virtual", channel=channel)
+    rec = Recorder()
+    emu = RadarEmulator(radar_bus, MINI, rec, heartbeat_s=0.02)
+    yield emu, rec, Host(emu, host_bus)
+    emu.stop()
+    radar_bus.shutdown()
+    host_bus.shutdown()
+
+
+def reasons(acks: list[cc.Decoded]) -> list[str]:
+    return [cc.AckReason(a.int("REASON")).name for a in acks]
+
+
+def test_boots_with_default_configuration(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    emu, rec, _ = node
+    assert emu.state == cc.RadarState.IDLE
+    assert emu.rx_mask == 0xFFFF and emu.tx_mask == 0xFFF
+    assert rec.rx == tuple(range(16)) and not rec.running
+
+
+def test_configure_apply_start(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    emu, rec, host = node
+    acks = host.configure(rx_mask=0b1000_0000_0010_0101)
+    assert reasons(acks) == ["NONE"] * 6
+    assert [a.int("ACKED_MSG") for a in acks] == [1, 2, 3, 3, 3, 1]
+    assert [a.int("CFG_COUNTER_ECHO") for a in acks] == [0, 1, 2, 3, 4, 5]
+    assert emu.state == cc.RadarState.CONFIGURED and rec.rx == (0, 2, 5, 15)
+    status = host.status()  # sent at once on APPLY
+    assert status.int("RX_ACTIVE_MASK") == 0x8025 and status.int("CFG_COUNTER_ECHO") == 1
+    assert status.int("STATE") == cc.RadarState.CONFIGURED
+    host.send("RADAR_CMD", {"CMD": cc.Command.START})
+    assert host.ack().int("RESULT") == cc.AckResult.OK
+    assert rec.running and emu.state == cc.RadarState.RUNNING
+    assert host.status().int("STATE") == cc.RadarState.RUNNING
+    host.send("RADAR_CMD", {"CMD": cc.Command.STOP})
+    host.ack()
+    assert not rec.running and emu.state == cc.RadarState.CONFIGURED
+
+
+@pytest.mark.parametrize(
+    ("rx_mask", "tx_mask", "profile_id", "reason"),
+    [
+        (0b0100, 0xFFF, 2, "RX_MASK_INVALID"),  # one Rx: no angle
+        (0, 0xFFF, 2, "RX_MASK_INVALID"),
+        (0b11, 0, 2, "TX_MASK_INVALID"),
+        (0b11, 0xFFF, 1, "PROFILE_ID_MISMATCH"),
+    ],
+)
+def test_rejects_invalid_channels(
+    node: tuple[RadarEmulator, Recorder, Host],
+    rx_mask: int,
+    tx_mask: int,
+    profile_id: int,
+    reason: str,
+) -> None:
+    emu, rec, host = node
+    acks = host.configure(rx_mask, tx_mask, profile_id)
+    assert reasons(acks)[1] == reason
+    assert acks[1].int("RESULT") == cc.AckResult.REJECTED
+    assert reasons(acks)[-1] == "INCOMPLETE_CONFIG"  # APPLY without accepted channels
+    assert rec.rx == tuple(range(16)) and emu.state == cc.RadarState.IDLE
+    assert emu.error_code == cc.ErrorCode.CONFIG_REJECTED
+
+
+def test_rejects_profile_of_another_radar(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    _, _, host = node
+    host.send("RADAR_CFG_PROFILE", cc.profile_pages(load_profile("radial"))[0])
+    assert reasons([host.ack()]) == ["PROFILE_PARAM_MISMATCH"]
+
+
+def test_rejects_configuration_while_running(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    _, rec, host = node
+    host.send("RADAR_CMD", {"CMD": cc.Command.START})  # runs the default configuration
+    host.ack()
+    assert rec.running
+    host.send("RADAR_CFG_CHANNELS", {"PROFILE_ID": 2, "RX_EN_MASK": 3, "TX_EN_MASK": 1})
+    assert reasons([host.ack()]) == ["WRONG_STATE"]
+
+
+def test_frame_level_rejections(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    emu, _, host = node
+    arb, data = cc.encode("RADAR_CMD", {"CMD": cc.Command.STOP}, 6)
+    emu.handle(arb, bytes([data[0] ^ 0xFF]) + data[1:])
+    ack = host.ack()
+    assert reasons([ack]) == ["BAD_CRC"] and ack.int("CFG_COUNTER_ECHO") == 6
+    emu.handle(arb, data[:3])
+    assert reasons([host.ack()]) == ["BAD_DLC"]
+    emu.handle(arb, data)
+    assert reasons([host.ack()]) == ["NONE"]
+    emu.handle(arb, data)  # the same frame again: a duplicate, not a new command
+    assert reasons([host.ack()]) == ["BAD_COUNTER"]
+    emu.handle(0x7FF, b"\x00")  # someone else's frame: ignored, no ack
+    assert host.frames("RADAR_CFG_ACK", wait=0.05) == []
+
+
+def test_fault_refuse_and_never_ack(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    emu, _, host = node
+    emu.faults.refuse_all = True
+    assert reasons(host.configure(0b11))[1] == "REFUSED"
+    emu.faults = EmulatorFaults(never_ack=True)
+    host.send("RADAR_CMD", {"CMD": cc.Command.STOP})
+    assert host.frames("RADAR_CFG_ACK", wait=0.05) == []
+
+
+def test_fault_applies_other_mask(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    emu, rec, host = node
+    emu.faults.apply_rx_mask = 0x00FF
+    assert reasons(host.configure(0b11)) == ["NONE"] * 6
+    assert rec.rx == tuple(range(8)) and host.status().int("RX_ACTIVE_MASK") == 0x00FF
+
+
+def test_reboot_restores_defaults(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    emu, rec, host = node
+    host.configure(0b1010)
+    host.send("RADAR_CMD", {"CMD": cc.Command.START})
+    host.ack()
+    emu.reboot()
+    status = host.status()
+    assert status.int("STATE") == cc.RadarState.IDLE and status.int("RX_ACTIVE_MASK") == 0xFFFF
+    assert status.int("ERROR_CODE") == cc.ErrorCode.REBOOTED and status.counter == 0
+    assert rec.rx == tuple(range(16)) and not rec.running and emu.reboots == 1
+
+
+def test_heartbeat_is_periodic_and_can_be_dropped(
+    node: tuple[RadarEmulator, Recorder, Host],
+) -> None:
+    emu, rec, host = node
+    emu.start()
+    beats = host.frames("RADAR_STATUS", wait=0.2)
+    assert len(beats) >= 4  # 20 ms period over 200 ms, with a wide margin for a busy CPU
+    counters = [b.counter for b in beats]
+    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:], strict=False))
+    emu.faults.drop_heartbeats = True
+    time.sleep(0.05)
+    host.frames("RADAR_STATUS", wait=0.0)
+    assert host.frames("RADAR_STATUS", wait=0.15) == []
+
+
+def test_reboot_hook_after_frames(node: tuple[RadarEmulator, Recorder, Host]) -> None:
+    emu, rec, host = node
+    host.configure(0b11)
+    emu.faults.reboot_after_frames = 5
+    rec.frames = 4
+    emu.poll(0.0)
+    assert emu.reboots == 0
+    rec.frames = 5
+    emu.poll(0.0)
+    assert emu.reboots == 1 and emu.rx_mask == 0xFFFF and emu.faults.reboot_after_frames is None

@@ -1,0 +1,261 @@
+"""RadarLink against the emulated radar over python-can's virtual bus: push, verify, faults."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import pytest
+from deeperradar.hwconfig import can_codec as cc
+from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig.channels import ChannelConfig
+from deeperradar.hwconfig.emulator import RadarEmulator
+from deeperradar.hwconfig.errors import CanError, CanTimeoutError, RadarRejectedError
+from deeperradar.runtime.can_bus import TrafficLog, open_bus, read_log
+from deeperradar.runtime.radar_link import LinkEventKind, RadarLink, RadarMismatchError
+
+MINI = load_profile("mini")
+RX = [0, 3, 6, 9, 12]
+
+
+class Recorder:
+    """Streamer stand-in that records channels and whether it runs."""
+
+    def __init__(self) -> None:
+        self.rx: tuple[int, ...] = ()
+        self.tx: tuple[int, ...] = ()
+        self.running = False
+
+    def set_channels(self, rx: Sequence[int], tx: Sequence[int]) -> None:
+        self.rx, self.tx = tuple(rx), tuple(tx)
+
+    def start(self) -> None:
+        self.running = True
+
+    def stop(self) -> None:
+        self.running = False
+
+    @property
+    def frame_counter(self) -> int:
+        return 0
+
+
+@dataclass
+class Rig:
+    emu: RadarEmulator
+    rec: Recorder
+    host_bus: can.BusABC
+    channel: str
+
+    def link(
+        self,
+        ack_timeout_s: float = 0.05,
+        retries: int = 2,
+        traffic_log: TrafficLog | None = None,
+    ) -> RadarLink:
+        config = ChannelConfig.for_profile(MINI, RX)
+        return RadarLink(
+            self.host_bus,
+            MINI,
+            config,
+            ack_timeout_s,
+            retries,
+            heartbeat_timeout_s=0.15,
+            traffic_log=traffic_log,
+        )
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    channel = f"link-{uuid.uuid4().hex}"
+    radar_bus = open_bus("virtual", channel)
+    host_bus = open_bus("virtual", channel)
+    rec = Recorder()
+    emu = RadarEmulator(radar_bus, MINI, rec, heartbeat_s=0.02)
+    emu.start()
+    yield Rig(emu, rec, host_bus, channel)
+    emu.stop()
+    radar_bus.shutdown()
+    host_bus.shutdown()
+
+
+def wait_until(pred: Callable[[], bool], timeout: float = 1.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached")
+        time.sleep(0.005)
+
+
+def test_push_ack_verify_start(rig: Rig) -> None:
+    link = rig.link()
+    seconds = link.configure()
+    assert seconds > 0
+    assert rig.rec.rx == tuple(RX) and rig.emu.state == cc.RadarState.CONFIGURED
+    assert link.status is not None and link.status.rx_mask == link.config.rx_mask
+    link.start()
+    assert rig.rec.running and link.status.state == cc.RadarState.RUNNING
+    assert link.check() is None  # healthy: nothing to do
+    link.stop()
+    assert not rig.rec.running and rig.emu.state == cc.RadarState.CONFIGURED
+    assert link.check() is None
+
+
+def test_start_before_configure_is_an_error(rig: Rig) -> None:
+    with pytest.raises(CanError, match="before configure"):
+        rig.link().start()
+
+
+def test_traffic_log_reads_back_with_logreader(rig: Rig, tmp_path: Path) -> None:
+    path = tmp_path / "radar.asc"
+    with TrafficLog(path) as traffic:
+        link = rig.link(traffic_log=traffic)
+        link.configure()
+        link.start()
+    frames = [(m.arbitration_id, bytes(m.data), m.is_rx) for m in can.LogReader(str(path))]
+    assert read_log(path) and len(frames) == traffic.frames
+    channels = [cc.decode(arb, data) for arb, data, is_rx in frames if arb == 0x101 and not is_rx]
+    assert len(channels) == 1
+    assert channels[0].int("RX_EN_MASK") == sum(1 << r for r in RX)
+    assert any(arb == cc.frame_id("RADAR_STATUS") and is_rx for arb, _, is_rx in frames)
+
+
+def test_radar_refuses(rig: Rig) -> None:
+    rig.emu.faults.refuse_all = True
+    with pytest.raises(RadarRejectedError, match="REFUSED") as err:
+        rig.link().configure()
+    assert err.value.reason == cc.AckReason.REFUSED
+
+
+def test_radar_of_another_profile_rejects(rig: Rig) -> None:
+    radial = load_profile("radial")
+    link = RadarLink(
+        rig.host_bus, radial, ChannelConfig.for_profile(radial, RX), ack_timeout_s=0.05
+    )
+    with pytest.raises(RadarRejectedError) as err:
+        link.configure()
+    assert err.value.reason == cc.AckReason.PROFILE_ID_MISMATCH
+
+
+def test_never_acks_times_out_after_retries(rig: Rig, tmp_path: Path) -> None:
+    rig.emu.faults.never_ack = True
+    with TrafficLog(tmp_path / "t.log") as traffic:
+        link = rig.link(ack_timeout_s=0.02, retries=2, traffic_log=traffic)
+        t0 = time.monotonic()
+        with pytest.raises(
+            CanTimeoutError, match="no RADAR_CFG_ACK for RADAR_CMD .STOP. after 3 tries"
+        ):
+            link.configure()
+    assert time.monotonic() - t0 < 2.0
+    sent = [m for m in read_log(tmp_path / "t.log") if not m.is_rx]
+    assert [m.arbitration_id for m in sent] == [0x100] * 3
+    assert [cc.decode(m.arbitration_id, bytes(m.data)).counter for m in sent] == [0, 1, 2]
+
+
+def test_ack_but_other_mask_is_a_mismatch(rig: Rig) -> None:
+    rig.emu.faults.apply_rx_mask = 0xFFFF
+    with pytest.raises(RadarMismatchError, match="rx=0xFFFF"):
+        rig.link().configure()
+
+
+def test_reboot_mid_run_repushes(rig: Rig) -> None:
+    link = rig.link()
+    link.configure()
+    link.start()
+    rig.emu.reboot()
+    assert rig.rec.rx == tuple(range(16)) and not rig.rec.running
+    wait_until(lambda: link.check() is not None or bool(link.events))
+    event = link.events[-1]
+    assert event.kind in (LinkEventKind.CONFIG_LOST, LinkEventKind.HEARTBEAT_LOST)
+    assert event.repush_s > 0
+    assert rig.rec.rx == tuple(RX) and rig.rec.running
+    assert rig.emu.state == cc.RadarState.RUNNING
+    assert link.status is not None and link.status.rx_mask == link.config.rx_mask
+    assert link.check() is None
+
+
+def test_reboot_with_autostart_is_noticed(rig: Rig) -> None:
+    # The nastiest case: the radar comes back streaming all 16 Rx on its own.
+    link = rig.link()
+    link.configure()
+    link.start()
+    rig.emu.autostart_after_reboot = True
+    rig.emu.reboot()
+    wait_until(lambda: link.check() is not None)
+    assert link.events[-1].kind == LinkEventKind.CONFIG_LOST
+    assert "rx=0xFFFF" in link.events[-1].detail
+    assert rig.rec.rx == tuple(RX) and rig.emu.rx_mask == link.config.rx_mask
+
+
+def test_heartbeat_lost_repushes(rig: Rig) -> None:
+    link = rig.link()
+    link.configure()
+    link.start()
+    rig.emu.faults.drop_heartbeats = True
+    time.sleep(0.2)
+    event = link.check()
+    assert event is not None and event.kind == LinkEventKind.HEARTBEAT_LOST
+    assert rig.rec.running and rig.rec.rx == tuple(RX)
+
+
+def test_dead_radar_raises_from_check(rig: Rig) -> None:
+    link = rig.link(ack_timeout_s=0.02, retries=1)
+    link.configure()
+    rig.emu.faults.drop_all_status = True
+    rig.emu.faults.never_ack = True
+    time.sleep(0.2)
+    with pytest.raises(CanTimeoutError):
+        link.check()
+    rig.emu.faults.drop_all_status = rig.emu.faults.never_ack = False
+    wait_until(lambda: link.check() is not None)  # the radar came back: supervised again
+    assert rig.rec.rx == tuple(RX)
+
+
+def test_watch_thread_repairs_a_reboot(rig: Rig) -> None:
+    seen = threading.Event()
+    with rig.link() as link:
+        link.configure()
+        link.start()
+        link.watch(interval_s=0.01, on_event=lambda e: seen.set())
+        rig.emu.reboot()
+        assert seen.wait(2.0)
+        assert rig.rec.rx == tuple(RX) and rig.rec.running
+
+
+def test_corrupt_frames_are_counted_not_used(rig: Rig) -> None:
+    link = rig.link()
+    link.configure()
+    arb, data = cc.encode(
+        "RADAR_STATUS",
+        {
+            "STATE": 0,
+            "RX_ACTIVE_MASK": 0xFFFF,
+            "TX_ACTIVE_MASK": 0xFFF,
+            "CFG_COUNTER_ECHO": 0,
+            "FRAME_COUNTER": 0,
+            "ERROR_CODE": 0,
+        },
+        0,
+    )
+    spoof = open_bus("virtual", rig.channel)
+    bad = bytes([data[0] ^ 1]) + data[1:]
+    spoof.send(can.Message(arbitration_id=arb, data=bad, is_extended_id=False))
+    spoof.shutdown()
+    time.sleep(0.05)
+    assert link.check() is None
+    assert link.rejected_frames.get("BAD_CRC") == 1
+
+
+def test_open_bus_errors() -> None:
+    with pytest.raises(CanError, match="unknown CAN interface"):
+        open_bus("no-such-interface", "x")
+    with pytest.raises(CanError, match="bit rate"):
+        open_bus("virtual", "x", bitrate=0)
+    with pytest.raises(CanError, match="cannot open CAN bus") as err:
+        open_bus("socketcan", "drtest-does-not-exist0")
+    assert err.value.__cause__ is not None
