@@ -122,6 +122,7 @@ class RadarEmulator:
         ]
         self._lock = threading.RLock()
         self._stop = threading.Event()
+        self._reboot_requested = threading.Event()
         self._thread: threading.Thread | None = None
         self._boot(initial=True)
 
@@ -152,6 +153,10 @@ class RadarEmulator:
             if self.autostart_after_reboot:
                 self._start_streaming()
             self._send_status()
+
+    def request_reboot(self) -> None:
+        """Ask for a reboot at the next `poll` (safe from signal handlers and other threads)."""
+        self._reboot_requested.set()
 
     @property
     def rx_mask(self) -> int:
@@ -202,6 +207,9 @@ class RadarEmulator:
             limit = self.faults.reboot_after_frames
             if limit is not None and self.streamer.frame_counter >= limit:
                 self.faults.reboot_after_frames = None
+                self._reboot_requested.set()
+            if self._reboot_requested.is_set():
+                self._reboot_requested.clear()
                 self.reboot()
 
     # ------------------------------------------------------------------ host frames

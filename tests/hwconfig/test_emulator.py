@@ -238,3 +238,14 @@ def test_reboot_hook_after_frames(node: tuple[RadarEmulator, Recorder, Host]) ->
     rec.frames = 5
     emu.poll(0.0)
     assert emu.reboots == 1 and emu.rx_mask == 0xFFFF and emu.faults.reboot_after_frames is None
+
+
+def test_cli_rejects_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
+    from deeperradar.hwconfig.cli_emulator import main
+
+    assert main(["--profile", "no-such-profile", "--no-adc"]) == 2
+    assert "unknown profile" in capsys.readouterr().err
+    assert main(["--can-interface", "no-such-interface", "--no-adc"]) == 2
+    assert "cannot open CAN bus" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--udp-dest", "localhost"])  # no port

@@ -1,0 +1,130 @@
+"""``deeperradar-radar-emu``: the emulated radar front-end (CAN node + ADC streamer) as a process.
+
+Example (two terminals, or the runtime in another process)::
+
+    deeperradar-radar-emu --profile mini --can-interface udp_multicast \\
+        --can-channel 239.74.163.2 --udp-dest 127.0.0.1:4098 --source sim
+
+SIGINT/SIGTERM stop it; SIGUSR1 makes it reboot to its default configuration (all Rx,
+idle), which the runtime must notice and repair. A line ``radar-emu ready ...`` on stdout
+tells scripts that the node is listening.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import can
+
+from .emulator import NullStreamer, RadarEmulator, Streamer
+from .errors import CanError, DeeperRadarError
+from .profile import Profile, load_profile
+
+log = logging.getLogger("deeperradar.radar_emu")
+
+
+def _udp_dest(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="deeperradar-radar-emu", description=__doc__.splitlines()[0])
+    p.add_argument("--profile", default="mini", help="profile name or TOML path (default mini)")
+    p.add_argument("--can-interface", default="virtual", help="python-can interface")
+    p.add_argument("--can-channel", default="deeperradar", help="python-can channel")
+    p.add_argument("--can-bitrate", type=int, default=500_000, help="bit/s (hardware buses)")
+    p.add_argument(
+        "--udp-dest", type=_udp_dest, default=("127.0.0.1", 4098), help="ADC stream HOST:PORT"
+    )
+    p.add_argument("--source", default="sim", help="'sim' (simulated scene) or a replay DIR")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated scene")
+    p.add_argument("--no-adc", action="store_true", help="CAN node only, stream no ADC frames")
+    p.add_argument("--heartbeat-ms", type=float, default=None, help="override the DBC's cycle")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return p
+
+
+def _open_bus(interface: str, channel: str, bitrate: int) -> can.BusABC:
+    # The emulated radar is the *other* node on the bus, so it opens its own end here;
+    # hwconfig must not import runtime, where the host's open_bus lives.
+    kwargs: dict[str, Any] = {}
+    if interface not in ("virtual", "udp_multicast"):
+        kwargs["bitrate"] = bitrate
+    try:
+        return can.Bus(interface=interface, channel=channel, **kwargs)
+    except (can.CanError, OSError, ImportError, ValueError, TypeError) as err:
+        raise CanError(f"cannot open CAN bus {interface}:{channel}: {err}") from err
+
+
+def _streamer(
+    args: argparse.Namespace, profile: Profile
+) -> tuple[Streamer, Callable[[], None] | None]:
+    """The streamer to drive and, for a real one, how to close it."""
+    if args.no_adc:
+        return NullStreamer(), None
+    # Imported here so that a CAN-only emulator does not pay for the simulator.
+    from .adc_stream import AdcStreamer, ReplaySource, SimulatedSource
+
+    if args.source == "sim":
+        source: SimulatedSource | ReplaySource = SimulatedSource(profile, seed=args.seed)
+    else:
+        directory = Path(args.source)
+        if not directory.is_dir():
+            raise CanError(f"--source must be 'sim' or an existing directory, got {args.source!r}")
+        source = ReplaySource(directory, profile)
+    streamer = AdcStreamer(profile, source, dest=args.udp_dest)
+    return streamer, streamer.close
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(
+        level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        profile = load_profile(args.profile)
+        streamer, close_streamer = _streamer(args, profile)
+        bus = _open_bus(args.can_interface, args.can_channel, args.can_bitrate)
+    except DeeperRadarError as err:
+        print(f"deeperradar-radar-emu: {err}", file=sys.stderr)
+        return 2
+    heartbeat_s = None if args.heartbeat_ms is None else args.heartbeat_ms / 1e3
+    emu = RadarEmulator(bus, profile, streamer, heartbeat_s=heartbeat_s)
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        log.info("signal %d: stopping", signum)
+        emu.stop()
+
+    def _reboot(signum: int, frame: FrameType | None) -> None:
+        emu.request_reboot()  # acted on between frames, not inside a handler
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGUSR1, _reboot)
+    print(
+        f"radar-emu ready profile={profile.name} can={args.can_interface}:{args.can_channel} "
+        f"adc={'off' if args.no_adc else '{}:{}'.format(*args.udp_dest)}",
+        flush=True,
+    )
+    try:
+        emu.run()
+    finally:
+        emu.stop()
+        if close_streamer is not None:
+            close_streamer()
+        bus.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

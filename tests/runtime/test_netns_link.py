@@ -1,0 +1,143 @@
+"""Cross-process: the emulator CLI and a RadarLink in separate processes over udp_multicast.
+
+Both run inside a throw-away network namespace whose only interface is loopback, with a
+multicast route on lo, so no multicast frame can leave through a real interface.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from deeperradar.hwconfig import can_codec as cc
+from deeperradar.runtime.can_bus import read_log
+
+GROUP = "239.74.163.2"  # IPv4 administratively scoped group: routed to lo below
+pytestmark = pytest.mark.netns
+
+
+def _skip_reason() -> str | None:
+    if os.name != "posix" or os.geteuid() != 0:
+        return "needs root to create a network namespace"
+    if shutil.which("ip") is None:
+        return "iproute2 `ip` is not installed"
+    if importlib.util.find_spec("msgpack") is None:
+        return "python-can's udp_multicast interface needs msgpack (pip install msgpack)"
+    return None
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+
+@pytest.fixture
+def netns() -> Iterator[str]:
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
+    name = f"drtest-{os.getpid()}"
+    try:
+        _ip("netns", "add", name)
+    except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as err:
+        pytest.skip(f"`ip netns add` is unavailable here: {err}")
+    try:
+        _ip("-n", name, "link", "set", "lo", "up")
+        _ip("-n", name, "route", "add", "224.0.0.0/4", "dev", "lo")
+        yield name
+    finally:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
+
+
+RUNNER = textwrap.dedent(
+    """
+    import json, os, signal, socket, sys, time
+    from deeperradar.hwconfig import load_profile
+    from deeperradar.hwconfig.channels import ChannelConfig
+    from deeperradar.runtime.can_bus import TrafficLog, open_bus
+    from deeperradar.runtime.radar_link import RadarLink
+
+    group, log_path, emu_pid, port = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    profile = load_profile("mini")
+    config = ChannelConfig.for_profile(profile, [1, 4, 9, 14])
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind(("127.0.0.1", port))
+    udp.settimeout(3.0)
+    bus = open_bus("udp_multicast", group)
+    out = {}
+    with TrafficLog(log_path) as traffic:
+        link = RadarLink(bus, profile, config, ack_timeout_s=0.2, retries=3,
+                         heartbeat_timeout_s=0.3, traffic_log=traffic)
+        out["configure_s"] = link.configure()
+        link.start()
+        data, _ = udp.recvfrom(65536)
+        out["first_datagram_bytes"] = len(data)
+        os.kill(emu_pid, signal.SIGUSR1)  # the radar reboots to its defaults
+        deadline = time.monotonic() + 5.0
+        event = None
+        while event is None and time.monotonic() < deadline:
+            event = link.check()
+            time.sleep(0.01)
+        out["event"] = None if event is None else event.kind.name
+        out["status_rx_mask"] = link.status.rx_mask
+        out["config_rx_mask"] = config.rx_mask
+        link.stop()
+    bus.shutdown()
+    print(json.dumps(out), flush=True)
+    """
+)
+
+
+def test_emulator_process_configured_over_udp_multicast(netns: str, tmp_path: Path) -> None:
+    port = 47_000 + os.getpid() % 1000
+    emu_cmd = [
+        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
+        "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        "--udp-dest", f"127.0.0.1:{port}", "--source", "sim", "--heartbeat-ms", "20",
+        "--log-level", "WARNING",
+    ]  # fmt: skip
+    emu = subprocess.Popen(emu_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert emu.stdout is not None
+        ready = emu.stdout.readline()
+        assert ready.startswith("radar-emu ready"), (ready, emu.stderr.read() if emu.stderr else "")
+        log_path = tmp_path / "link.asc"
+        runner = subprocess.run(
+            ["ip", "netns", "exec", netns, sys.executable, "-c", RUNNER,
+             GROUP, str(log_path), str(emu.pid), str(port)],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert runner.returncode == 0, runner.stderr[-3000:]
+        result = json.loads(runner.stdout.strip().splitlines()[-1])
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        try:
+            emu.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+            emu.wait(timeout=5)
+    # `ip netns exec` execs the program, so the pid we signalled is the emulator itself.
+    assert emu.returncode == 0, emu.stderr.read() if emu.stderr else ""
+    assert result["first_datagram_bytes"] > 0
+    assert result["event"] in ("CONFIG_LOST", "HEARTBEAT_LOST")
+    assert result["status_rx_mask"] == result["config_rx_mask"] == 0b0100_0010_0001_0010
+
+    # The CAN log reads back with python-can and shows exactly the configured Rx mask,
+    # pushed twice: once at start, once after the reboot.
+    frames = read_log(log_path)
+    pushed = [
+        cc.decode(m.arbitration_id, bytes(m.data)).int("RX_EN_MASK")
+        for m in frames
+        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
+    ]
+    assert pushed == [result["config_rx_mask"]] * 2
+    statuses = [m for m in frames if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx]
+    assert statuses, "no RADAR_STATUS from the emulator process in the log"
