@@ -4,9 +4,9 @@ A thread sends one frame record (``hwconfig.udp_packets``: 32-byte frame header 
 the ``hwconfig.adc`` layout) per frame period as DCA1000-style datagrams to a loopback
 address. Frames start on absolute deadlines (``t0 + k * period``), so work time never
 accumulates as drift; a frame that would start more than one period late is skipped and
-counted as an overrun. Within a frame the datagrams are paced over ``send_fraction`` of
-the period, as a gigabit link would spread them, instead of bursting 8 MiB into the
-receiver's socket buffer at once.
+counted as an overrun. Within a frame the datagrams are paced at ``link_rate_bps`` (the
+DCA1000 capture card's gigabit Ethernet by default) but over at most ``send_fraction`` of
+the period, instead of bursting 8 MiB into the receiver's socket buffer at once.
 
 The sequence number, byte count and frame counter run on for the life of the streamer
 (across ``stop()``/``start()``), so a receiver sees one continuous stream; a radar reboot
@@ -120,6 +120,7 @@ class AdcStreamer:
         tx: Sequence[int] | None = None,
         faults: StreamFaults | None = None,
         send_fraction: float = 0.5,
+        link_rate_bps: float = 1e9,
         sndbuf_bytes: int = 4 << 20,
     ) -> None:
         if source.profile.hash != profile.hash:
@@ -129,6 +130,8 @@ class AdcStreamer:
             )
         if not 0.0 < send_fraction <= 1.0:
             raise ConfigError(f"send_fraction must be in (0, 1], got {send_fraction}")
+        if not link_rate_bps > 0:
+            raise ConfigError(f"link_rate_bps must be positive, got {link_rate_bps}")
         host, port = dest
         if not 0 < port < 65536:
             raise ConfigError(f"ADC stream destination port must be in 1..65535, got {port}")
@@ -137,6 +140,7 @@ class AdcStreamer:
         self.dest = (_loopback(host), port)
         self.faults = faults or StreamFaults()
         self.send_fraction = send_fraction
+        self.link_rate_bps = link_rate_bps
         self._rng = np.random.default_rng(self.faults.seed)
         self._lock = threading.Lock()
         self._rx: tuple[int, ...] = tuple(validate_rx(profile, rx))
@@ -258,7 +262,8 @@ class AdcStreamer:
         self._frames += 1
         if self.faults.any_packet_fault:
             packets = inject_faults(packets, self.faults, self._rng)
-        self._send_paced(packets, t0_ns, period_ns * self.send_fraction)
+        wire_ns = 8e9 * len(record) / self.link_rate_bps
+        self._send_paced(packets, t0_ns, min(wire_ns, period_ns * self.send_fraction))
 
     def _send_paced(
         self, packets: list[tuple[bytes, memoryview]], t0_ns: int, window_ns: float

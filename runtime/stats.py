@@ -26,6 +26,7 @@ class DropReason(StrEnum):
     QUEUE_OVERFLOW = "queue_overflow"  # consumer too slow: the oldest queued frame went
     NOT_CONFIGURED = "not_configured"  # arrived before the configuration was verified
     STREAM_RESET = "stream_reset"  # sender restarted its byte count mid-frame
+    UNCONSUMED = "unconsumed"  # complete, but still queued when the run ended
 
 
 PACKET_KINDS = ("received", "duplicate", "late", "orphan_dropped", "malformed")

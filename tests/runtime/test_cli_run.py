@@ -1,0 +1,124 @@
+"""``deeperradar-run --emulate`` end to end, as a user runs it: configure, stream, bring-up."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import numpy as np
+from deeperradar.hwconfig import load_profile
+
+MINI = load_profile("mini")
+DBC = Path(__file__).resolve().parents[2] / "hwconfig" / "radar.dbc"
+
+
+def _command() -> list[str]:
+    """The installed console script beside this interpreter, else the module."""
+    script = Path(sys.executable).with_name("deeperradar-run")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "deeperradar.runtime.cli"]
+
+
+def _run(
+    tmp: Path, *args: str, timeout: float = 60.0
+) -> tuple[subprocess.CompletedProcess[str], dict[str, Any]]:
+    cmd = _command()
+    stats = tmp / "stats.json"
+    proc = subprocess.run(
+        [
+            *cmd,
+            "--emulate",
+            "--can-interface",
+            "virtual",
+            "--profile",
+            "mini",
+            "--udp-port",
+            "0",
+            "--stats-json",
+            str(stats),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return proc, json.loads(stats.read_text())
+
+
+def test_run_emulated_bringup_end_to_end(tmp_path: Path) -> None:
+    rx = [0, 2, 5, 9]
+    out, log = tmp_path / "bringup", tmp_path / "can.asc"
+    proc, stats = _run(
+        tmp_path,
+        "--rx",
+        ",".join(map(str, rx)),
+        "--duration",
+        "1.5",
+        "--bringup-out",
+        str(out),
+        "--can-log",
+        str(log),
+    )
+    assert "configured mini: rx=[0, 2, 5, 9]" in proc.stdout
+    assert "latency p99" in proc.stdout and "frames delivered" in proc.stdout
+    assert stats["frames_delivered"] >= 5
+    bad = {k: v for k, v in stats["drops"].items() if v and k not in ("unconsumed",)}
+    assert not bad or sum(bad.values()) <= 1, bad  # a loaded CI host may lose one frame
+
+    maps = sorted(out.glob("ra_*.npz"))
+    assert len(maps) == stats["frames_processed"] >= 5
+    with np.load(maps[-1]) as z:
+        assert z["ra"].shape == (MINI.n_angle, MINI.n_range) and z["ra"].dtype == np.float32
+        assert list(z["rx"]) == rx and np.all(np.isfinite(z["ra"])) and z["ra"].max() > 0
+    assert (out / "latest.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "bringup.json").read_text())["frames_written"] == len(maps)
+
+    db = cantools.database.load_file(str(DBC))
+    cfg = db.get_message_by_name("RADAR_CFG_CHANNELS")
+    with can.LogReader(str(log)) as reader:
+        pushed = [
+            db.decode_message(m.arbitration_id, m.data)
+            for m in reader
+            if m.arbitration_id == cfg.frame_id
+        ]
+    assert pushed and all(p["RX_EN_MASK"] == sum(1 << r for r in rx) for p in pushed)
+
+
+def test_run_survives_radar_reboot(tmp_path: Path) -> None:
+    out = tmp_path / "bringup"
+    _, stats = _run(
+        tmp_path,
+        "--rx",
+        "1,3,4",
+        "--duration",
+        "2",
+        "--emulate-reboot-after",
+        "4",
+        "--bringup-out",
+        str(out),
+    )
+    assert any("configuration lost" in e for e in stats["link_events"]), stats
+    counters = []
+    for path in sorted(out.glob("ra_*.npz")):
+        with np.load(path) as z:
+            counters.append(int(z["frame_counter"]))
+            assert list(z["rx"]) == [1, 3, 4]  # never a frame of the rebooted default set
+    assert max(counters) >= 8, counters  # the stream resumed after the reboot at frame 4
+
+
+def test_run_reports_bad_rx_clearly(tmp_path: Path) -> None:
+    cmd = _command()
+    proc = subprocess.run(
+        [*cmd, "--emulate", "--rx", "3,1", "--frames", "1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 2 and "error" in proc.stderr and "ascending" in proc.stderr
