@@ -22,8 +22,6 @@ from functools import cache
 from pathlib import Path
 
 import cantools
-import numpy as np
-import numpy.typing as npt
 from cantools.database.can import Database, Message, Signal
 from cantools.database.errors import DecodeError, EncodeError, UnsupportedDatabaseFormatError
 
@@ -421,79 +419,3 @@ def same_values(a: Mapping[str, SignalValue], b: Mapping[str, SignalValue]) -> b
     return a.keys() == b.keys() and all(
         math.isclose(float(a[k]), float(b[k]), rel_tol=1e-9, abs_tol=1e-9) for k in a
     )
-
-
-# ---------------------------------------------------------------------- detected boxes
-BOX_FIELDS = ("OBJ_X", "OBJ_Y", "OBJ_Z", "OBJ_W", "OBJ_L", "OBJ_H", "OBJ_YAW")
-
-
-def encode_objects(
-    frame_number: int,
-    boxes: npt.ArrayLike,
-    scores: npt.ArrayLike,
-    counters: RollingCounter,
-    latency_ms: float = 0.0,
-) -> list[tuple[int, bytes]]:
-    """Frames for one detection frame: a header, then two RADAR_OBJECT pages per box.
-
-    ``boxes`` float (M, 7) as (x, y, z, w, l, h, yaw) in the radar frame, ``scores`` (M,).
-    Yaw is wrapped to [-pi, pi) and scores clipped to [0, 1]; any other value outside the
-    DBC's range is an error (CanError), not a silently clipped box.
-    """
-    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)  # (M, 7)
-    s = np.clip(np.asarray(scores, dtype=np.float64).reshape(-1), 0.0, 1.0)  # (M,)
-    if len(s) != len(b):
-        raise CanError(f"{len(b)} boxes but {len(s)} scores")
-    if len(b) > 255:
-        raise CanError(f"at most 255 objects fit RADAR_OBJECT_HEADER, got {len(b)}")
-    yaw = (b[:, 6] + math.pi) % (2 * math.pi) - math.pi
-    frames = [
-        encode(
-            "RADAR_OBJECT_HEADER",
-            {
-                "N_OBJECTS": len(b),
-                "FRAME_ID": frame_number % 2**32,
-                "LATENCY": min(max(round(latency_ms), 0), 255),
-            },
-            counters.next(),
-        )
-    ]
-    for i in range(len(b)):
-        x, y, z, w, l, h = (float(v) for v in b[i, :6])
-        page0 = {"OBJ_PAGE": 0, "OBJ_INDEX": i, "OBJ_X": x, "OBJ_Y": y, "OBJ_Z": z}
-        page1 = {
-            "OBJ_PAGE": 1,
-            "OBJ_INDEX": i,
-            "OBJ_W": w,
-            "OBJ_L": l,
-            "OBJ_H": h,
-            "OBJ_YAW": min(float(yaw[i]), 3.19375),
-            "OBJ_SCORE": float(s[i]),
-        }
-        frames.append(encode("RADAR_OBJECT", page0, counters.next()))
-        frames.append(encode("RADAR_OBJECT", page1, counters.next()))
-    return frames
-
-
-def decode_objects(
-    frames: list[tuple[int, bytes]],
-) -> tuple[int, npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Inverse of `encode_objects`: (frame number, boxes (M, 7), scores (M,))."""
-    decoded = [decode(i, d) for i, d in frames]
-    if not decoded or decoded[0].name != "RADAR_OBJECT_HEADER":
-        raise CanError("object frames must start with RADAR_OBJECT_HEADER")
-    n = decoded[0].int("N_OBJECTS")
-    boxes = np.full((n, 7), np.nan)  # (M, 7)
-    scores = np.full(n, np.nan)  # (M,)
-    for f in decoded[1:]:
-        i = f.int("OBJ_INDEX")
-        if f.name != "RADAR_OBJECT" or i >= n:
-            raise CanError(f"unexpected {f.name} (index {i}) for a frame of {n} objects")
-        for col, key in enumerate(BOX_FIELDS):
-            if key in f.signals:
-                boxes[i, col] = f[key]
-        if "OBJ_SCORE" in f.signals:
-            scores[i] = f["OBJ_SCORE"]
-    if np.isnan(boxes).any() or np.isnan(scores).any():
-        raise CanError(f"incomplete object list: expected both pages of {n} objects")
-    return decoded[0].int("FRAME_ID"), boxes, scores

@@ -9,6 +9,7 @@ import cantools
 import numpy as np
 import pytest
 from deeperradar.hwconfig import can_codec as cc
+from deeperradar.hwconfig import can_objects as co
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.errors import CanError
@@ -230,9 +231,9 @@ def test_frame_validator_counts_reasons() -> None:
 def test_objects_round_trip() -> None:
     boxes = np.array([[12.3, -4.5, 0.9, 1.9, 4.5, 1.6, 0.3], [88.0, 20.2, 1.1, 2.0, 5.1, 1.7, 3.5]])
     scores = np.array([0.91, 0.4])
-    frames = cc.encode_objects(42, boxes, scores, cc.RollingCounter(), latency_ms=12.4)
+    frames = co.encode_objects(42, boxes, scores, cc.RollingCounter(), latency_ms=12.4)
     assert len(frames) == 1 + 2 * 2
-    frame_no, back, back_scores = cc.decode_objects(frames)
+    frame_no, back, back_scores = co.decode_objects(frames)
     assert frame_no == 42
     want = boxes.copy()
     want[1, 6] = 3.5 - 2 * np.pi  # yaw wrapped into [-pi, pi)
@@ -241,9 +242,9 @@ def test_objects_round_trip() -> None:
     np.testing.assert_allclose(back[:, 6], want[:, 6], atol=0.0032)
     np.testing.assert_allclose(back_scores, scores, atol=0.006)
     with pytest.raises(CanError, match="incomplete"):
-        cc.decode_objects(frames[:-1])
+        co.decode_objects(frames[:-1])
     with pytest.raises(CanError, match="cannot encode"):
-        cc.encode_objects(0, [[300.0, 0, 0, 1, 1, 1, 0]], [0.5], cc.RollingCounter())
+        co.encode_objects(0, [[300.0, 0, 0, 1, 1, 1, 0]], [0.5], cc.RollingCounter())
 
 
 def test_enums_match_dbc_tables() -> None:
