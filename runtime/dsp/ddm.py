@@ -47,13 +47,13 @@ def doppler_power(rd: Complex64Array, weights: Float32Array | None = None) -> Fl
     ``weights`` (n_rx,) are the mask values of the Rx (all 1 when None), so the gap test
     sees exactly the masked signal that is beamformed.
     """
-    p = rd.real * rd.real
-    p += rd.imag * rd.imag  # (R, n_range, n_doppler) float32
+    mag = np.abs(rd)  # (R, n_range, n_doppler) float32; one pass, faster than re^2 + im^2
+    mag *= mag
     if weights is None:
-        out: Float32Array = p.sum(axis=0, dtype=np.float32)
+        out: Float32Array = mag.sum(axis=0, dtype=np.float32)
     else:
         w2 = (weights.astype(np.float32) ** 2).reshape(-1)
-        out = np.tensordot(w2, p, axes=(0, 0)).astype(np.float32, copy=False)
+        out = np.tensordot(w2, mag, axes=(0, 0)).astype(np.float32, copy=False)
     return out
 
 

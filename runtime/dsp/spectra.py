@@ -12,6 +12,7 @@ magnitude ``a``. The RA map's scale (and ``log_compress``) rests on that.
 from __future__ import annotations
 
 import importlib
+import os
 from functools import lru_cache
 from types import ModuleType
 
@@ -35,13 +36,15 @@ def _scipy_fft() -> ModuleType | None:
 
 
 _SFFT = _scipy_fft()
+_WORKERS = os.cpu_count() or 1
 FFT_BACKEND = "scipy.fft" if _SFFT is not None else "numpy.fft (complex128 internally)"
 
 
 def fft_last(x: Complex64Array) -> Complex64Array:
     """Forward DFT (numpy sign convention) along the last axis, complex64 in and out."""
     if _SFFT is not None:
-        out: Complex64Array = _SFFT.fft(x, axis=-1)
+        # independent lines: threading over them changes no number, only the wall time
+        out: Complex64Array = _SFFT.fft(x, axis=-1, workers=_WORKERS)
         return out
     # numpy's single-precision FFT is about 2x slower than its double path on x86 builds
     # we measured, so the fallback computes in double and rounds back once.
