@@ -233,3 +233,15 @@ def test_bad_inputs_are_rejected_with_what_was_expected(mini: Profile) -> None:
         range_azimuth_masked(full, mini, np.zeros(mini.n_rx))
     with pytest.raises(FrameError):
         range_azimuth_masked(good, mini, np.ones(mini.n_rx))
+
+
+def test_numpy_fft_fallback_matches(mini: Profile, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The lean runtime (no scipy) computes the same map through numpy.fft."""
+    from deeperradar.runtime.dsp import spectra
+
+    adc = simulate_adc(mini, target(mini, 21, 0.15, 4), noise_std=1.0, rng=np.random.default_rng(6))
+    ref = range_azimuth(adc, mini)
+    monkeypatch.setattr(spectra, "_SFFT", None)
+    np.testing.assert_allclose(
+        range_azimuth(adc, mini), ref, rtol=1e-4, atol=1e-4 * float(ref.max())
+    )
