@@ -53,8 +53,10 @@ class RadarSceneConfig:
     ghost_level: float = 1.0
     points_per_face: int = 4
     car_rcs_m2: tuple[float, float] = (5.0, 30.0)
-    n_ground_clutter: int = 32
+    n_ground_clutter: int = 64
     post_spacing_m: float = 4.0
+    if_highpass_m: float = 8.0
+    elevation_beamwidth_deg: float = 15.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -66,6 +68,10 @@ class RadarSceneConfig:
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"RadarSceneConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.if_highpass_m < 0 or self.elevation_beamwidth_deg <= 0:
+            raise ValueError(
+                "RadarSceneConfig needs if_highpass_m >= 0, elevation_beamwidth_deg > 0"
+            )
         if self.points_per_face < 1 or self.n_ground_clutter < 0 or self.post_spacing_m <= 0:
             raise ValueError("RadarSceneConfig needs points_per_face >= 1, n_ground_clutter >= 0")
         if not 0 < self.car_rcs_m2[0] <= self.car_rcs_m2[1]:
@@ -195,7 +201,7 @@ def scene_scatterers(
         )  # (2 * n_post, 3)
         posts = posts[np.abs(np.arctan2(posts[:, 1], posts[:, 0])) <= fov]
         clutter = np.concatenate([ground, posts])
-        c_rcs = np.concatenate([rng.exponential(0.5, n), rng.exponential(0.8, len(posts))])
+        c_rcs = np.concatenate([rng.exponential(0.02, n), rng.exponential(0.3, len(posts))])
         c_amp = _amplitude(rng, c_rcs, np.linalg.norm(clutter, axis=1), scale, weather)
         pos_parts.append(clutter)
         amp_parts.append(c_amp * config.clutter_level)
@@ -207,14 +213,33 @@ def scene_scatterers(
     pos = np.concatenate(pos_parts)  # (K, 3)
     keep = np.linalg.norm(pos, axis=1) < profile.max_range_m
     pos = pos[keep]
-    ground_range = np.hypot(pos[:, 0], pos[:, 1])
+    rng_m = np.linalg.norm(pos, axis=1)
+    elevation = np.arctan2(pos[:, 2], np.hypot(pos[:, 0], pos[:, 1]))
     return Scatterers(
-        range_m=np.linalg.norm(pos, axis=1),
+        range_m=rng_m,
         azimuth_rad=np.arctan2(pos[:, 1], pos[:, 0]),
         velocity_mps=np.concatenate(vel_parts)[keep],
-        amplitude=np.concatenate(amp_parts)[keep],
-        elevation_rad=np.arctan2(pos[:, 2], ground_range),
+        amplitude=np.concatenate(amp_parts)[keep] * _front_end_gain(rng_m, elevation, config),
+        elevation_rad=elevation,
     )
+
+
+def _front_end_gain(
+    range_m: FloatArray, elevation: FloatArray, config: RadarSceneConfig
+) -> FloatArray:
+    """Amplitude gain of the elevation beam (two-way Gaussian) and of the IF high-pass.
+
+    FMCW front-ends high-pass the beat signal; as beat frequency grows with range, a
+    second-order filter with its corner at ``if_highpass_m`` flattens the R^-2 rise of the
+    nearest returns (ground, bumper-level clutter).
+    """
+    el_3db = np.radians(config.elevation_beamwidth_deg)
+    beam = np.exp(-np.log(2.0) * (elevation / el_3db) ** 2)  # two-way: (one-way)^2
+    if config.if_highpass_m == 0:
+        return beam
+    hpf = 1.0 / np.sqrt(1.0 + (config.if_highpass_m / np.maximum(range_m, 1e-3)) ** 4)
+    out: FloatArray = beam * hpf
+    return out
 
 
 def simulate_radar(
