@@ -146,7 +146,9 @@ def evaluate(
     return out
 
 
-def train(cfg: ReconTrainConfig, out_dir: Path, cache_dir: Path, progress: bool = True) -> dict:
+def train(
+    cfg: ReconTrainConfig, out_dir: Path, cache_dir: Path, progress: bool = True
+) -> dict[str, Any]:
     """One run: returns the metrics dict (also written to ``out_dir/metrics.json``)."""
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
@@ -194,7 +196,7 @@ def train(cfg: ReconTrainConfig, out_dir: Path, cache_dir: Path, progress: bool 
                 {"step": step, "mse": float(mse.detach()), "kappa": kappa, "tau": design.tau}
             )
     design.eval()
-    metrics = evaluate(unet, frontend, design, test_cache, dr.compress)
+    metrics: dict[str, Any] = dict(evaluate(unet, frontend, design, test_cache, dr.compress))
     metrics.update(
         n_rx_deploy=design.n_deploy(),
         kappa=float(design.kappa().detach()),

@@ -63,7 +63,8 @@ def range_doppler(adc: Tensor, win_range: Tensor, win_doppler: Tensor) -> Tensor
     x = torch.fft.fft(x, dim=-2)  # range bins
     x = x * win_doppler[:, None, None]
     x = torch.fft.fft(x, dim=-3)  # (..., C, N, R) Doppler bins
-    return x.transpose(-3, -2)  # (..., N, C, R)
+    rd: Tensor = x.transpose(-3, -2)  # (..., N, C, R)
+    return rd
 
 
 def ddm_full(rd: Tensor, tx_offsets: Tensor) -> Tensor:
@@ -92,7 +93,7 @@ def gap_candidates(
     if rx_weight is not None:
         power = power * rx_weight.detach().square()[..., None, None, :]  # as runtime.dsp: w^2
     power = power.sum(dim=-1)  # (..., N, C)
-    power = power.unflatten(-1, (n_slots, slot_width))  # (..., N, S, W): bin = s*W + j
+    power = power.reshape(*power.shape[:-1], n_slots, slot_width)  # (..., N, S, W): s*W + j
     energy = torch.zeros_like(power)
     for e in empty_slots:  # energy in slot s + e, for each candidate slot s
         energy = energy + torch.roll(power, shifts=-e, dims=-2)
@@ -111,7 +112,8 @@ def ddm_gap(rd: Tensor, k0: Tensor, tx_offsets: Tensor) -> Tensor:
     idx = (k0[..., None] + tx_offsets) % n_chirp  # (..., N, W, T)
     flat = idx.flatten(-2)  # (..., N, W*T)
     x = torch.gather(rd, -2, flat[..., None].expand(*flat.shape, rd.shape[-1]))  # (..., N, W*T, R)
-    return x.unflatten(-2, (k0.shape[-1], tx_offsets.shape[0])).flatten(-2)  # (..., N, W, T*R)
+    out: Tensor = x.reshape(*x.shape[:-2], k0.shape[-1], -1)  # (..., N, W, T*R): v = t*R + r
+    return out
 
 
 def beamform_ra(x: Tensor, steering: Tensor, mask: Tensor) -> Tensor:
@@ -137,6 +139,11 @@ def log_compress(ra: Tensor, floor_db: float, ceil_db: float) -> Tensor:
 # --------------------------------------------------------------------------- module
 class RadarFrontend(nn.Module):
     """ADC (B, C, N, R) or range-Doppler (B, N, C, R) + Rx mask (B, R) -> RA map (B, A, N)."""
+
+    win_range: Tensor  # (N,) buffers, registered in __init__
+    win_doppler: Tensor  # (C,)
+    steering: Tensor  # (A, D) complex64, Tx-major columns
+    tx_offsets: Tensor  # (T,) int64 Doppler bins
 
     def __init__(self, profile: Profile, config: FrontendConfig | None = None) -> None:
         super().__init__()

@@ -256,7 +256,7 @@ class MimoDesign(nn.Module):
         lower = self.cholesky_factor()  # (N, N)
         g = z @ lower.T  # (S, N), g ~ N(0, L L^T)
         sigma = torch.linalg.vector_norm(lower, dim=1)  # (N,) marginal std
-        u = torch.special.ndtr(g / sigma)  # (S, N)
+        u: Tensor = torch.special.ndtr(g / sigma)  # (S, N)
         return u.clamp(self.config.eps, 1.0 - self.config.eps)
 
     def scores(self, n_samples: int = 1, generator: torch.Generator | None = None) -> Tensor:

@@ -68,7 +68,7 @@ class UNet(nn.Module):
         self.head = nn.Conv2d(widths[0], 1, 1)
         if cfg.residual:  # start as the identity map: the input is already a blurred target
             nn.init.zeros_(self.head.weight)
-            nn.init.zeros_(self.head.bias)
+            nn.init.zeros_(self.head.bias)  # type: ignore[arg-type]  # Conv2d has a bias here
 
     def forward(self, x: Tensor) -> Tensor:
         factor = 2**self.config.depth
@@ -85,7 +85,7 @@ class UNet(nn.Module):
         for i in reversed(range(self.config.depth)):
             h = self.up[i](h)  # (B, w_i, A/2^i, N/2^i)
             h = self.dec[i](torch.cat([h, skips[i]], dim=1))
-        out = self.head(h)  # (B, 1, A, N)
+        out: Tensor = self.head(h)  # (B, 1, A, N)
         return x + out if self.config.residual else out
 
 
@@ -168,7 +168,8 @@ def point_scene_adc(profile: Profile, rng: np.random.Generator) -> np.ndarray:
     amp = 0.01 * profile.full_scale * (10.0 / rng_m) ** 2 * rng.exponential(1.0, rng_m.size)
     amp = amp * np.exp(2j * np.pi * rng.random(rng_m.size))
     scat = Scatterers(np.abs(rng_m), az, vel, amp)
-    return simulate_adc(profile, scat, noise_std=1e-4 * profile.full_scale, rng=rng)
+    adc: np.ndarray = simulate_adc(profile, scat, noise_std=1e-4 * profile.full_scale, rng=rng)
+    return adc
 
 
 def frame_source(

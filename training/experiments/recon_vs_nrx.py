@@ -91,7 +91,7 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int) -> dict:
+def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int) -> dict[str, Any]:
     """Mean/std PSNR per n_R and kind, the relative gain, and the budget runs per lambda."""
     table = []
     for n in n_rx_list:
@@ -103,7 +103,7 @@ def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int)
         heur, learned = pick("heuristic"), pick("learned")
         if not heur or not learned:
             continue
-        row = {"n_rx": n, "heuristic": _stats(heur), "learned": _stats(learned),
+        row: dict[str, Any] = {"n_rx": n, "heuristic": _stats(heur), "learned": _stats(learned),
                "heuristic_best_layout": float(max(heur)),
                "heuristic_input": _stats(pick("heuristic", "psnr_input")),
                "learned_input": _stats(pick("learned", "psnr_input"))}  # fmt: skip
@@ -132,7 +132,7 @@ def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int)
     return {"table": table, "budget": budget}
 
 
-def write_markdown(summary: dict, meta: dict, path: Path) -> None:
+def write_markdown(summary: dict[str, Any], meta: dict[str, Any], path: Path) -> None:
     lines = [
         "# Reconstruction PSNR vs n_R (mini profile)", "",
         f"PSNR in dB on {meta['n_test']} held-out frames, fixed data range "
@@ -168,7 +168,7 @@ def write_markdown(summary: dict, meta: dict, path: Path) -> None:
     path.write_text("\n".join(lines))
 
 
-def plot(summary: dict, profile_name: str, out: Path) -> None:
+def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -197,11 +197,12 @@ def plot(summary: dict, profile_name: str, out: Path) -> None:
     plt.close(fig)
 
     profile = load_profile(profile_name)
-    az = np.asarray(profile.rx_az, dtype=np.float64)
+    az = np.asarray(profile.rx_az, dtype=np.float64)  # (R,)
     rows = [(f"learned n_R={r['n_rx']}", r["learned_layouts"]) for r in t if "learned_layouts" in r]
     rows += [(f"budget lambda={b['lambda']:g}", b["layouts"]) for b in summary["budget"]]
-    rows += [(f"heuristic n_R={r['n_rx']} (uniform 0)", [list(heuristic_pool(az, r["n_rx"])[0])])
-             for r in t if "learned_layouts" in r][:1]  # fmt: skip
+    for r in [r for r in t if "learned_layouts" in r][:1]:  # one heuristic row for reference
+        uniform0 = list(heuristic_pool(profile.rx_az, r["n_rx"])[0])
+        rows.append((f"heuristic n_R={r['n_rx']} (uniform layout 0)", [uniform0]))
     fig, ax = plt.subplots(figsize=(8, 0.5 * len(rows) + 1.2))
     for i, (label, layouts) in enumerate(rows):
         freq = np.zeros(profile.n_rx)
@@ -236,6 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("docs/results/recon"))
     ap.add_argument("--runs-dir", type=Path, default=Path("runs/recon_vs_nrx"))
+    ap.add_argument("--replot", action="store_true", help="only redo md/png from results.json")
     return ap
 
 
@@ -245,6 +247,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     profile = load_profile(args.profile)
+    if args.replot:
+        blob = json.loads((args.out / "results.json").read_text())
+        summary = summarise(blob["runs"], args.n_rx, profile.n_rx)
+        write_markdown(summary, blob["meta"], args.out / "results.md")
+        plot(summary, profile.name, args.out)
+        return 0
     t0 = time.perf_counter()
     jobs = make_jobs(args, profile.n_rx)
     base = ReconTrainConfig(**jobs[0]["cfg"])
