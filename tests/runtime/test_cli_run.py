@@ -122,3 +122,38 @@ def test_run_reports_bad_rx_clearly(tmp_path: Path) -> None:
         check=False,
     )
     assert proc.returncode == 2 and "error" in proc.stderr and "ascending" in proc.stderr
+
+
+def test_run_without_torch(tmp_path: Path) -> None:
+    """The runtime's whole receive path runs with torch unimportable."""
+    code = (
+        "import sys; sys.modules['torch'] = None; "
+        "from deeperradar.runtime.cli import main; "
+        "sys.exit(main(sys.argv[1:]))"
+    )
+    stats = tmp_path / "stats.json"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            code,
+            "--emulate",
+            "--rx",
+            "2,7",
+            "--frames",
+            "3",
+            "--udp-port",
+            "0",
+            "--bringup-out",
+            str(tmp_path / "b"),
+            "--stats-json",
+            str(stats),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(stats.read_text())["frames_delivered"] == 3
+    assert "torch" not in proc.stderr
