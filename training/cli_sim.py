@@ -68,7 +68,8 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def _db(ra: np.ndarray) -> np.ndarray:
     db = 20.0 * np.log10(np.maximum(ra, 1e-6))
-    return np.clip(db, db.max() - _DYNAMIC_RANGE_DB, None)
+    out: np.ndarray = np.clip(db, db.max() - _DYNAMIC_RANGE_DB, None)
+    return out
 
 
 def plot_frame(
@@ -102,8 +103,8 @@ def plot_frame(
     high = pts[:, 2] > -0.45  # above the ground: cars (bigger, on top of the box outlines)
     ax.scatter(pts[~high, 1], pts[~high, 0], s=0.2, c="0.65", lw=0)
     ax.scatter(pts[high, 1], pts[high, 0], s=2.5, c="k", lw=0, zorder=3)
-    for m, corners in enumerate(box_corners(sample.boxes)):
-        ax.add_patch(Polygon(corners[:4, [1, 0]], fill=False, ec=colours(m % 10), lw=0.9, zorder=2))
+    for n, corners in enumerate(box_corners(sample.boxes)):
+        ax.add_patch(Polygon(corners[:4, [1, 0]], fill=False, ec=colours(n % 10), lw=0.9, zorder=2))
     ax.set_xlim(25, -25)
     ax.set_ylim(0, profile.max_range_m)
     ax.set_aspect("equal")
@@ -123,8 +124,8 @@ def plot_frame(
         ra = range_azimuth(sample.adc[..., rx], profile, rx)  # (n_angle, n_range)
         ax = fig.add_subplot(grid[1, k])
         ax.pcolormesh(az_deg, profile.range_bins, _db(ra).T, shading="nearest", cmap="magma")
-        for m in range(len(foot_az)):
-            ax.plot(foot_az[m], foot_r[m], color=colours(m % 10), lw=1.0)
+        for n in range(len(foot_az)):
+            ax.plot(foot_az[n], foot_r[n], color=colours(n % 10), lw=1.0)
         ax.set_xlim(az_deg[-1], az_deg[0])  # left (+azimuth) on the left, like the camera
         ax.set_xlabel("azimuth (deg, left +)")
         if k == 0:

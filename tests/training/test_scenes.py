@@ -47,6 +47,7 @@ def test_scene_from_boxes_wraps_yaw_and_holds_the_boxes() -> None:
     boxes = np.array([[30.0, 9.0, 0.1, 2.0, 4.7, 1.7, 3.25], [50.0, -6.0, 0.0, 2.0, 4.7, 1.7, 0.0]])
     sc = scene_from_boxes(np.random.default_rng(0), boxes, LayoutConfig(), source_frame=7)
     assert sc.source_frame == 7 and -np.pi <= sc.boxes[0, 6] < np.pi
+    assert np.isclose(sc.ground_z, np.median(boxes[:, 2] - boxes[:, 5] / 2))  # cars on the ground
     assert sc.road_right_y < -6.0 and sc.road_left_y > 9.0
     # Oncoming car (yaw ~ pi) moves towards -x.
     assert sc.velocity[0, 0] <= 0.0 <= sc.velocity[1, 0]

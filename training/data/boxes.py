@@ -81,7 +81,8 @@ def box_corners(boxes: npt.ArrayLike) -> FloatArray:
         dtype=np.float64,
     )  # (8, 3) in (l, w, h) units
     local = signs[None, :, :] * half_extents(b)[:, None, :]  # (M, 8, 3)
-    return b[:, None, :3] + np.einsum("mkj,mji->mki", local, box_axes(b))  # (M, 8, 3)
+    corners: FloatArray = b[:, None, :3] + np.einsum("mkj,mji->mki", local, box_axes(b))
+    return corners  # (M, 8, 3)
 
 
 def box_faces(boxes: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:

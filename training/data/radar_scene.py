@@ -86,13 +86,15 @@ def _amplitude(
     """Complex amplitude with a random phase: scale * sqrt(rcs / 10 m^2) * (10 m / R)^2."""
     mag = scale * np.sqrt(rcs / _REF_RCS_M2) * (_REF_RANGE_M / np.maximum(rng_m, 1.0)) ** 2
     mag = mag * weather.radar_amplitude_factor(rng_m)
-    return mag * np.exp(2j * np.pi * rng.random(rcs.shape))
+    out: npt.NDArray[np.complex128] = mag * np.exp(2j * np.pi * rng.random(rcs.shape))
+    return out
 
 
 def _radial_velocity(points: FloatArray, velocity_xy: FloatArray) -> FloatArray:
     """Radial velocity (positive = receding) of points (K, 3) moving at (K, 2) relative to us."""
     los = points[:, :2] / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-6)  # (K, 2)
-    return np.einsum("ki,ki->k", los, velocity_xy)
+    v_r: FloatArray = np.einsum("ki,ki->k", los, velocity_xy)
+    return v_r
 
 
 def car_points(
@@ -234,7 +236,7 @@ def _front_end_gain(
     nearest returns (ground, bumper-level clutter).
     """
     el_3db = np.radians(config.elevation_beamwidth_deg)
-    beam = np.exp(-np.log(2.0) * (elevation / el_3db) ** 2)  # two-way: (one-way)^2
+    beam: FloatArray = np.exp(-np.log(2.0) * (elevation / el_3db) ** 2)  # two-way: (one-way)^2
     if config.if_highpass_m == 0:
         return beam
     hpf = 1.0 / np.sqrt(1.0 + (config.if_highpass_m / np.maximum(range_m, 1e-3)) ** 4)

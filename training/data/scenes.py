@@ -162,7 +162,8 @@ def random_scene(
 def scene_from_boxes(
     rng: np.random.Generator, boxes: npt.ArrayLike, config: LayoutConfig, source_frame: int = -1
 ) -> Scene:
-    """A scene around given boxes (e.g. one RADIal frame): random speeds, a road that holds them."""
+    """A scene around given boxes (e.g. one RADIal frame): random speeds, a road that holds them,
+    and the ground at the median bottom of the boxes."""
     arr = check_boxes(boxes).copy()
     arr[:, 6] = wrap_angle(arr[:, 6])
     lw = config.lane_width_m
@@ -170,6 +171,10 @@ def scene_from_boxes(
     hi = max(lw * (config.n_lanes - 1.5), float(arr[:, 1].max() + 1.2)) if len(arr) else lw * 1.5
     lo = -lw / 2 - lw * np.ceil((-lw / 2 - lo) / lw)  # snap the road edges to whole lanes
     hi = lw / 2 + lw * np.ceil((hi - lw / 2) / lw)
+    # Put the ground where the labelled cars stand (labels give box centres, not the ground).
+    height = config.sensor_height_m
+    if len(arr):
+        height = float(np.clip(np.median(arr[:, 5] / 2 - arr[:, 2]), 0.3, 1.5))
     return Scene(
         boxes=arr,
         velocity=_speeds(rng, arr[:, 6], config),
@@ -178,7 +183,7 @@ def scene_from_boxes(
         road_left_y=float(hi),
         lane_width_m=lw,
         lane_origin_y=float(lo),
-        sensor_height_m=config.sensor_height_m,
+        sensor_height_m=height,
         source_frame=source_frame,
     )
 
@@ -231,4 +236,5 @@ def frames_of_split(frame_ids: npt.ArrayLike, split: str) -> IntArray:
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     ids = np.unique(np.asarray(frame_ids, dtype=np.int64))
-    return ids[split_of_frame(ids) == split]
+    out: IntArray = ids[split_of_frame(ids) == split]
+    return out
