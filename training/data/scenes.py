@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-RADIAL_LABELS_ENV = "DEERADAR_RADIAL_LABELS"
+RADIAL_LABELS_ENV = "DEEPERRADAR_RADIAL_LABELS"
 RADIAL_LABELS_FILE = "radial_bbox_labels.csv"
 SPLITS = ("train", "val", "test")
 # Consecutive RADIal frames come from one drive; split by blocks so that neighbours of a
@@ -200,7 +200,7 @@ def boxes_in_radar_view(
 
 
 def find_radial_labels(path: str | Path | None = None) -> Path | None:
-    """Locate the RADIal 3D label CSV: ``path``, else $DEERADAR_RADIAL_LABELS, else the repo's
+    """Locate the RADIal 3D label CSV: ``path``, else $DEEPERRADAR_RADIAL_LABELS, else the repo's
     sibling ``shared/data/``. Returns None when none exists (an explicit path that does not
     exist is an error)."""
     if path is not None:

@@ -151,7 +151,7 @@ class SyntheticDataset:
         if path is None:
             raise DataError(
                 "use_radial_labels=True but no RADIal label CSV was found: pass "
-                "radial_labels_path or set $DEERADAR_RADIAL_LABELS"
+                "radial_labels_path or set $DEEPERRADAR_RADIAL_LABELS"
             )
         table = read_label_csv(path)
         max_range = min(self.profile.max_range_m, self.config.max_range_m)
