@@ -19,7 +19,9 @@ so its map is scaled by n_rx / n_R; masking the full array with that 0/1 mask gi
 same map (to float32 rounding), and a point target's peak stays on one scale for every
 n_R (coherent gain restored; the noise floor rises as sqrt(n_rx / n_R)). The mean runs
 over the candidates the method beamforms (slot_width for ``gap``, n_chirp for ``full``),
-so for one target a ``full`` map's peak is roughly n_slots times lower than ``gap``'s.
+so the two methods' maps are not on one scale: for a lone point target with 16 Rx the
+``full`` peak is about 2.5x lower than ``gap``'s (it averages over n_slots times more
+candidates, but the Tx-mixing ones add part of the target's energy back, as smear).
 """
 
 from __future__ import annotations
