@@ -245,3 +245,14 @@ def test_numpy_fft_fallback_matches(mini: Profile, monkeypatch: pytest.MonkeyPat
     np.testing.assert_allclose(
         range_azimuth(adc, mini), ref, rtol=1e-4, atol=1e-4 * float(ref.max())
     )
+
+
+def test_gap_method_keeps_the_stronger_of_two_targets_sharing_q(mini: Profile) -> None:
+    """Documented limitation: same range bin, same q, different slots -> one Tx0 bin wins."""
+    w, rbin = mini.slot_width, 30
+    strong, weak = 1, 1 + 8 * w  # q = 1 for both, slots 0 and 8
+    sc = Scatterers.concat(
+        [target(mini, rbin, 0.1, strong, 100.0), target(mini, rbin, -0.2, weak, 20.0)]
+    )
+    bins = gap_tx0_bins(doppler_power(range_doppler(simulate_adc(mini, sc), mini)), mini)
+    assert bins[rbin, 1] == strong
