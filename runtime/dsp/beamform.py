@@ -101,5 +101,9 @@ def beamform(snapshots: Complex64Array, steering: Complex64Array) -> Complex64Ar
 
 def mean_magnitude(y: Complex64Array) -> Float32Array:
     """RA magnitude, mean |y| over candidates: (n_angle, n_range, n_cand) -> (n_angle, n_range)."""
-    out: Float32Array = np.abs(y).mean(axis=-1, dtype=np.float32)
+    n_cand = y.shape[-1]
+    mag = np.abs(y).reshape(-1, n_cand)  # (n_angle * n_range, n_cand) float32
+    # a mat-vec with 1/n_cand: numpy's reduction over a short last axis is ~10x slower
+    avg = np.full(n_cand, 1.0 / n_cand, dtype=np.float32)
+    out: Float32Array = (mag @ avg).reshape(y.shape[:-1])
     return out
