@@ -8,7 +8,12 @@ and ``learned_layouts.png`` to ``--out``.
 Heuristic layouts: seed s trains pool layouts {s, 3 + s, 6 + s} (one uniform, two Sobol),
 so the 3 seeds together cover the whole pool of 9 once; the heuristic curve is the mean
 (and std) over those 9 runs. At n_R = N_R every layout is the full array, so one set of
-seeded full-array runs serves both curves.
+seeded full-array runs serves every curve (and its input already is the target).
+
+Learned variants: ``plain`` (relaxed mask forward, then the last 20 % of steps on the hard
+mask with the design frozen) and ``st`` (straight-through: hard top-round(kappa) of the
+relaxed sample forward, relaxed gradient backward). The budget runs start at
+``--kappa-init`` and use each lambda of ``--lambdas``.
 
 Run: ``python -m deeperradar.training.experiments.recon_vs_nrx --out docs/results/recon``
 """
@@ -33,8 +38,12 @@ log = logging.getLogger(__name__)
 _COMMAND = "python -m deeperradar.training.experiments.recon_vs_nrx"
 
 
+LEARNED_KINDS = {"plain": "learned", "st": "learned_st"}  # variant -> run kind
+BUDGET_KINDS = {"plain": "budget", "st": "budget_st"}
+
+
 def make_jobs(args: argparse.Namespace, n_rx_total: int) -> list[dict[str, Any]]:
-    """Every run of the experiment as (tag, ReconTrainConfig kwargs)."""
+    """Every run of the experiment as a dict: kind, n_rx/layout/lam, seed, cfg (kwargs)."""
     common = dict(
         profile=args.profile, steps=args.steps, batch=args.batch, n_train=args.n_train,
         n_test=args.n_test, source=args.source, unet_base=args.unet_base, floor_db=args.floor_db,
@@ -52,13 +61,20 @@ def make_jobs(args: argparse.Namespace, n_rx_total: int) -> list[dict[str, Any]]
                 jobs.append({"kind": "heuristic", "n_rx": n, "seed": seed, "layout": layout,
                              "cfg": dict(common, mode="heuristic", n_rx=n, layout=layout,
                                          seed=seed)})  # fmt: skip
-            jobs.append({"kind": "learned", "n_rx": n, "seed": seed,
-                         "cfg": dict(common, mode="learned", n_rx=n, seed=seed)})  # fmt: skip
+            for v in args.variants:
+                jobs.append({"kind": LEARNED_KINDS[v], "n_rx": n, "seed": seed,
+                             "cfg": dict(common, mode="learned", n_rx=n, seed=seed,
+                                         straight_through=v == "st")})  # fmt: skip
         for lam in args.lambdas:
-            jobs.append({"kind": "budget", "lam": lam, "seed": seed,
-                         "cfg": dict(common, mode="budget", n_rx=args.kappa_init, lam=lam,
-                                     seed=seed)})  # fmt: skip
+            for v in args.variants:
+                jobs.append({"kind": BUDGET_KINDS[v], "lam": lam, "seed": seed,
+                             "cfg": dict(common, mode="budget", n_rx=args.kappa_init, lam=lam,
+                                         seed=seed, straight_through=v == "st")})  # fmt: skip
     return jobs
+
+
+def job_tag(job: dict[str, Any]) -> str:
+    return "_".join(f"{k}{job[k]}" for k in ("kind", "n_rx", "layout", "lam", "seed") if k in job)
 
 
 def _run(job: dict[str, Any], runs_dir: str, cache_dir: str) -> dict[str, Any]:
@@ -66,7 +82,7 @@ def _run(job: dict[str, Any], runs_dir: str, cache_dir: str) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     cfg = ReconTrainConfig(**job["cfg"])
-    tag = "_".join(f"{k}{job[k]}" for k in ("kind", "n_rx", "layout", "lam", "seed") if k in job)
+    tag = job_tag(job)
     metrics = train(cfg, Path(runs_dir) / tag, Path(cache_dir), progress=False)
     return {k: v for k, v in job.items() if k != "cfg"} | {"tag": tag, "metrics": metrics}
 
@@ -92,76 +108,103 @@ def _json_safe(obj: Any) -> Any:
 
 
 def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int) -> dict[str, Any]:
-    """Mean/std PSNR per n_R and kind, the relative gain, and the budget runs per lambda."""
+    """Mean/std PSNR per n_R and kind, the relative gains, and the budget runs per lambda."""
+    kinds = [k for k in LEARNED_KINDS.values() if any(r["kind"] == k for r in results)]
     table = []
     for n in n_rx_list:
 
         def pick(kind: str, key: str = "psnr", n: int = n) -> list[float]:
-            kinds = ("full",) if n == n_total else (kind,)
-            return [r["metrics"][key] for r in results if r["kind"] in kinds and r["n_rx"] == n]
+            want = "full" if n == n_total else kind
+            return [float(r["metrics"][key]) for r in results if r["kind"] == want
+                    and r["n_rx"] == n]  # fmt: skip
 
-        heur, learned = pick("heuristic"), pick("learned")
-        if not heur or not learned:
+        heur = pick("heuristic")
+        if not heur:
             continue
-        row: dict[str, Any] = {"n_rx": n, "heuristic": _stats(heur), "learned": _stats(learned),
-               "heuristic_best_layout": float(max(heur)),
-               "heuristic_input": _stats(pick("heuristic", "psnr_input")),
-               "learned_input": _stats(pick("learned", "psnr_input"))}  # fmt: skip
-        same = n == n_total  # one set of full-array runs serves both curves
-        row["gain_pct"] = (
-            0.0 if same else 100.0 * (row["learned"]["mean"] / row["heuristic"]["mean"] - 1.0)
-        )
-        if n != n_total:
-            row["learned_relaxed_mask"] = _stats(pick("learned", "psnr_relaxed_mask"))
-            row["learned_layouts"] = [
-                r["metrics"]["selected_rx"] for r in results
-                if r["kind"] == "learned" and r["n_rx"] == n
-            ]  # fmt: skip
+        row: dict[str, Any] = {
+            "n_rx": n,
+            "heuristic": _stats(heur),
+            "heuristic_best_layout": float(max(heur)),
+            "heuristic_input": _stats(pick("heuristic", "psnr_input")),
+        }
+        for kind in kinds:
+            vals = pick(kind)
+            if not vals:
+                continue
+            row[kind] = _stats(vals)
+            row[f"{kind}_input"] = _stats(pick(kind, "psnr_input"))
+            same = n == n_total  # one set of full-array runs serves every curve
+            ratio = row[kind]["mean"] / row["heuristic"]["mean"]
+            row[f"{kind}_gain_pct"] = 0.0 if same else 100.0 * (ratio - 1.0)
+            if not same:
+                row[f"{kind}_relaxed_mask"] = _stats(pick(kind, "psnr_relaxed_mask"))
+                row[f"{kind}_layouts"] = [
+                    r["metrics"]["selected_rx"] for r in results if r["kind"] == kind
+                    and r["n_rx"] == n
+                ]  # fmt: skip
         table.append(row)
     budget = []
-    for lam in sorted({r["lam"] for r in results if r["kind"] == "budget"}):
-        runs = [r for r in results if r["kind"] == "budget" and r["lam"] == lam]
+    keys = sorted({(r["kind"], r["lam"]) for r in results if r["kind"] in BUDGET_KINDS.values()})
+    for kind, lam in keys:
+        runs = [r for r in results if r["kind"] == kind and r["lam"] == lam]
         budget.append({
+            "kind": kind,
             "lambda": lam,
             "kappa": _stats([r["metrics"]["kappa"] for r in runs]),
             "n_rx_star": _stats([float(r["metrics"]["n_rx_deploy"]) for r in runs]),
             "n_rx_star_per_seed": [r["metrics"]["n_rx_deploy"] for r in runs],
-            "psnr": _stats([r["metrics"]["psnr"] for r in runs]),
+            "psnr": _stats([float(r["metrics"]["psnr"]) for r in runs]),
+            "psnr_input": _stats([float(r["metrics"]["psnr_input"]) for r in runs]),
             "layouts": [r["metrics"]["selected_rx"] for r in runs],
         })  # fmt: skip
-    return {"table": table, "budget": budget}
+    return {"kinds": kinds, "table": table, "budget": budget}
+
+
+def _ms(s: dict[str, float] | None) -> str:
+    return "-" if s is None else f"{s['mean']:.2f} ± {s['std']:.2f}"
 
 
 def write_markdown(summary: dict[str, Any], meta: dict[str, Any], path: Path) -> None:
+    kinds = summary["kinds"]
+    names = {"learned": "learned", "learned_st": "learned (ST)"}
+    head = (
+        "| n_R | heuristic | best heuristic layout | "
+        + " | ".join(f"{names[k]} | gain" for k in kinds)
+        + " | input: heuristic | "
+        + " | ".join(f"input: {names[k]}" for k in kinds)
+        + " |"
+    )
     lines = [
         "# Reconstruction PSNR vs n_R (mini profile)", "",
         f"PSNR in dB on {meta['n_test']} held-out frames, fixed data range "
         f"[{meta['floor_db']:.1f}, {meta['ceil_db']:.1f}] dB; mean ± std over runs "
-        f"(heuristic: 3 seeds x 3 pool layouts; learned: {len(meta['seeds'])} seeds). "
-        "'input' = the subsampled map itself, before the U-Net.", "",
-        "| n_R | heuristic | heuristic best layout | learned | gain | input (heur.) "
-        "| input (learned) |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        f"(heuristic: 3 seeds x 3 pool layouts = the whole pool of 9 once; learned: "
+        f"{len(meta['seeds'])} seeds). Gain = relative PSNR change vs heuristic. 'input' = the "
+        "subsampled map itself, before the U-Net. At n_R = 16 the input is the target "
+        "(PSNR inf).", "",
+        head, "|" + "---:|" * (4 + 3 * len(kinds)),
     ]  # fmt: skip
     for r in summary["table"]:
-        h, le = r["heuristic"], r["learned"]
-        lines.append(
-            f"| {r['n_rx']} | {h['mean']:.2f} ± {h['std']:.2f} | {r['heuristic_best_layout']:.2f} "
-            f"| {le['mean']:.2f} ± {le['std']:.2f} | {r['gain_pct']:+.2f} % "
-            f"| {r['heuristic_input']['mean']:.2f} | {r['learned_input']['mean']:.2f} |"
-        )
-    lines += ["", "Learned budget (n_R* = round(kappa), deploy-time hard mask):", "",
-              "| lambda | kappa | n_R* per seed | PSNR |", "|---:|---:|---:|---:|"]  # fmt: skip
+        cells = [str(r["n_rx"]), _ms(r["heuristic"]), f"{r['heuristic_best_layout']:.2f}"]
+        for k in kinds:
+            cells += [_ms(r.get(k)), f"{r.get(f'{k}_gain_pct', float('nan')):+.2f} %"]
+        cells.append(_ms(r["heuristic_input"]))
+        cells += [_ms(r.get(f"{k}_input")) for k in kinds]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Learned budget (n_R* = round(kappa), deploy-time hard mask; kappa starts at "
+              f"{meta['settings']['kappa_init']}):", "",
+              "| variant | lambda | kappa | n_R* per seed | PSNR | input PSNR |",
+              "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
     for b in summary["budget"]:
         lines.append(
-            f"| {b['lambda']:g} | {b['kappa']['mean']:.2f} ± {b['kappa']['std']:.2f} "
-            f"| {b['n_rx_star_per_seed']} | {b['psnr']['mean']:.2f} ± {b['psnr']['std']:.2f} |"
+            f"| {b['kind']} | {b['lambda']:g} | {_ms(b['kappa'])} | {b['n_rx_star_per_seed']} "
+            f"| {_ms(b['psnr'])} | {_ms(b['psnr_input'])} |"
         )
     lines += [
         "",
         f"Settings: {json.dumps(meta['settings'])}",
         "",
-        f"Command: `{meta['command']}`",
+        f"Commands: {'; '.join(f'`{c}`' for c in meta['commands'])}",
         f"Wall time: {meta['wall_seconds']:.0f} s",
         "",
     ]
@@ -174,46 +217,54 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t = [r for r in summary["table"] if np.isfinite(r["learned"]["mean"])]  # n_R = N_R: inf
+    profile = load_profile(profile_name)
+    t = [r for r in summary["table"] if r["n_rx"] < profile.n_rx]  # n_R = N_R: input = target
     n = [r["n_rx"] for r in t]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for key, label, fmt in (
-        ("heuristic", "heuristic layouts", "o--"),
-        ("learned", "learned", "s-"),
-    ):
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    curves = [("heuristic", "heuristic layouts (pool of 9)", "o--")]
+    curves += [(k, {"learned": "learned", "learned_st": "learned, straight-through"}[k], "s-")
+               for k in summary["kinds"]]  # fmt: skip
+    for key, label, fmt in curves:
         ax.errorbar(n, [r[key]["mean"] for r in t], yerr=[r[key]["std"] for r in t], fmt=fmt,
                     capsize=3, label=label)  # fmt: skip
+    notes = []
     for b in summary["budget"]:
+        label = f"{b['kind']} n_R* (lambda={b['lambda']:g})"
+        if b["n_rx_star"]["mean"] >= profile.n_rx - 0.5:
+            notes.append(f"{label}: n_R* = {profile.n_rx} (full array)")
+            continue
         ax.errorbar(b["n_rx_star"]["mean"], b["psnr"]["mean"], xerr=b["n_rx_star"]["std"],
-                    yerr=b["psnr"]["std"], fmt="*", ms=14, capsize=3,
-                    label=f"learned budget n_R* (lambda={b['lambda']:g})")  # fmt: skip
+                    yerr=b["psnr"]["std"], fmt="*", ms=14, capsize=3, label=label)  # fmt: skip
+    if notes:
+        ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=7)
     ax.set_xlabel("number of receivers n_R")
     ax.set_ylabel("PSNR (dB)")
-    ax.set_title(f"RA-map reconstruction, {profile_name} profile")
+    ax.set_title(f"RA-map reconstruction, {profile_name} profile (n_R = 16: input = target)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(out / "psnr_vs_nrx.png", dpi=120)
     plt.close(fig)
 
-    profile = load_profile(profile_name)
     az = np.asarray(profile.rx_az, dtype=np.float64)  # (R,)
-    rows = [(f"learned n_R={r['n_rx']}", r["learned_layouts"]) for r in t if "learned_layouts" in r]
-    rows += [(f"budget lambda={b['lambda']:g}", b["layouts"]) for b in summary["budget"]]
-    for r in [r for r in t if "learned_layouts" in r][:1]:  # one heuristic row for reference
+    rows = [(f"{k} n_R={r['n_rx']}", r[f"{k}_layouts"]) for k in summary["kinds"] for r in t
+            if f"{k}_layouts" in r]  # fmt: skip
+    rows += [(f"{b['kind']} lambda={b['lambda']:g}", b["layouts"]) for b in summary["budget"]]
+    for r in t[:1]:  # one heuristic row for reference
         uniform0 = list(heuristic_pool(profile.rx_az, r["n_rx"])[0])
         rows.append((f"heuristic n_R={r['n_rx']} (uniform layout 0)", [uniform0]))
-    fig, ax = plt.subplots(figsize=(8, 0.5 * len(rows) + 1.2))
+    fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.2))
     for i, (label, layouts) in enumerate(rows):
         freq = np.zeros(profile.n_rx)
         for lay in layouts:
             freq[list(lay)] += 1.0 / len(layouts)
-        ax.scatter(az, np.full_like(az, i), s=60, facecolors="none", edgecolors="0.6")
-        ax.scatter(az, np.full_like(az, i), s=60 * freq, c="C3")
-        ax.text(az.max() + 2, i, label, va="center", fontsize=8)
+        ax.scatter(az, np.full_like(az, i), s=50, facecolors="none", edgecolors="0.6")
+        ax.scatter(az, np.full_like(az, i), s=50 * freq, c="C3")
+        ax.text(az.max() + 2, i, label, va="center", fontsize=7)
     ax.set_yticks([])
+    ax.invert_yaxis()
     ax.set_xlabel("Rx azimuth position (half-wavelengths at the design frequency)")
-    ax.set_title("Learned Rx layouts (dot size = fraction of seeds that keep the Rx)")
+    ax.set_title("Learned Rx layouts (dot area = fraction of seeds that keep the Rx)", fontsize=9)
     ax.set_xlim(az.min() - 2, az.max() + 30)
     fig.tight_layout()
     fig.savefig(out / "learned_layouts.png", dpi=120)
@@ -225,7 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--profile", default="mini")
     ap.add_argument("--n-rx", type=int, nargs="+", default=[3, 5, 7, 9, 12, 16])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--lambdas", type=float, nargs="+", default=[5e-4, 2e-5])
+    ap.add_argument("--lambdas", type=float, nargs="+", default=[5e-4, 1e-4, 2e-5])
     ap.add_argument("--kappa-init", type=float, default=12.0)
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--batch", type=int, default=8)
@@ -237,6 +288,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("docs/results/recon"))
     ap.add_argument("--runs-dir", type=Path, default=Path("runs/recon_vs_nrx"))
+    ap.add_argument(
+        "--variants",
+        nargs="+",
+        choices=sorted(LEARNED_KINDS),
+        default=["plain", "st"],
+        help="learned/budget variants: plain relaxed mask, st = straight-through",
+    )
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the runs already in --out/results.json, run only the missing ones",
+    )
     ap.add_argument("--replot", action="store_true", help="only redo md/png from results.json")
     return ap
 
@@ -258,15 +321,31 @@ def main(argv: list[str] | None = None) -> int:
     base = ReconTrainConfig(**jobs[0]["cfg"])
     cache_dir = args.runs_dir / "cache"
     load_or_build_cache(base, profile, cache_dir)  # once, before the workers start
-    log.info("%d runs on %d workers", len(jobs), args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
+    command = " ".join([_COMMAND, *(argv if argv is not None else sys.argv[1:])])
     results: list[dict[str, Any]] = []
-    meta = {
+    meta: dict[str, Any] = {
         "profile": profile.name, "profile_hash": profile.hash, "seeds": args.seeds,
-        "n_test": args.n_test, "command": " ".join([_COMMAND, *(argv or sys.argv[1:])]),
+        "n_test": args.n_test, "commands": [command], "wall_seconds": 0.0,
         "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "train_config_defaults": base.__dict__, "heuristic_layouts_per_seed": "{s, 3+s, 6+s}",
     }  # fmt: skip
+    if args.resume and (args.out / "results.json").is_file():
+        old = json.loads((args.out / "results.json").read_text())
+        results = old["runs"]
+        meta["commands"] = old["meta"].get("commands", [old["meta"].get("command", "?")])
+        meta["commands"].append(command)
+        meta["wall_seconds"] = float(old["meta"].get("wall_seconds", 0.0))
+        meta["settings"]["lambdas"] = sorted({r["lam"] for r in results if "lam" in r} |
+                                             set(args.lambdas))  # fmt: skip
+        old_variants = old["meta"]["settings"].get("variants", ["plain"])
+        meta["settings"]["variants"] = sorted(set(old_variants) | set(args.variants))
+        done = {r["tag"] for r in results}
+        jobs = [j for j in jobs if job_tag(j) not in done]
+    wall0 = meta["wall_seconds"]
+    log.info("%d runs on %d workers (%d kept from results.json)", len(jobs), args.workers,
+             len(results))  # fmt: skip
+    summary = summarise(results, args.n_rx, profile.n_rx)
     with get_context("spawn").Pool(args.workers) as pool:
         pending = [pool.apply_async(_run, (j, str(args.runs_dir), str(cache_dir))) for j in jobs]
         for i, p in enumerate(pending):
@@ -276,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
                      r["tag"], r["metrics"]["psnr"], r["metrics"]["psnr_input"],
                      r["metrics"]["kappa"], time.perf_counter() - t0)  # fmt: skip
             meta["floor_db"], meta["ceil_db"] = r["metrics"]["floor_db"], r["metrics"]["ceil_db"]
-            meta["wall_seconds"] = time.perf_counter() - t0
+            meta["wall_seconds"] = wall0 + time.perf_counter() - t0
             summary = summarise(results, args.n_rx, profile.n_rx)
             blob = {"meta": meta, "summary": summary, "runs": results}
             (args.out / "results.json").write_text(json.dumps(_json_safe(blob), indent=2))
