@@ -191,6 +191,18 @@ def write_markdown(summary: dict[str, Any], meta: dict[str, Any], path: Path) ->
         cells.append(_ms(r["heuristic_input"]))
         cells += [_ms(r.get(f"{k}_input")) for k in kinds]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Train-time vs deploy-time mask (test PSNR with one train-time mask sample per "
+              "frame at the final temperature -- relaxed, or for ST its hard top-k -- vs the "
+              "deploy-time hard mask by log alpha):", "",
+              "| n_R | " + " | ".join(f"{names[k]}: train-time | {names[k]}: deploy" for k in kinds)
+              + " |", "|" + "---:|" * (1 + 2 * len(kinds))]  # fmt: skip
+    for r in summary["table"]:
+        if not any(f"{k}_relaxed_mask" in r for k in kinds):
+            continue
+        cells = [str(r["n_rx"])]
+        for k in kinds:
+            cells += [_ms(r.get(f"{k}_relaxed_mask")), _ms(r.get(k))]
+        lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Learned budget (n_R* = round(kappa), deploy-time hard mask; kappa starts at "
               f"{meta['settings']['kappa_init']}):", "",
               "| variant | lambda | kappa | n_R* per seed | PSNR | input PSNR |",
