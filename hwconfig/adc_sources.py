@@ -61,7 +61,7 @@ def default_scene(profile: Profile) -> Scatterers:
     return Scatterers(
         range_m=np.array([0.2, 0.45, 0.7]) * profile.max_range_m,
         azimuth_rad=np.array([-0.5, 0.0, 0.4]) * fov,
-        velocity_mps=np.array([0.3, -0.2, 0.1]) * profile.max_velocity_mps,
+        velocity_mps=np.array([0.3, -0.2, 0.1]) * profile.slot_velocity_mps,
         amplitude=np.array([amp, 0.7 * amp, 0.5 * amp]),
     )
 

@@ -131,7 +131,16 @@ class Profile:
 
     @property
     def max_velocity_mps(self) -> float:
-        """Unambiguous radial velocity of one Tx under DDM: +-slot_width/2 Doppler bins."""
+        """Unambiguous radial velocity once the empty slots identify Tx0: +-n_chirp/2 bins.
+
+        The gap decoding finds Tx0's absolute Doppler bin over all n_chirp bins, so DDM costs
+        no velocity range as long as that identification holds.
+        """
+        return self.velocity_bin_mps * self.n_chirp / 2.0
+
+    @property
+    def slot_velocity_mps(self) -> float:
+        """Velocity span of one DDM slot, +-slot_width/2 bins: the bound without the gap."""
         return self.velocity_bin_mps * self.slot_width / 2.0
 
     # ----------------------------------------------------------------- DDM

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from deeperradar.hwconfig.adc import to_complex
 from deeperradar.hwconfig.geometry import validate_rx
 from deeperradar.hwconfig.profile import Profile

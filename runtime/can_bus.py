@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+
 from deeperradar.hwconfig.errors import CanError
 
 log = logging.getLogger(__name__)

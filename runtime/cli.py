@@ -26,6 +26,7 @@ from types import FrameType
 from typing import Any
 
 import can
+
 from deeperradar.hwconfig.adc_sources import AdcSource, ReplaySource, SimulatedSource
 from deeperradar.hwconfig.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.channels import ChannelConfig

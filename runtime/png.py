@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.errors import FrameError
 
 U8Array = npt.NDArray[np.uint8]

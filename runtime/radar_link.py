@@ -22,6 +22,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import can
+
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.errors import CanError, CanTimeoutError, RadarRejectedError

@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
+
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
-from tqdm import tqdm
 
 from .frontend import FrontendConfig, RadarFrontend
 from .mimo import MimoConfig, MimoDesign, temperature_at

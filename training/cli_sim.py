@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
 from deeperradar.hwconfig.adc import quantize
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.geometry import validate_rx
@@ -80,8 +81,9 @@ def plot_frame(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from deeperradar.runtime.dsp import range_azimuth
     from matplotlib.patches import Polygon
+
+    from deeperradar.runtime.dsp import range_azimuth
 
     colours = plt.get_cmap("tab10")
     fig = plt.figure(figsize=(15, 8.4), dpi=100)

@@ -21,11 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from torch import Tensor, nn
+
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import steering_matrix
 from deeperradar.hwconfig.profile import WINDOWS, Profile
 from deeperradar.runtime.dsp.spectra import fft_window
-from torch import Tensor, nn
 
 METHODS = ("gap", "full")
 

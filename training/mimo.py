@@ -24,9 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from deeperradar.hwconfig.errors import ConfigError
 from scipy.stats import qmc
 from torch import Tensor, nn
+
+from deeperradar.hwconfig.errors import ConfigError
 
 MODES = ("heuristic", "learned", "budget")
 POOL_SIZE = 9

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from torch import Tensor, nn
+
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
-from torch import Tensor, nn
 
 from .data import SceneConfig, SyntheticDataset
 from .frontend import FrontendConfig, RadarFrontend, log_compress
@@ -158,7 +159,7 @@ def point_scene_adc(profile: Profile, rng: np.random.Generator) -> np.ndarray:
     centres = rng.uniform(5.0, 0.9 * profile.max_range_m, n_cars)
     sin_fov = np.sin(profile.angles[-1])
     az_c = np.arcsin(rng.uniform(-0.95 * sin_fov, 0.95 * sin_fov, n_cars))
-    v_c = rng.uniform(-0.8, 0.8, n_cars) * profile.max_velocity_mps
+    v_c = rng.uniform(-0.8, 0.8, n_cars) * profile.slot_velocity_mps
     per = rng.integers(2, 7, n_cars)
     rng_m = np.concatenate([c + rng.uniform(-2, 2, k) for c, k in zip(centres, per, strict=True)])
     az = np.concatenate(

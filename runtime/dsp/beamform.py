@@ -15,6 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.geometry import steering_matrix
 from deeperradar.hwconfig.profile import Profile

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.profile import Profile
 

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import validate_rx
 from deeperradar.hwconfig.profile import WINDOWS, Profile

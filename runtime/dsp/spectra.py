@@ -18,6 +18,7 @@ from types import ModuleType
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import WINDOWS
 

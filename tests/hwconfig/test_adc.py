@@ -7,6 +7,7 @@ import struct
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import (
     frame_nbytes,

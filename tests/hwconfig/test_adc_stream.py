@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, pack_frame, unpack_frame
 from deeperradar.hwconfig.adc_sources import ReplaySource, write_replay

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import ConfigError, load_profile
 from deeperradar.hwconfig.calibration import (
     calibration_steering_matrix,

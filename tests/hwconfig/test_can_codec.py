@@ -8,6 +8,7 @@ from pathlib import Path
 import cantools
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import can_objects as co
 from deeperradar.hwconfig import load_profile

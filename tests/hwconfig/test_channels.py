@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+
 from deeperradar.hwconfig import Profile, load_profile
 from deeperradar.hwconfig.channels import ChannelConfig, indices_of, mask_of
 from deeperradar.hwconfig.errors import ConfigError

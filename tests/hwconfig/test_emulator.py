@@ -8,6 +8,7 @@ from collections.abc import Iterator, Sequence
 
 import can
 import pytest
+
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.emulator import EmulatorFaults, RadarEmulator

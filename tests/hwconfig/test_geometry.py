@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import ConfigError, load_profile
 from deeperradar.hwconfig.geometry import (
     azimuth_line_array,

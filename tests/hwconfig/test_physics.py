@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import ConfigError, load_profile
 from deeperradar.hwconfig.geometry import rx_positions_m, tx_positions_m
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc, simulate_frame_int16

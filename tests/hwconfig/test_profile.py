@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import ConfigError, load_profile, shipped_profiles
 from deeperradar.hwconfig.profile import PROFILE_DIR, Profile, profile_from_dict
 
@@ -45,7 +46,8 @@ def test_radial_derived_quantities_by_hand() -> None:
     assert p.design_wavelength_m == pytest.approx(C / 76.8e9)
     dv = lam / (2 * 256 * 64e-6)  # 0.1188 m/s
     assert p.velocity_bin_mps == pytest.approx(dv)
-    assert p.max_velocity_mps == pytest.approx(dv * 16 / 2)
+    assert p.slot_velocity_mps == pytest.approx(dv * 16 / 2)
+    assert p.max_velocity_mps == pytest.approx(dv * 256 / 2)
     assert p.frame_period_s == pytest.approx(0.2)
     assert p.slot_width == 16
     np.testing.assert_array_equal(p.tx_offsets, [0, *range(80, 256, 16)])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.udp_packets import (
     FRAME_HEADER_NBYTES,

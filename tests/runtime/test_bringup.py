@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc_sources import SimulatedSource
 from deeperradar.hwconfig.errors import FrameError

@@ -11,6 +11,7 @@ from typing import Any
 import can
 import cantools
 import numpy as np
+
 from deeperradar.hwconfig import load_profile
 
 MINI = load_profile("mini")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import steering_matrix

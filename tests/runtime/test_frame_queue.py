@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 
 import pytest
+
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.runtime.frame_queue import FrameQueue
 

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.runtime.can_bus import read_log
 

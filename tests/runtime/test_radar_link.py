@@ -11,6 +11,7 @@ from pathlib import Path
 
 import can
 import pytest
+
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.channels import ChannelConfig

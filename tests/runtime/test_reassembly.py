@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes
 from deeperradar.hwconfig.adc_stream import StreamFaults, inject_faults

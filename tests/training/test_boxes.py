@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from deeperradar.training.data.boxes import (
     box_corners,
     box_faces,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
@@ -21,7 +22,7 @@ def _frame(profile_name: str, seed: int = 0) -> tuple[object, np.ndarray]:
     scat = Scatterers(
         range_m=rng.uniform(5.0, 0.9 * p.max_range_m, k),
         azimuth_rad=np.arcsin(rng.uniform(-0.45, 0.45, k)),
-        velocity_mps=rng.uniform(-0.8, 0.8, k) * p.max_velocity_mps,
+        velocity_mps=rng.uniform(-0.8, 0.8, k) * p.slot_velocity_mps,
         amplitude=rng.uniform(20.0, 300.0, k) * np.exp(2j * np.pi * rng.random(k)),
     )
     return p, simulate_adc(p, scat, noise_std=3.0, rng=rng)

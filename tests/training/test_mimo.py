@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from scipy import stats
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.training.mimo import (
@@ -17,7 +19,6 @@ from deeperradar.training.mimo import (
     round_half_up,
     temperature_at,
 )
-from scipy import stats
 
 PROFILE = load_profile("mini")
 RX_AZ = PROFILE.rx_az

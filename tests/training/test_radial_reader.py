@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import quantize, to_complex
 from deeperradar.hwconfig.errors import DataError

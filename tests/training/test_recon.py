@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.runtime.dsp import log_compress as np_log_compress

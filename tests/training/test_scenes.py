@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from deeperradar.training.data.boxes import box_corners
 from deeperradar.training.data.scenes import (
     RADIAL_LABELS_ENV,

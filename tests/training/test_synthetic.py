@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.training.data import SceneConfig, SyntheticDataset, Weather, points_in_boxes
 from deeperradar.training.data.lidar import N_PILLAR_CHANNELS

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.profile import Profile
 
 from .boxes import check_boxes, ray_box_intersect

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.adc import quantize_with_stats, to_complex
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile

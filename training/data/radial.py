@@ -37,6 +37,7 @@ from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.errors import DataError
 from deeperradar.hwconfig.profile import Profile
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+
 from deeperradar.hwconfig.errors import DataError
 from deeperradar.hwconfig.profile import Profile, load_profile
 

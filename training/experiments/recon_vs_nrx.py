@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from deeperradar.hwconfig.profile import load_profile
 
 from ..cli_recon import ReconTrainConfig, load_or_build_cache, train
