@@ -4,35 +4,24 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 
 import can
 import pytest
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.emulator import EmulatorFaults, RadarEmulator
+from deeperradar.hwconfig.emulator import EmulatorFaults, NullStreamer, RadarEmulator
 
 MINI = load_profile("mini")
 
 
-class Recorder:
-    """A streamer that records what the emulator asks of it."""
+class Recorder(NullStreamer):
+    """A streamer that records what the emulator asks of it, with a settable frame count."""
 
     def __init__(self) -> None:
-        self.rx: tuple[int, ...] = ()
-        self.tx: tuple[int, ...] = ()
-        self.running = False
+        super().__init__()
         self.frames = 0
-
-    def set_channels(self, rx: Sequence[int], tx: Sequence[int]) -> None:
-        self.rx, self.tx = tuple(rx), tuple(tx)
-
-    def start(self) -> None:
-        self.running = True
-
-    def stop(self) -> None:
-        self.running = False
 
     @property
     def frame_counter(self) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,7 +15,7 @@ import pytest
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.channels import ChannelConfig
-from deeperradar.hwconfig.emulator import RadarEmulator
+from deeperradar.hwconfig.emulator import NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import CanError, CanTimeoutError, RadarRejectedError
 from deeperradar.runtime.can_bus import TrafficLog, open_bus, read_log
 from deeperradar.runtime.radar_link import LinkEventKind, RadarLink, RadarMismatchError
@@ -24,32 +24,10 @@ MINI = load_profile("mini")
 RX = [0, 3, 6, 9, 12]
 
 
-class Recorder:
-    """Streamer stand-in that records channels and whether it runs."""
-
-    def __init__(self) -> None:
-        self.rx: tuple[int, ...] = ()
-        self.tx: tuple[int, ...] = ()
-        self.running = False
-
-    def set_channels(self, rx: Sequence[int], tx: Sequence[int]) -> None:
-        self.rx, self.tx = tuple(rx), tuple(tx)
-
-    def start(self) -> None:
-        self.running = True
-
-    def stop(self) -> None:
-        self.running = False
-
-    @property
-    def frame_counter(self) -> int:
-        return 0
-
-
 @dataclass
 class Rig:
     emu: RadarEmulator
-    rec: Recorder
+    rec: NullStreamer
     host_bus: can.BusABC
     channel: str
 
@@ -76,7 +54,7 @@ def rig() -> Iterator[Rig]:
     channel = f"link-{uuid.uuid4().hex}"
     radar_bus = open_bus("virtual", channel)
     host_bus = open_bus("virtual", channel)
-    rec = Recorder()
+    rec = NullStreamer()
     emu = RadarEmulator(radar_bus, MINI, rec, heartbeat_s=0.02)
     emu.start()
     yield Rig(emu, rec, host_bus, channel)
