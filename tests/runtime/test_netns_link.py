@@ -1,4 +1,4 @@
-"""Cross-process: the emulator CLI and a RadarLink in separate processes over udp_multicast.
+"""Cross-process: the emulator CLI and the runtime (RadarLink, `deeperradar-run`) over udp_multicast.
 
 Both run inside a throw-away network namespace whose only interface is loopback, with a
 multicast route on lo, so no multicast frame can leave through a real interface.
@@ -17,9 +17,11 @@ import textwrap
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from deeperradar.hwconfig import can_codec as cc
+from deeperradar.hwconfig import load_profile
 from deeperradar.runtime.can_bus import read_log
 
 GROUP = "239.74.163.2"  # IPv4 administratively scoped group: routed to lo below
@@ -142,3 +144,60 @@ def test_emulator_process_configured_over_udp_multicast(netns: str, tmp_path: Pa
     assert pushed == [result["config_rx_mask"]] * 2
     statuses = [m for m in frames if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx]
     assert statuses, "no RADAR_STATUS from the emulator process in the log"
+
+
+def test_runtime_cli_and_emulator_in_separate_processes(netns: str, tmp_path: Path) -> None:
+    """What an integration engineer runs: `deeperradar-radar-emu` and `deeperradar-run`.
+
+    Two processes, CAN over udp_multicast, ADC over UDP on loopback: the runtime configures
+    the radar, only the enabled Rx arrive, RA maps come out, and the CAN log shows the mask.
+    """
+    port = 48_000 + os.getpid() % 1000
+    rx = [0, 3, 4, 7, 8, 12, 15]
+    emu_cmd = [
+        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
+        "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        "--udp-dest", f"127.0.0.1:{port}", "--source", "sim", "--log-level", "WARNING",
+    ]  # fmt: skip
+    out, log_path, stats_path = tmp_path / "bringup", tmp_path / "can.asc", tmp_path / "stats.json"
+    run_cmd = [
+        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.runtime.cli",
+        "--profile", "mini", "--rx", ",".join(map(str, rx)),
+        "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        "--udp-port", str(port), "--frames", "8", "--bringup-out", str(out),
+        "--can-log", str(log_path), "--stats-json", str(stats_path),
+    ]  # fmt: skip
+    emu = subprocess.Popen(emu_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert emu.stdout is not None
+        ready = emu.stdout.readline()
+        assert ready.startswith("radar-emu ready"), (ready, emu.stderr.read() if emu.stderr else "")
+        run = subprocess.run(run_cmd, capture_output=True, text=True, timeout=90)
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        try:
+            emu.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+            emu.wait(timeout=5)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert f"configured mini: rx={rx}" in run.stdout
+    stats = json.loads(stats_path.read_text())
+    assert stats["frames_delivered"] >= 8 and stats["drops"]["wrong_rx"] == 0
+
+    maps = sorted(out.glob("ra_*.npz"))
+    assert len(maps) >= 8
+    mini = load_profile("mini")
+    for path in maps:
+        with np.load(path) as z:
+            assert list(z["rx"]) == rx
+            assert z["ra"].shape == (mini.n_angle, mini.n_range) and z["ra"].max() > 0
+    assert (out / "latest.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    frames = read_log(log_path)
+    pushed = [
+        cc.decode(m.arbitration_id, bytes(m.data)).int("RX_EN_MASK")
+        for m in frames
+        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
+    ]
+    assert pushed and set(pushed) == {sum(1 << r for r in rx)}
