@@ -1,4 +1,4 @@
-"""Cross-process: the emulator CLI and the runtime (RadarLink, `deeperradar-run`) over udp_multicast.
+"""Cross-process: the emulator CLI and the runtime (RadarLink, deeperradar-run), udp_multicast.
 
 Both run inside a throw-away network namespace whose only interface is loopback, with a
 multicast route on lo, so no multicast frame can leave through a real interface.
