@@ -6,6 +6,7 @@ multicast route on lo, so no multicast frame can leave through a real interface.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import os
@@ -60,6 +61,29 @@ def netns() -> Iterator[str]:
         subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
 
 
+@contextlib.contextmanager
+def emulator_process(netns: str, port: int, *extra: str) -> Iterator[subprocess.Popen[str]]:
+    """`deeperradar-radar-emu` inside ``netns``, ready when entered, stopped by SIGTERM after."""
+    cmd = [
+        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
+        "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        "--udp-dest", f"127.0.0.1:{port}", "--source", "sim", "--log-level", "WARNING", *extra,
+    ]  # fmt: skip
+    emu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert emu.stdout is not None
+        ready = emu.stdout.readline()
+        assert ready.startswith("radar-emu ready"), (ready, emu.stderr.read() if emu.stderr else "")
+        yield emu
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        try:
+            emu.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+            emu.wait(timeout=5)
+
+
 RUNNER = textwrap.dedent(
     """
     import json, os, signal, socket, sys, time
@@ -101,18 +125,8 @@ RUNNER = textwrap.dedent(
 
 def test_emulator_process_configured_over_udp_multicast(netns: str, tmp_path: Path) -> None:
     port = 47_000 + os.getpid() % 1000
-    emu_cmd = [
-        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
-        "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
-        "--udp-dest", f"127.0.0.1:{port}", "--source", "sim", "--heartbeat-ms", "20",
-        "--log-level", "WARNING",
-    ]  # fmt: skip
-    emu = subprocess.Popen(emu_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert emu.stdout is not None
-        ready = emu.stdout.readline()
-        assert ready.startswith("radar-emu ready"), (ready, emu.stderr.read() if emu.stderr else "")
-        log_path = tmp_path / "link.asc"
+    log_path = tmp_path / "link.asc"
+    with emulator_process(netns, port, "--heartbeat-ms", "20") as emu:
         runner = subprocess.run(
             ["ip", "netns", "exec", netns, sys.executable, "-c", RUNNER,
              GROUP, str(log_path), str(emu.pid), str(port)],
@@ -120,13 +134,6 @@ def test_emulator_process_configured_over_udp_multicast(netns: str, tmp_path: Pa
         )  # fmt: skip
         assert runner.returncode == 0, runner.stderr[-3000:]
         result = json.loads(runner.stdout.strip().splitlines()[-1])
-    finally:
-        emu.send_signal(signal.SIGTERM)
-        try:
-            emu.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            emu.kill()
-            emu.wait(timeout=5)
     # `ip netns exec` execs the program, so the pid we signalled is the emulator itself.
     assert emu.returncode == 0, emu.stderr.read() if emu.stderr else ""
     assert result["first_datagram_bytes"] > 0
@@ -154,11 +161,6 @@ def test_runtime_cli_and_emulator_in_separate_processes(netns: str, tmp_path: Pa
     """
     port = 48_000 + os.getpid() % 1000
     rx = [0, 3, 4, 7, 8, 12, 15]
-    emu_cmd = [
-        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
-        "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
-        "--udp-dest", f"127.0.0.1:{port}", "--source", "sim", "--log-level", "WARNING",
-    ]  # fmt: skip
     out, log_path, stats_path = tmp_path / "bringup", tmp_path / "can.asc", tmp_path / "stats.json"
     run_cmd = [
         "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.runtime.cli",
@@ -167,20 +169,10 @@ def test_runtime_cli_and_emulator_in_separate_processes(netns: str, tmp_path: Pa
         "--udp-port", str(port), "--frames", "8", "--bringup-out", str(out),
         "--can-log", str(log_path), "--stats-json", str(stats_path),
     ]  # fmt: skip
-    emu = subprocess.Popen(emu_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert emu.stdout is not None
-        ready = emu.stdout.readline()
-        assert ready.startswith("radar-emu ready"), (ready, emu.stderr.read() if emu.stderr else "")
+    with emulator_process(netns, port) as emu:
         run = subprocess.run(run_cmd, capture_output=True, text=True, timeout=90)
-    finally:
-        emu.send_signal(signal.SIGTERM)
-        try:
-            emu.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            emu.kill()
-            emu.wait(timeout=5)
     assert run.returncode == 0, run.stderr[-3000:]
+    assert emu.returncode == 0, emu.stderr.read() if emu.stderr else ""
     assert f"configured mini: rx={rx}" in run.stdout
     stats = json.loads(stats_path.read_text())
     assert stats["frames_delivered"] >= 8 and stats["drops"]["wrong_rx"] == 0
