@@ -201,7 +201,11 @@ class ReplaySource:
 
 
 class ReplayWriter:
-    """Records frames into a replay directory; ``close()`` writes the index."""
+    """Records frames into a replay directory; ``close()`` writes the index.
+
+    The directory may exist but must not hold a replay already (an index or frame files):
+    a new recording never overwrites an old one.
+    """
 
     def __init__(
         self,
@@ -211,7 +215,12 @@ class ReplayWriter:
         tx: Sequence[int] | None = None,
     ) -> None:
         self._dir = Path(directory)
-        self._dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self._dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ConfigError(f"cannot create replay directory {self._dir}: {err}") from err
+        if (self._dir / INDEX_NAME).exists() or any(self._dir.glob("frame_*.bin")):
+            raise ConfigError(f"{self._dir} already holds a replay; record into a new directory")
         self._profile = profile
         self.rx = validate_rx(profile, rx)
         self.tx = list(range(profile.n_tx)) if tx is None else [int(t) for t in tx]
@@ -226,7 +235,10 @@ class ReplayWriter:
             raise FrameError(f"frame of {len(self.rx)} Rx must be {expected} bytes, got {len(raw)}")
         name = f"frame_{len(self._frames):06d}.bin"
         path = self._dir / name
-        path.write_bytes(raw)
+        try:
+            path.write_bytes(raw)
+        except OSError as err:
+            raise FrameError(f"cannot write replay frame {path}: {err}") from err
         self._frames.append(name)
         stamp = len(self._stamps) * self._profile.frame_period_s
         self._stamps.append(stamp if timestamp_s is None else timestamp_s)
@@ -245,7 +257,10 @@ class ReplayWriter:
             "timestamps_s": self._stamps,
         }
         path = self._dir / INDEX_NAME
-        path.write_text(json.dumps(index, indent=1) + "\n")
+        try:
+            path.write_text(json.dumps(index, indent=1) + "\n")
+        except OSError as err:
+            raise FrameError(f"cannot write replay index {path}: {err}") from err
         return path
 
 

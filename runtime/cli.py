@@ -5,7 +5,10 @@
 
 Opens the CAN bus (``runtime.can_bus``), pushes and verifies the channel configuration
 (``runtime.radar_link``), starts the radar, reassembles its UDP frames and, in bring-up
-mode (``--bringup-out``), writes an RA map per frame and a PNG of the latest. The radar
+mode (``--bringup-out``), writes an RA map per frame and a PNG of the latest;
+``--record DIR`` keeps every delivered frame as a replay directory
+(``hwconfig.adc_sources``) that ``--emulate-replay`` or ``deeperradar-radar-emu --source``
+streams again. The radar
 link is checked every 50 ms, so a radar that reboots is re-configured and the stream
 resumes. Stats (frames, drops by reason, latency p50/p99, fps) are printed on exit.
 
@@ -21,13 +24,19 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 import can
 
-from deeperradar.hwconfig.adc_sources import AdcSource, ReplaySource, SimulatedSource
+from deeperradar.hwconfig.adc_sources import (
+    AdcSource,
+    ReplaySource,
+    ReplayWriter,
+    SimulatedSource,
+)
 from deeperradar.hwconfig.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.emulator import EmulatorFaults, RadarEmulator
@@ -80,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     stop.add_argument("--frames", type=int, help="stop after N delivered frames")
     stop.add_argument("--duration", type=float, help="stop after S seconds of streaming")
     p.add_argument("--bringup-out", type=Path, help="bring-up mode: RA maps + PNG here")
+    p.add_argument(
+        "--record", type=Path, metavar="DIR", help="keep the delivered frames as a replay here"
+    )
     p.add_argument("--stats-json", type=Path, help="write the final stats as JSON")
     emu = p.add_argument_group("in-process emulated radar")
     emu.add_argument("--emulate", action="store_true", help="run the emulated radar here")
@@ -102,7 +114,8 @@ def _channel_config(args: argparse.Namespace, profile: Profile) -> ChannelConfig
         config = ChannelConfig.from_json(text)
         config.check_profile(profile)
         return config
-    return ChannelConfig.for_profile(profile, args.rx, args.tx)
+    rx = range(profile.n_rx) if args.rx is None else args.rx  # no --rx: the whole array
+    return ChannelConfig.for_profile(profile, rx, args.tx)
 
 
 class _Emulated:
@@ -154,7 +167,11 @@ def run(args: argparse.Namespace) -> tuple[LinkStats, dict[str, Any]]:
     cleanup: list[Any] = [receiver]
     writer: BringupWriter | None = None
     link: RadarLink | None = None
+    recorder: _Recorder | None = None
     try:
+        if args.record is not None:  # before the radar starts: a bad directory fails first
+            recorder = _Recorder(args.record, profile, config)
+            cleanup.append(recorder)
         receiver.start()
         if args.emulate:
             cleanup.append(_Emulated(args, profile, receiver.address))
@@ -178,12 +195,17 @@ def run(args: argparse.Namespace) -> tuple[LinkStats, dict[str, Any]]:
         )
         if args.bringup_out is not None:
             writer = BringupWriter(args.bringup_out, profile, config.rx)
+        processors: list[Callable[[AssembledFrame], object]] = []
+        if writer is not None:
+            processors.append(writer.write)
+        if recorder is not None:
+            processors.append(recorder.write)
         stats.record_event(f"configured in {took * 1e3:.1f} ms")
         try:
             consume(
                 queue,
                 stats,
-                writer.write if writer is not None else None,
+                _chain(processors),
                 check=lambda: _describe(live.check()),
                 max_frames=args.frames,
                 duration_s=args.duration,
@@ -209,10 +231,42 @@ def run(args: argparse.Namespace) -> tuple[LinkStats, dict[str, Any]]:
     return stats, result
 
 
+def _chain(
+    processors: list[Callable[[AssembledFrame], object]],
+) -> Callable[[AssembledFrame], object] | None:
+    if not processors:
+        return None
+    if len(processors) == 1:
+        return processors[0]
+
+    def each(frame: AssembledFrame) -> None:
+        for process in processors:
+            process(frame)
+
+    return each
+
+
 def _describe(event: LinkEvent | None) -> str | None:
     if event is None:
         return None
     return f"{event.kind.value}: {event.detail}; re-pushed in {event.repush_s * 1e3:.1f} ms"
+
+
+class _Recorder:
+    """``--record``: delivered frames into a replay directory, radar time relative to the first."""
+
+    def __init__(self, directory: Path, profile: Profile, config: ChannelConfig) -> None:
+        self.writer = ReplayWriter(directory, profile, config.rx, config.tx)
+        self._t0_ns: int | None = None
+
+    def write(self, frame: AssembledFrame) -> None:
+        stamp_ns = frame.header.timestamp_ns
+        if self._t0_ns is None:
+            self._t0_ns = stamp_ns
+        self.writer.append(bytes(frame.adc_bytes), (stamp_ns - self._t0_ns) / 1e9)
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 class _BusCloser:

@@ -12,7 +12,7 @@ import pytest
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, pack_frame, unpack_frame
-from deeperradar.hwconfig.adc_sources import ReplaySource, write_replay
+from deeperradar.hwconfig.adc_sources import ReplaySource, ReplayWriter, write_replay
 from deeperradar.hwconfig.adc_stream import (
     AdcStreamer,
     SimulatedSource,
@@ -135,6 +135,20 @@ def test_replay_round_trip_and_subset(tmp_path: Path) -> None:
         rep.frame(1, rx, ())
     with pytest.raises(FrameError):
         ReplaySource(tmp_path)  # no index
+
+
+def test_replay_writer_never_overwrites_a_recording(tmp_path: Path) -> None:
+    src = SimulatedSource(MINI, seed=0)
+    frame = src.frame(0, (0, 1), tuple(range(12)))
+    write_replay(tmp_path / "rec", MINI, [frame], rx=(0, 1))
+    before = {p.name: p.read_bytes() for p in (tmp_path / "rec").iterdir()}
+    with pytest.raises(ConfigError, match="already holds a replay"):
+        ReplayWriter(tmp_path / "rec", MINI, rx=(0, 1))
+    assert {p.name: p.read_bytes() for p in (tmp_path / "rec").iterdir()} == before
+    writer = ReplayWriter(tmp_path / "new", MINI, rx=(0, 1))
+    with pytest.raises(FrameError, match="must be"):
+        writer.append(frame[:-2])  # a frame of the wrong size is refused, nothing written
+    assert not list((tmp_path / "new").glob("frame_*.bin"))
 
 
 def test_streamer_refuses_non_loopback_and_bad_config() -> None:

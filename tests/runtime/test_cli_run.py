@@ -13,6 +13,7 @@ import cantools
 import numpy as np
 
 from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig.adc_sources import ReplaySource, SimulatedSource
 
 MINI = load_profile("mini")
 DBC = Path(__file__).resolve().parents[2] / "hwconfig" / "radar.dbc"
@@ -111,6 +112,53 @@ def test_run_survives_radar_reboot(tmp_path: Path) -> None:
             counters.append(int(z["frame_counter"]))
             assert list(z["rx"]) == [1, 3, 4]  # never a frame of the rebooted default set
     assert max(counters) >= 8, counters  # the stream resumed after the reboot at frame 4
+
+
+def test_run_records_a_replay_that_streams_again(tmp_path: Path) -> None:
+    """--record keeps the delivered frames byte-exact; --emulate-replay streams them again."""
+    rx = (1, 4, 7)
+    first, second = tmp_path / "first", tmp_path / "second"
+    _, stats = _run(tmp_path, "--rx", "1,4,7", "--frames", "6", "--record", str(first))
+    recorded = ReplaySource(first, MINI)
+    assert recorded.rx == rx and len(recorded) == stats["frames_delivered"] == 6
+    frames = [recorded.frame(i, rx, ()) for i in range(len(recorded))]
+    # what the emulated radar synthesised (seed 0), frame counters from 0 on
+    sim = SimulatedSource(MINI, seed=0)
+    radar = [sim.frame(i, rx, tuple(range(MINI.n_tx))) for i in range(16)]
+    assert all(f in radar for f in frames) and frames[0] != frames[1]
+
+    _, stats2 = _run(
+        tmp_path,
+        "--rx",
+        "4,7",  # a subset of the recorded Rx: the replay streams only those
+        "--frames",
+        "4",
+        "--emulate-replay",
+        str(first),
+        "--record",
+        str(second),
+    )
+    replayed = ReplaySource(second, MINI)
+    assert replayed.rx == (4, 7) and len(replayed) == stats2["frames_delivered"] == 4
+    subset = {recorded.frame(i, (4, 7), ()) for i in range(len(recorded))}
+    assert all(replayed.frame(i, (4, 7), ()) in subset for i in range(len(replayed)))
+
+    # a second recording into the same directory is refused before the radar starts
+    before = sorted(p.name for p in first.iterdir())
+    proc = subprocess.run(
+        [*_command(), "--emulate", "--frames", "1", "--udp-port", "0", "--record", str(first)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 2 and "already holds a replay" in proc.stderr
+    assert sorted(p.name for p in first.iterdir()) == before
+
+
+def test_run_without_rx_runs_the_whole_array(tmp_path: Path) -> None:
+    _, stats = _run(tmp_path, "--frames", "2")
+    assert stats["config"]["rx"] == list(range(MINI.n_rx)) and stats["frames_delivered"] == 2
 
 
 def test_run_reports_bad_rx_clearly(tmp_path: Path) -> None:
