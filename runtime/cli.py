@@ -6,11 +6,10 @@
 Opens the CAN bus (``runtime.can_bus``), pushes and verifies the channel configuration
 (``runtime.radar_link``), starts the radar, reassembles its UDP frames and, in bring-up
 mode (``--bringup-out``), writes an RA map per frame and a PNG of the latest;
-``--record DIR`` keeps every delivered frame as a replay directory
-(``hwconfig.adc_sources``) that ``--emulate-replay`` or ``deeperradar-radar-emu --source``
-streams again. The radar
-link is checked every 50 ms, so a radar that reboots is re-configured and the stream
-resumes. Stats (frames, drops by reason, latency p50/p99, fps) are printed on exit.
+``--record DIR`` keeps every delivered frame as a replay directory (``hwconfig.adc_sources``)
+that ``--emulate-replay`` or ``deeperradar-radar-emu --source`` streams again. The radar link
+is checked every 50 ms, so a radar that reboots is re-configured and the stream resumes.
+Stats (frames, drops by reason, latency p50/p99, fps) are printed on exit.
 
 ``--emulate`` runs the emulated radar (``hwconfig.emulator`` + ``hwconfig.adc_stream``) in
 this process on the same bus channel: the one-command first try.
@@ -236,8 +235,6 @@ def _chain(
 ) -> Callable[[AssembledFrame], object] | None:
     if not processors:
         return None
-    if len(processors) == 1:
-        return processors[0]
 
     def each(frame: AssembledFrame) -> None:
         for process in processors:
