@@ -227,9 +227,9 @@ class ReplayWriter:
         self._frames: list[str] = []
         self._stamps: list[float] = []
 
-    def append(self, frame: IqArray | bytes, timestamp_s: float | None = None) -> Path:
-        """Write one frame (int16 I/Q or wire bytes of the writer's Rx) as the next file."""
-        raw = frame if isinstance(frame, bytes) else pack_frame(frame)
+    def append(self, frame: IqArray | bytes | memoryview, timestamp_s: float | None = None) -> Path:
+        """Write one frame (int16 I/Q, or wire bytes of the writer's Rx) as the next file."""
+        raw = frame if isinstance(frame, bytes | memoryview) else pack_frame(frame)
         expected = frame_nbytes(self._profile, len(self.rx))
         if len(raw) != expected:
             raise FrameError(f"frame of {len(self.rx)} Rx must be {expected} bytes, got {len(raw)}")

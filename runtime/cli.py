@@ -260,7 +260,7 @@ class _Recorder:
         stamp_ns = frame.header.timestamp_ns
         if self._t0_ns is None:
             self._t0_ns = stamp_ns
-        self.writer.append(bytes(frame.adc_bytes), (stamp_ns - self._t0_ns) / 1e9)
+        self.writer.append(frame.adc_bytes, (stamp_ns - self._t0_ns) / 1e9)
 
     def close(self) -> None:
         self.writer.close()
