@@ -44,7 +44,7 @@ def main() -> int:
     prov = provenance()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "demo-run"
-        cmd = [sys.executable, "-m", "deeperradar.training.cli_demo", "--out", str(out)]
+        cmd = [sys.executable, "-m", "deeperradar.demo.cli", "--out", str(out)]
         cmd += args.demo_args
         load_start = os.getloadavg()
         t0 = time.perf_counter()

@@ -22,6 +22,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
 from export_fixture import IMAGE_SHAPE, expected_boxes, write_fixture_export  # noqa: E402
 
+from deeperradar.demo import cli as cli_demo  # noqa: E402
+from deeperradar.demo import stages as demo  # noqa: E402
 from deeperradar.hwconfig import can_codec as cc  # noqa: E402
 from deeperradar.hwconfig import load_profile  # noqa: E402
 from deeperradar.hwconfig.adc import unpack_frame  # noqa: E402
@@ -30,7 +32,6 @@ from deeperradar.hwconfig.errors import DataError  # noqa: E402
 from deeperradar.runtime.can_bus import read_log  # noqa: E402
 from deeperradar.runtime.sensor_replay import SENSOR_INDEX, SensorReplayWriter  # noqa: E402
 from deeperradar.runtime.sinks import read_boxes  # noqa: E402
-from deeperradar.training import cli_demo, demo  # noqa: E402
 from deeperradar.training.config import TrainConfig  # noqa: E402
 
 MINI = load_profile("mini")
@@ -38,7 +39,7 @@ RX = (0, 4, 9, 13)
 ALL_RX = tuple(range(MINI.n_rx))
 ALL_TX = tuple(range(MINI.n_tx))
 N_REPLAY = 3
-DEMO = [sys.executable, "-m", "deeperradar.training.cli_demo"]
+DEMO = [sys.executable, "-m", "deeperradar.demo.cli"]
 
 
 def _free_udp_port() -> int:
@@ -182,7 +183,7 @@ def test_lean_install_says_what_to_install(tmp_path: Path) -> None:
     """Without torch (the vehicle install) the demo names the extra, in one line."""
     code = (
         "import sys; sys.modules['torch'] = None; "
-        "from deeperradar.training.cli_demo import main; "
+        "from deeperradar.demo.cli import main; "
         f"sys.exit(main(['--out', {str(tmp_path / 'run')!r}]))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

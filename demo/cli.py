@@ -8,7 +8,7 @@ configuration, streams frames through the runtime and prints a summary: learned 
 Rx, AP of the exported model on the test split, boxes per frame, latency p50/p99, frames
 dropped by reason; it writes a picture of one frame with its detections and the ground
 truth. ``--reuse DIR`` picks up the finished stages of an earlier run, so a second call only
-streams. The stages are ``training.demo``; this module parses flags and prints. Bad input
+streams. The stages are ``demo.stages``; this module parses flags and prints. Bad input
 is one line on stderr and exit status 2, never a traceback.
 """
 
@@ -21,8 +21,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from deeperradar.hwconfig.errors import DeeperRadarError
-
-from .cli_entry import TRAIN_EXTRA
+from deeperradar.training.cli_entry import TRAIN_EXTRA
 
 PROG = "deeperradar-demo"
 DEFAULT_OUT = Path("demo-run")
@@ -81,11 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _train_config(args: argparse.Namespace) -> Any:
-    from .config import DataConfig, TrainConfig
-    from .data.camera import CameraConfig
-    from .detector import DetectorConfig
-    from .mimo import MimoConfig
-    from .model import ModelConfig
+    from deeperradar.training.config import DataConfig, TrainConfig
+    from deeperradar.training.data.camera import CameraConfig
+    from deeperradar.training.detector import DetectorConfig
+    from deeperradar.training.mimo import MimoConfig
+    from deeperradar.training.model import ModelConfig
 
     v = {k: d if getattr(args, k) is None else getattr(args, k) for k, d in TRAIN_DEFAULTS.items()}
     camera = CameraConfig()
@@ -198,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        from .demo import DemoConfig, run_demo
+        from .stages import DemoConfig, run_demo
 
         train_cfg = _train_config(args)
         out = args.reuse if args.reuse is not None else (args.out or DEFAULT_OUT)

@@ -57,8 +57,7 @@ from deeperradar.runtime.runner import read_manifest
 from deeperradar.runtime.sensor_replay import SensorReplay, SensorReplayWriter
 from deeperradar.runtime.session import RunReport, run
 from deeperradar.runtime.sinks import read_boxes
-
-from .config import TrainConfig
+from deeperradar.training.config import TrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +157,7 @@ def check_udp_port(port: int, host: str = "127.0.0.1") -> None:
 
 # ------------------------------------------------------------------ stages
 def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
-    from .loop import CHECKPOINT, frames_for, train
+    from deeperradar.training.loop import CHECKPOINT, frames_for, train
 
     run_dir = out / "train"
     metrics = run_dir / "metrics.json"
@@ -200,7 +199,7 @@ def _export(config: DemoConfig, out: Path) -> Path:
 
 def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     """The first test frames as the radar and the camera deliver them, and their truth."""
-    from .loop import dataset_for
+    from deeperradar.training.loop import dataset_for
 
     replay = out / "replay"
     if (replay / INDEX_NAME).exists() and (replay / TRUTH_FILE).exists():
