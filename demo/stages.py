@@ -157,7 +157,8 @@ def check_udp_port(port: int, host: str = "127.0.0.1") -> None:
 
 # ------------------------------------------------------------------ stages
 def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
-    from deeperradar.training.loop import CHECKPOINT, frames_for, train
+    from deeperradar.training.loop import CHECKPOINT, train
+    from deeperradar.training.selection import frames_for
 
     run_dir = out / "train"
     metrics = run_dir / "metrics.json"
@@ -199,7 +200,7 @@ def _export(config: DemoConfig, out: Path) -> Path:
 
 def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     """The first test frames as the radar and the camera deliver them, and their truth."""
-    from deeperradar.training.loop import dataset_for
+    from deeperradar.training.selection import dataset_for
 
     replay = out / "replay"
     if (replay / INDEX_NAME).exists() and (replay / TRUTH_FILE).exists():

@@ -40,7 +40,7 @@ from deeperradar.runtime.manifest import (
 )
 from deeperradar.training.checkpoint import Checkpoint, load_checkpoint
 from deeperradar.training.eval.ap import evaluate
-from deeperradar.training.loop import dataset_for
+from deeperradar.training.selection import dataset_for
 
 from .graph import DeployModel, deploy_feeds, source_boxes
 from .onnx_io import (

@@ -19,7 +19,8 @@ from deeperradar.hwconfig.errors import DeeperRadarError
 from .checkpoint import load_checkpoint
 from .eval.ap import PROTOCOLS
 from .eval.preds import FramePredictions, write_predictions
-from .loop import evaluate_model, frames_for
+from .predict import evaluate_model
+from .selection import frames_for
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,6 +1,7 @@
-"""Training and evaluation of the design module + fusion detector (one run, one process or DDP).
+"""The training loop of the design module + fusion detector (one run, one process or DDP).
 
-``train(config, out_dir)`` runs ``config.steps`` Adam steps on cached frames (``training.frames``),
+``train(config, out_dir)`` runs ``config.steps`` Adam steps on cached frames (which frames, and
+which batch each step reads, is ``training.selection``),
 logs metrics as JSON lines, checkpoints atomically every ``checkpoint_every`` steps and at the
 end, and evaluates the deploy-time model (the hard mask) on the test split. With ``resume`` it
 continues exactly where the last checkpoint left off: weights, optimizer, RNG and data order
@@ -16,7 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,13 +26,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from deeperradar.hwconfig.errors import CheckpointError, ConfigError, DataError
-from deeperradar.hwconfig.profile import Profile, load_profile
+from deeperradar.hwconfig.errors import CheckpointError, ConfigError
+from deeperradar.hwconfig.profile import load_profile
 
 from .checkpoint import check_profile, read_payload, save_checkpoint
 from .config import TrainConfig
-from .data import SceneConfig, SyntheticDataset
-from .detector.grid import PolarGrid
 from .detector.losses import focal_sum, l1_sum, total_loss
 from .dist import (
     DistContext,
@@ -41,124 +40,19 @@ from .dist import (
     resolve_device,
     shutdown,
 )
-from .eval.ap import evaluate
 from .experiments.provenance import provenance
-from .frames import FrameSet, build_frames
 from .mimo import temperature_at
 from .model import DeeperRadarModel
+from .predict import evaluate_model
+from .selection import batch_order, check_stack_data, frames_for, to_tensors
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.jsonl"
-SPLIT_SEED_OFFSET = {"train": 0, "val": 1, "test": 2}
 
 
-# --------------------------------------------------------------------------- data
-def dataset_for(config: TrainConfig, profile: Profile, split: str) -> Any:
-    """The map-style dataset of a split: the simulator, or RADIal recordings."""
-    data = config.data
-    size = {"train": data.n_train, "val": data.n_val, "test": data.n_test}[split]
-    if data.source == "synthetic":
-        scene = SceneConfig(use_radial_labels=data.radial_layouts)
-        return SyntheticDataset(profile, split, seed=data.data_seed, size=size, config=scene)
-    from .data.radial import RadialDataset  # the real recordings, read on demand
-
-    assert data.radial_root is not None and data.radial_labels is not None  # DataConfig checks
-    return FirstFrames(
-        RadialDataset(data.radial_root, data.radial_labels, profile, split=split), size
-    )
-
-
-class FirstFrames:
-    """The first ``size`` frames of a dataset (all of them when it has fewer)."""
-
-    def __init__(self, dataset: Any, size: int) -> None:
-        self.dataset = dataset
-        self.size = min(int(size), len(dataset))
-        self.modalities = dataset_modalities(dataset)
-
-    def __len__(self) -> int:
-        return self.size
-
-    def __getitem__(self, index: int) -> Any:
-        if not 0 <= index < self.size:
-            raise IndexError(f"index {index} out of range for {self.size} frames")
-        return self.dataset[index]
-
-
-def dataset_modalities(ds: Any) -> tuple[str, ...]:
-    """The sensors a dataset really records (RADIal recordings may lack some)."""
-    own = getattr(ds, "modalities", None)
-    if own is None:
-        own = getattr(getattr(ds, "config", None), "modalities", None)
-    return tuple(own) if own is not None else ("radar", "camera", "lidar")
-
-
-def frames_for(
-    config: TrainConfig,
-    profile: Profile,
-    split: str,
-    cache_dir: Path | None,
-    workers: int = 1,
-) -> FrameSet:
-    """Cached frames of a split (every sensor, so every stack shares one cache)."""
-    ds = dataset_for(config, profile, split)
-    if len(ds) == 0:
-        raise DataError(f"split {split!r} has no frames")
-    description = {
-        "profile": profile.hash,
-        "split": split,
-        "size": len(ds),
-        "data": config.data.__dict__,
-        "scene": repr(getattr(ds, "config", None)),
-        "bev_stride": config.model.detector.bev_stride,
-        "modalities": list(dataset_modalities(ds)),
-    }
-    grid = PolarGrid.for_profile(profile, config.model.detector.bev_stride)
-    return build_frames(ds, profile, grid, description, cache_dir, workers)
-
-
-def check_stack_data(config: TrainConfig, frames: FrameSet) -> None:
-    """A stack the data cannot feed (e.g. C on frames without images) is a clear error."""
-    det = config.model.detector
-    needs = {"camera": det.has_camera, "lidar": det.has_lidar, "radar": det.has_radar}
-    present = frames.meta.get("modalities")
-    if present is None:
-        return
-    missing = [m for m, need in needs.items() if need and m not in present]
-    if missing:
-        raise ConfigError(f"stack {det.stack!r} needs {missing}, which these frames lack")
-
-
-def batch_order(seed: int, step: int, batch: int, n_frames: int) -> np.ndarray:
-    """Global frame indices of one step: epochs of a seeded permutation, dropping the tail."""
-    per_epoch = n_frames // batch
-    epoch, pos = divmod(step, per_epoch)
-    perm = np.random.default_rng([seed, 7919, epoch]).permutation(n_frames)
-    return perm[pos * batch : (pos + 1) * batch]
-
-
-def to_tensors(
-    frames: FrameSet, idx: Sequence[int] | np.ndarray, model: DeeperRadarModel, device: torch.device
-) -> dict[str, Tensor | None]:
-    """The model inputs and targets of frames ``idx`` (None for sensors the stack skips)."""
-    idx = np.sort(np.asarray(idx))  # memory-mapped reads in order
-    det = model.config.detector
-
-    def t(a: np.ndarray) -> Tensor:
-        return torch.from_numpy(np.ascontiguousarray(a[idx])).to(device)
-
-    return {
-        "rd": t(frames.rd) if det.has_radar else None,
-        "image": t(frames.image) if det.has_camera else None,
-        "lidar": t(frames.lidar) if det.has_lidar else None,
-        "heat": t(frames.heat)[:, None],
-        "reg": t(frames.reg),
-        "regmask": t(frames.regmask),
-    }
-
-
+# --------------------------------------------------------------------------- the step
 class TrainStep(nn.Module):
     """The whole differentiable step as one module, so DDP can wrap it."""
 
@@ -174,32 +68,6 @@ class TrainStep(nn.Module):
         mask = self.model.mimo(1).expand(b, -1) if self.model.frontend is not None else None
         heat, reg = self.model(rd, image, lidar, mask)
         return heat, reg, self.model.mimo.budget_loss()
-
-
-# --------------------------------------------------------------------------- predict / eval
-@torch.no_grad()
-def predict(
-    model: DeeperRadarModel, frames: FrameSet, batch_size: int = 16, device: str = "cpu"
-) -> list[np.ndarray]:
-    """Deploy-time predictions (hard mask) per frame: a list of (K, 8) arrays."""
-    model.eval()
-    dev = torch.device(device)
-    out: list[np.ndarray] = []
-    hard = model.mimo.hard_mask().to(dev)
-    for start in range(0, len(frames), batch_size):
-        idx = np.arange(start, min(start + batch_size, len(frames)))
-        b = to_tensors(frames, idx, model, dev)
-        mask = hard[None].expand(len(idx), -1) if model.frontend is not None else None
-        boxes = model.predict(b["rd"], b["image"], b["lidar"], mask)  # (B, K, 8)
-        out.extend(boxes.cpu().numpy().astype(np.float32))
-    return out
-
-
-def evaluate_model(
-    model: DeeperRadarModel, frames: FrameSet, protocol: str = "coco", device: str = "cpu"
-) -> tuple[dict[str, Any], list[np.ndarray]]:
-    preds = predict(model, frames, device=device)
-    return evaluate(preds, frames.boxes, protocol=protocol), preds
 
 
 def mimo_summary(model: DeeperRadarModel) -> dict[str, Any]:

@@ -19,9 +19,10 @@ from deeperradar.training.cli_train import main as train_main
 from deeperradar.training.config import DataConfig, TrainConfig
 from deeperradar.training.detector import DetectorConfig
 from deeperradar.training.frames import FrameSet
-from deeperradar.training.loop import check_stack_data, train
+from deeperradar.training.loop import train
 from deeperradar.training.mimo import MimoConfig
 from deeperradar.training.model import ModelConfig
+from deeperradar.training.selection import check_stack_data
 
 TINY = ["--n-train", "8", "--n-test", "4", "--width", "8", "--batch-size", "2", "--quiet"]
 

@@ -26,8 +26,8 @@ from ..checkpoint import load_checkpoint
 from ..detector.backbones import CameraBackbone
 from ..detector.fusion import FusionLayer
 from ..detector.targets import encode_targets
-from ..loop import frames_for, to_tensors
 from ..model import DeeperRadarModel
+from ..selection import frames_for, to_tensors
 
 
 def _last_layer(model: DeeperRadarModel) -> FusionLayer:

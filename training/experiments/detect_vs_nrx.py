@@ -140,7 +140,7 @@ def ensure_frames(plan: Plan, width: int, cache: Path, workers: int) -> None:
     """Simulate the train and test frames once, before the runs share them."""
     from deeperradar.hwconfig.profile import load_profile
 
-    from ..loop import frames_for
+    from ..selection import frames_for
 
     cfg = run_config(Run("R+C", "budget", None, 0, 1), plan, width)
     profile = load_profile(cfg.profile)
