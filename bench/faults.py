@@ -241,7 +241,7 @@ def _free_port() -> int:
 def genuine_frames() -> set[bytes]:
     """Every frame the emulated radar can send for RX: its seeded simulator's ring."""
     from deeperradar.hwconfig import load_profile
-    from deeperradar.hwconfig.adc_sources import SimulatedSource
+    from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
 
     profile = load_profile("mini")
     sim = SimulatedSource(profile, seed=0)
@@ -254,7 +254,7 @@ def run_case(fault: Fault, seconds: float, work: Path, env: dict[str, str]) -> d
     proxy = Proxy(fault, ("127.0.0.1", rt_port), seed=7)
     proxy.start()
     emu_cmd = [
-        sys.executable, "-m", "deeperradar.hwconfig.cli_emulator", "--profile", "mini",
+        sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator", "--profile", "mini",
         "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-dest", f"127.0.0.1:{proxy.port}", "--source", "sim", "--log-level", "ERROR",
     ]  # fmt: skip
@@ -334,7 +334,7 @@ def _corrupt(record: Path) -> tuple[int, int]:
     if not (record / "index.json").exists():
         return 0, 0
     from deeperradar.hwconfig import load_profile
-    from deeperradar.hwconfig.adc_sources import ReplaySource
+    from deeperradar.hwconfig.emu.adc_sources import ReplaySource
 
     if _GENUINE is None:
         _GENUINE = genuine_frames()

@@ -55,7 +55,7 @@ def _stream(
     profile_name: str, rx: list[int], port: int, seconds: float, faults: dict[str, Any], out: Any
 ) -> None:
     from deeperradar.hwconfig import load_profile
-    from deeperradar.hwconfig.adc_stream import AdcStreamer, SimulatedSource, StreamFaults
+    from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, SimulatedSource, StreamFaults
 
     profile = load_profile(profile_name)
     src = SimulatedSource(profile, seed=0)
@@ -84,7 +84,7 @@ def run_case(
 ) -> dict[str, Any]:
     """One case, in this process: receiver here, streamer in a forked child."""
     from deeperradar.hwconfig import load_profile
-    from deeperradar.hwconfig.adc_sources import SimulatedSource
+    from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
     from deeperradar.runtime.frame_queue import FrameQueue
     from deeperradar.runtime.pipeline import consume, drain_unconsumed
     from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
@@ -166,7 +166,7 @@ def config_timing(trials: int) -> dict[str, Any]:
     """
     from deeperradar.hwconfig import load_profile, secoc
     from deeperradar.hwconfig.channels import ChannelConfig
-    from deeperradar.hwconfig.emulator import NullStreamer, RadarEmulator
+    from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
     from deeperradar.runtime.can_bus import open_bus
     from deeperradar.runtime.radar_link import RadarLink
 

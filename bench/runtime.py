@@ -106,7 +106,7 @@ def replay(work: Path, export_dir: Path, n_frames: int) -> Path:
     """Simulated frames of the export's Rx (+ camera sidecar for C stacks), cached."""
     from deeperradar.hwconfig import load_profile
     from deeperradar.hwconfig.adc import pack_frame, quantize
-    from deeperradar.hwconfig.adc_sources import ReplayWriter
+    from deeperradar.hwconfig.emu.adc_sources import ReplayWriter
     from deeperradar.runtime.manifest import IMAGE_INPUT, Manifest, uses
     from deeperradar.runtime.sensor_replay import SensorReplayWriter
     from deeperradar.training.data.synthetic import SyntheticDataset
@@ -154,7 +154,7 @@ def netns() -> Iterator[str]:
 @contextlib.contextmanager
 def emulator(ns: str, profile: str, source: Path) -> Iterator[subprocess.Popen[str]]:
     cmd = [
-        "ip", "netns", "exec", ns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
+        "ip", "netns", "exec", ns, sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator",
         "--profile", profile, "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-dest", f"127.0.0.1:{PORT}", "--source", str(source), "--log-level", "WARNING",
     ]  # fmt: skip

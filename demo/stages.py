@@ -8,7 +8,7 @@ finished product that a later call with ``reuse`` picks up instead of redoing it
     OUT/export/          deeperradar-export at the learned n_R: model.onnx, manifest.json,
                          channels.json
     OUT/replay/          the simulated test frames as the radar sees them: ADC of all 16 Rx
-                         (hwconfig.adc_sources replay), camera sidecar
+                         (hwconfig.emu.adc_sources replay), camera sidecar
                          (runtime.sensor_replay) and the ground truth (truth.npz)
     OUT/stream-<k>/      one streaming run: boxes.jsonl, stats.json, can.asc, run.mcap
                          (with the [viz] extra), frame.png, summary.json
@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from deeperradar.hwconfig.adc import quantize, to_complex, unpack_frame
-from deeperradar.hwconfig.adc_sources import INDEX_NAME, ReplaySource, write_replay
+from deeperradar.hwconfig.emu.adc_sources import INDEX_NAME, ReplaySource, write_replay
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
 from deeperradar.hwconfig.secoc import KEY_ENV, SecOcKey
@@ -228,7 +228,7 @@ def emulated_radar(
 ) -> Iterator[subprocess.Popen[str]]:
     """``deeperradar-radar-emu`` as its own process, listening when entered, stopped after."""
     cmd = [
-        sys.executable, "-m", "deeperradar.hwconfig.cli_emulator", "--profile", profile,
+        sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator", "--profile", profile,
         "--can-interface", "udp_multicast", "--can-channel", group,
         "--udp-dest", f"127.0.0.1:{port}", "--source", str(replay), "--log-level", "ERROR",
     ]  # fmt: skip

@@ -13,7 +13,7 @@ sinks (``runtime.sinks``): ``--boxes-out`` JSON lines, ``--can-objects`` CAN obj
 Opens the CAN bus (``runtime.can_bus``), pushes and verifies the channel configuration
 (``runtime.radar_link``), starts the radar, reassembles its UDP frames and, in bring-up
 mode (``--bringup-out``), writes an RA map per frame and a PNG of the latest;
-``--record DIR`` keeps every delivered frame as a replay directory (``hwconfig.adc_sources``)
+``--record DIR`` keeps every delivered frame as a replay directory (``hwconfig.emu.adc_sources``)
 that ``--emulate-replay`` or ``deeperradar-radar-emu --source`` streams again. The radar link
 is checked every 50 ms, so a radar that reboots is re-configured and the stream resumes.
 Stats (frames, drops by reason, latency p50/p99, fps) are printed on exit, and written
@@ -23,7 +23,7 @@ Exit status: 0 frames delivered, 1 none delivered, 2 any other error (one line o
 This module only parses flags into a frozen ``runtime.config.RuntimeConfig``; the run is
 ``runtime.session.run(config)`` and its consume loop ``runtime.pipeline``.
 
-``--emulate`` runs the emulated radar (``hwconfig.emulator`` + ``hwconfig.adc_stream``) in
+``--emulate`` runs the emulated radar (``hwconfig.emu.emulator`` + ``hwconfig.emu.adc_stream``) in
 this process on the same bus channel: the one-command first try.
 """
 

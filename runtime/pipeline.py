@@ -24,8 +24,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
-from deeperradar.hwconfig.adc_sources import ReplayWriter
 from deeperradar.hwconfig.channels import ChannelConfig
+from deeperradar.hwconfig.emu.adc_sources import ReplayWriter
 from deeperradar.hwconfig.errors import ConfigError, StreamError
 from deeperradar.hwconfig.profile import Profile
 

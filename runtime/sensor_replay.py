@@ -1,6 +1,6 @@
 """Camera and LiDAR beside a radar replay: the sidecar the fusion stacks read per frame.
 
-A replay directory (``hwconfig.adc_sources``, ``deeperradar-adc-replay``) may carry, beside
+A replay directory (``hwconfig.emu.adc_sources``, ``deeperradar-adc-replay``) may carry, beside
 its ``frame_<i>.bin`` ADC files, the synchronised camera image and LiDAR grid of each frame
 exactly as the model takes them (sidecar format ``deeperradar-sensor-replay``, version 1)::
 

@@ -31,11 +31,11 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import can
 
-from deeperradar.hwconfig.adc_sources import AdcSource, ReplaySource, SimulatedSource
-from deeperradar.hwconfig.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.can_options import hands_back_own_frames
 from deeperradar.hwconfig.channels import ChannelConfig
-from deeperradar.hwconfig.emulator import EmulatorFaults, RadarEmulator
+from deeperradar.hwconfig.emu.adc_sources import AdcSource, ReplaySource, SimulatedSource
+from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
+from deeperradar.hwconfig.emu.emulator import EmulatorFaults, RadarEmulator
 from deeperradar.hwconfig.errors import CanError, ConfigError, DeeperRadarError, StreamError
 from deeperradar.hwconfig.profile import Profile, load_profile
 

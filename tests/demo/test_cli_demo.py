@@ -27,7 +27,7 @@ from deeperradar.demo import stages as demo  # noqa: E402
 from deeperradar.hwconfig import can_codec as cc  # noqa: E402
 from deeperradar.hwconfig import load_profile  # noqa: E402
 from deeperradar.hwconfig.adc import unpack_frame  # noqa: E402
-from deeperradar.hwconfig.adc_sources import ReplaySource, SimulatedSource, write_replay  # noqa: E402
+from deeperradar.hwconfig.emu.adc_sources import ReplaySource, SimulatedSource, write_replay  # noqa: E402
 from deeperradar.hwconfig.errors import DataError  # noqa: E402
 from deeperradar.runtime.can_bus import read_log  # noqa: E402
 from deeperradar.runtime.sensor_replay import SENSOR_INDEX, SensorReplayWriter  # noqa: E402

@@ -13,8 +13,8 @@ import pytest
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, pack_frame, unpack_frame
-from deeperradar.hwconfig.adc_sources import ReplaySource, ReplayWriter, write_replay
-from deeperradar.hwconfig.adc_stream import (
+from deeperradar.hwconfig.emu.adc_sources import ReplaySource, ReplayWriter, write_replay
+from deeperradar.hwconfig.emu.adc_stream import (
     AdcStreamer,
     SimulatedSource,
     StreamFaults,

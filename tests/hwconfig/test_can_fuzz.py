@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
 from deeperradar.hwconfig.channels import mask_of
-from deeperradar.hwconfig.emulator import NullStreamer, RadarEmulator
+from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
 
 MINI = load_profile("mini")
 KEY = secoc.SecOcKey(bytes(range(16)))

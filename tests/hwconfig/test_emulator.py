@@ -12,7 +12,7 @@ import pytest
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
-from deeperradar.hwconfig.emulator import EmulatorFaults, NullStreamer, RadarEmulator
+from deeperradar.hwconfig.emu.emulator import EmulatorFaults, NullStreamer, RadarEmulator
 
 MINI = load_profile("mini")
 
@@ -232,7 +232,7 @@ def test_reboot_hook_after_frames(node: tuple[RadarEmulator, Recorder, Host]) ->
 
 
 def test_cli_rejects_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
-    from deeperradar.hwconfig.cli_emulator import main
+    from deeperradar.hwconfig.emu.cli_emulator import main
 
     assert main(["--profile", "no-such-profile", "--no-adc", "--no-auth"]) == 2
     assert "unknown profile" in capsys.readouterr().err
@@ -307,7 +307,7 @@ def test_authenticating_radar_waits_for_the_authenticator() -> None:
 def test_cli_bad_freshness_file_is_a_clear_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from deeperradar.hwconfig.cli_emulator import main
+    from deeperradar.hwconfig.emu.cli_emulator import main
 
     bad = tmp_path / "fv"
     bad.write_text("not a number\n")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.adc_sources import SimulatedSource
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.udp_packets import FRAME_HEADER_NBYTES, FrameHeader, indices_to_mask
 from deeperradar.runtime import pictures

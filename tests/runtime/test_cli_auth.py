@@ -19,10 +19,10 @@ import pytest
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
-from deeperradar.hwconfig.adc_sources import SimulatedSource
-from deeperradar.hwconfig.adc_stream import AdcStreamer
 from deeperradar.hwconfig.can_options import open_bus
-from deeperradar.hwconfig.emulator import RadarEmulator
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
+from deeperradar.hwconfig.emu.adc_stream import AdcStreamer
+from deeperradar.hwconfig.emu.emulator import RadarEmulator
 from deeperradar.runtime.cli import main
 
 MINI = load_profile("mini")

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.adc_sources import SimulatedSource, write_replay
-from deeperradar.hwconfig.cli_emulator import main as emu_main
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
+from deeperradar.hwconfig.emu.cli_emulator import main as emu_main
 from deeperradar.runtime.cli import main as run_main
 
 MINI = load_profile("mini")

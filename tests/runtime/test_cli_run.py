@@ -17,7 +17,7 @@ import pytest
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.adc_sources import ReplaySource, SimulatedSource
+from deeperradar.hwconfig.emu.adc_sources import ReplaySource, SimulatedSource
 from deeperradar.runtime.can_bus import read_log
 
 MINI = load_profile("mini")

@@ -18,7 +18,7 @@ import pytest
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes
-from deeperradar.hwconfig.adc_sources import ReplaySource, ReplayWriter, SimulatedSource
+from deeperradar.hwconfig.emu.adc_sources import ReplaySource, ReplayWriter, SimulatedSource
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.runtime.cli import main as run_main
 

@@ -24,7 +24,7 @@ from export_fixture import IMAGE_SHAPE, write_fixture_export
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.adc_sources import SimulatedSource, write_replay
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.sensor_replay import SensorReplayWriter

@@ -67,7 +67,7 @@ def netns() -> Iterator[str]:
 def emulator_process(netns: str, port: int, *extra: str) -> Iterator[subprocess.Popen[str]]:
     """`deeperradar-radar-emu` inside ``netns``, ready when entered, stopped by SIGTERM after."""
     cmd = [
-        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
+        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator",
         "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-dest", f"127.0.0.1:{port}", "--source", "sim", "--log-level", "WARNING", *extra,
     ]  # fmt: skip

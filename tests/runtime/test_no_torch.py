@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent(
 
     from deeperradar.hwconfig import load_profile
     from deeperradar.hwconfig.channels import ChannelConfig
-    from deeperradar.hwconfig.emulator import NullStreamer, RadarEmulator
+    from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
     from deeperradar.runtime.can_bus import open_bus
     from deeperradar.runtime.radar_link import RadarLink
 

@@ -16,7 +16,7 @@ import pytest
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.channels import ChannelConfig
-from deeperradar.hwconfig.emulator import NullStreamer, RadarEmulator
+from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import (
     CanError,
     CanTimeoutError,

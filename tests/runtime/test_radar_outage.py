@@ -18,10 +18,10 @@ from pathlib import Path
 import pytest
 
 from deeperradar.hwconfig import load_profile, secoc
-from deeperradar.hwconfig.adc_sources import SimulatedSource
-from deeperradar.hwconfig.adc_stream import AdcStreamer
 from deeperradar.hwconfig.can_options import open_bus
-from deeperradar.hwconfig.emulator import RadarEmulator
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
+from deeperradar.hwconfig.emu.adc_stream import AdcStreamer
+from deeperradar.hwconfig.emu.emulator import RadarEmulator
 from deeperradar.hwconfig.errors import RadarOutageError
 from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.session import run

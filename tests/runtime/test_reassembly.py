@@ -7,7 +7,7 @@ import pytest
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes
-from deeperradar.hwconfig.adc_stream import StreamFaults, inject_faults
+from deeperradar.hwconfig.emu.adc_stream import StreamFaults, inject_faults
 from deeperradar.hwconfig.udp_packets import (
     MAX_PAYLOAD,
     PACKET_HEADER,

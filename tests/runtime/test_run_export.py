@@ -19,10 +19,10 @@ from export_fixture import IMAGE_SHAPE, expected_boxes, write_fixture_export
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import unpack_frame
-from deeperradar.hwconfig.adc_sources import SimulatedSource, write_replay
-from deeperradar.hwconfig.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.can_objects import decode_objects
-from deeperradar.hwconfig.emulator import RadarEmulator
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
+from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
+from deeperradar.hwconfig.emu.emulator import RadarEmulator
 from deeperradar.runtime.can_bus import open_bus, read_log
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.sensor_replay import SensorReplayWriter

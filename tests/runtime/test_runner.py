@@ -11,7 +11,7 @@ import pytest
 from export_fixture import IMAGE_SHAPE, TOP_K, expected_boxes, write_fixture_export
 
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.adc_sources import SimulatedSource
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
 from deeperradar.hwconfig.errors import ConfigError, ExportError, FrameError
 from deeperradar.hwconfig.udp_packets import FRAME_HEADER_NBYTES, FrameHeader, indices_to_mask
 from deeperradar.runtime.manifest import CHANNELS_FILE, MANIFEST_FILE

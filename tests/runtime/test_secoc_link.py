@@ -19,7 +19,7 @@ import pytest
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
 from deeperradar.hwconfig.channels import ChannelConfig, mask_of
-from deeperradar.hwconfig.emulator import NullStreamer, RadarEmulator
+from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import RadarRejectedError
 from deeperradar.runtime.can_bus import open_bus
 from deeperradar.runtime.radar_link import LinkEventKind, RadarLink

@@ -13,7 +13,7 @@ import pytest
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.adc_sources import SimulatedSource, write_replay
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.runtime.can_bus import read_log
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.adc_stream import AdcStreamer, SimulatedSource, StreamFaults
+from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, SimulatedSource, StreamFaults
 from deeperradar.runtime.frame_queue import FrameQueue
 from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
 from deeperradar.runtime.stats import DropReason, LinkStats

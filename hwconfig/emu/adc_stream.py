@@ -36,11 +36,10 @@ from typing import TypeVar
 
 import numpy as np
 
-from .adc_sources import AdcSource, ReplaySource, SimulatedSource
-from .errors import ConfigError, FrameError
-from .geometry import validate_rx
-from .profile import Profile
-from .udp_packets import (
+from ..errors import ConfigError, FrameError
+from ..geometry import validate_rx
+from ..profile import Profile
+from ..udp_packets import (
     BYTE_COUNT_MOD,
     SEQ_MOD,
     FrameHeader,
@@ -48,6 +47,7 @@ from .udp_packets import (
     indices_to_mask,
     iter_packets,
 )
+from .adc_sources import AdcSource, ReplaySource, SimulatedSource
 
 __all__ = ["AdcStreamer", "ReplaySource", "SimulatedSource", "StreamFaults", "inject_faults"]
 

@@ -35,11 +35,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .adc import IqArray, frame_nbytes, pack_frame, unpack_frame
-from .errors import ConfigError, FrameError
-from .geometry import validate_rx
-from .physics import Scatterers, simulate_frame_int16
-from .profile import Profile, load_profile
+from ..adc import IqArray, frame_nbytes, pack_frame, unpack_frame
+from ..errors import ConfigError, FrameError
+from ..geometry import validate_rx
+from ..physics import Scatterers, simulate_frame_int16
+from ..profile import Profile, load_profile
 
 log = logging.getLogger(__name__)
 

@@ -34,11 +34,11 @@ from typing import Protocol
 
 import can
 
-from . import can_codec as cc
-from . import secoc
-from .channels import indices_of, mask_of
-from .errors import CanError, ConfigError
-from .profile import Profile
+from .. import can_codec as cc
+from .. import secoc
+from ..channels import indices_of, mask_of
+from ..errors import CanError, ConfigError
+from ..profile import Profile
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ class _Unauthenticated:
 
 
 class Streamer(Protocol):
-    """What the emulator needs of an ADC streamer (``hwconfig.adc_stream.AdcStreamer``)."""
+    """What the emulator needs of an ADC streamer (``hwconfig.emu.adc_stream.AdcStreamer``)."""
 
     def set_channels(self, rx: Sequence[int], tx: Sequence[int]) -> None: ...
     def start(self) -> None: ...

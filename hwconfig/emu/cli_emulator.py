@@ -23,10 +23,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
 
-from .can_options import add_can_arguments, can_options_from_args
+from ..can_options import add_can_arguments, can_options_from_args
+from ..errors import ConfigError, DeeperRadarError
+from ..profile import Profile, load_profile
 from .emulator import NullStreamer, RadarEmulator, Streamer
-from .errors import ConfigError, DeeperRadarError
-from .profile import Profile, load_profile
 
 log = logging.getLogger("deeperradar.radar_emu")
 
