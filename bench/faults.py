@@ -43,6 +43,8 @@ from typing import Any
 
 import numpy as np
 
+from deeperradar.hwconfig.emu.process import emulator_process
+
 RESULTS = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parent.parent
 GROUP = "239.74.163.2"
@@ -253,52 +255,38 @@ def run_case(fault: Fault, seconds: float, work: Path, env: dict[str, str]) -> d
     rt_port = _free_port()
     proxy = Proxy(fault, ("127.0.0.1", rt_port), seed=7)
     proxy.start()
-    emu_cmd = [
-        sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator", "--profile", "mini",
-        "--can-interface", "udp_multicast", "--can-channel", GROUP,
+    emu_args = [
+        "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-dest", f"127.0.0.1:{proxy.port}", "--source", "sim", "--log-level", "ERROR",
     ]  # fmt: skip
-    emu = subprocess.Popen(
-        emu_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
-    )
     record, stats_path = work / f"{fault.name}_rec", work / f"{fault.name}_stats.json"
     try:
-        assert emu.stdout is not None
-        ready = emu.stdout.readline()
-        if not ready.startswith("radar-emu ready"):
-            raise RuntimeError(
-                f"emulator did not start: {ready!r} {emu.stderr.read() if emu.stderr else ''}"
+        with emulator_process(emu_args, env=env) as emu:
+            run_cmd = [
+                sys.executable, "-m", "deeperradar.runtime.cli", "--profile", "mini",
+                "--can-interface", "udp_multicast", "--can-channel", GROUP,
+                "--udp-port", str(rt_port), "--rx", ",".join(map(str, RX)),
+                "--duration", str(seconds), "--record", str(record),
+                "--stats-json", str(stats_path),
+                *fault.run_args,
+            ]  # fmt: skip
+            t0 = time.monotonic()
+            rt = subprocess.Popen(
+                run_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
             )
-        run_cmd = [
-            sys.executable, "-m", "deeperradar.runtime.cli", "--profile", "mini",
-            "--can-interface", "udp_multicast", "--can-channel", GROUP,
-            "--udp-port", str(rt_port), "--rx", ",".join(map(str, RX)),
-            "--duration", str(seconds), "--record", str(record), "--stats-json", str(stats_path),
-            *fault.run_args,
-        ]  # fmt: skip
-        t0 = time.monotonic()
-        rt = subprocess.Popen(
-            run_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
-        )
-        for after, action in (
-            (fault.kill_after_s, lambda: emu.send_signal(signal.SIGKILL)),
-            (fault.reboot_after_s, lambda: emu.send_signal(signal.SIGUSR1)),
-        ):
-            if after is not None:
-                # after the radar was configured: the runtime prints that line first
-                assert rt.stdout is not None
-                rt.stdout.readline()
-                time.sleep(after)
-                action()
-        out, err = rt.communicate(timeout=seconds + 60)
-        wall = time.monotonic() - t0
+            for after, action in (
+                (fault.kill_after_s, lambda: emu.send_signal(signal.SIGKILL)),
+                (fault.reboot_after_s, lambda: emu.send_signal(signal.SIGUSR1)),
+            ):
+                if after is not None:
+                    # after the radar was configured: the runtime prints that line first
+                    assert rt.stdout is not None
+                    rt.stdout.readline()
+                    time.sleep(after)
+                    action()
+            out, err = rt.communicate(timeout=seconds + 60)
+            wall = time.monotonic() - t0
     finally:
-        if emu.poll() is None:
-            emu.send_signal(signal.SIGTERM)
-            try:
-                emu.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                emu.kill()
         proxy.stop()
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     corrupt, kept = _corrupt(record)

@@ -36,7 +36,6 @@ import contextlib
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -153,29 +152,15 @@ def netns() -> Iterator[str]:
 
 @contextlib.contextmanager
 def emulator(ns: str, profile: str, source: Path) -> Iterator[subprocess.Popen[str]]:
-    cmd = [
-        "ip", "netns", "exec", ns, sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator",
+    from deeperradar.hwconfig.emu.process import emulator_process
+
+    args = [
         "--profile", profile, "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-dest", f"127.0.0.1:{PORT}", "--source", str(source), "--log-level", "WARNING",
     ]  # fmt: skip
-    emu = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=KEY_ENV
-    )
-    try:
-        assert emu.stdout is not None
-        ready = emu.stdout.readline()
-        if not ready.startswith("radar-emu ready"):
-            raise SystemExit(
-                f"emulator did not start: {ready!r} {emu.stderr.read() if emu.stderr else ''}"
-            )
+    prefix = ["ip", "netns", "exec", ns]
+    with emulator_process(args, env=KEY_ENV, prefix=prefix, stop_timeout_s=20) as emu:
         yield emu
-    finally:
-        emu.send_signal(signal.SIGTERM)
-        try:
-            emu.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            emu.kill()
-            emu.wait(timeout=5)
 
 
 def _vm_mib(pid: int) -> tuple[float, float] | None:

@@ -30,11 +30,8 @@ import json
 import logging
 import os
 import secrets
-import select
-import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -45,6 +42,7 @@ import numpy as np
 
 from deeperradar.hwconfig.adc import quantize, to_complex, unpack_frame
 from deeperradar.hwconfig.emu.adc_sources import INDEX_NAME, ReplaySource, write_replay
+from deeperradar.hwconfig.emu.process import emulator_process
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
 from deeperradar.hwconfig.secoc import KEY_ENV, SecOcKey
@@ -66,7 +64,6 @@ DEMO_VERSION = 1
 DEMO_FILE = "demo.json"
 TRUTH_FILE = "truth.npz"
 MCAST_PREFIX = "239.74.164."  # administratively scoped: a group of its own per demo run
-READY_TIMEOUT_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -227,31 +224,12 @@ def emulated_radar(
     profile: str, replay: Path, group: str, port: int, key_hex: str
 ) -> Iterator[subprocess.Popen[str]]:
     """``deeperradar-radar-emu`` as its own process, listening when entered, stopped after."""
-    cmd = [
-        sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator", "--profile", profile,
-        "--can-interface", "udp_multicast", "--can-channel", group,
+    args = [
+        "--profile", profile, "--can-interface", "udp_multicast", "--can-channel", group,
         "--udp-dest", f"127.0.0.1:{port}", "--source", str(replay), "--log-level", "ERROR",
     ]  # fmt: skip
-    env = {**os.environ, KEY_ENV: key_hex}
-    emu = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        assert emu.stdout is not None and emu.stderr is not None
-        ready, _, _ = select.select([emu.stdout], [], [], READY_TIMEOUT_S)
-        line = emu.stdout.readline() if ready else ""
-        if not line.startswith("radar-emu ready"):
-            emu.kill()
-            err = emu.stderr.read().strip().splitlines()
-            why = err[-1] if err else f"no ready line in {READY_TIMEOUT_S:.0f} s"
-            raise ConfigError(f"the emulated radar did not start: {why}")
+    with emulator_process(args, env={**os.environ, KEY_ENV: key_hex}) as emu:
         yield emu
-    finally:
-        if emu.poll() is None:
-            emu.send_signal(signal.SIGTERM)
-            try:
-                emu.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                emu.kill()
-                emu.wait()
 
 
 def _stream_dir(out: Path) -> Path:

@@ -11,7 +11,6 @@ import importlib.util
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import textwrap
@@ -23,6 +22,7 @@ import pytest
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig.emu.process import emulator_process
 from deeperradar.runtime.can_bus import read_log
 
 GROUP = "239.74.163.2"  # IPv4 administratively scoped group: routed to lo below
@@ -64,34 +64,21 @@ def netns() -> Iterator[str]:
 
 
 @contextlib.contextmanager
-def emulator_process(netns: str, port: int, *extra: str) -> Iterator[subprocess.Popen[str]]:
+def emulator_in(netns: str, port: int, *extra: str) -> Iterator[subprocess.Popen[str]]:
     """`deeperradar-radar-emu` inside ``netns``, ready when entered, stopped by SIGTERM after."""
-    cmd = [
-        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.hwconfig.emu.cli_emulator",
+    args = [
         "--profile", "mini", "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-dest", f"127.0.0.1:{port}", "--source", "sim", "--log-level", "WARNING", *extra,
     ]  # fmt: skip
-    emu = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=KEY_ENV
-    )
-    try:
-        assert emu.stdout is not None
-        ready = emu.stdout.readline()
-        assert ready.startswith("radar-emu ready"), (ready, emu.stderr.read() if emu.stderr else "")
+    with emulator_process(args, env=KEY_ENV, prefix=["ip", "netns", "exec", netns]) as emu:
         yield emu
-    finally:
-        emu.send_signal(signal.SIGTERM)
-        try:
-            emu.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            emu.kill()
-            emu.wait(timeout=5)
 
 
 RUNNER = textwrap.dedent(
     """
     import json, os, signal, socket, sys, time
     from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig.emu.process import emulator_process
     from deeperradar.hwconfig.channels import ChannelConfig
     from deeperradar.hwconfig.secoc import load_key
     from deeperradar.runtime.can_bus import TrafficLog, open_bus
@@ -131,7 +118,7 @@ RUNNER = textwrap.dedent(
 def test_emulator_process_configured_over_udp_multicast(netns: str, tmp_path: Path) -> None:
     port = 47_000 + os.getpid() % 1000
     log_path = tmp_path / "link.asc"
-    with emulator_process(netns, port, "--heartbeat-ms", "20") as emu:
+    with emulator_in(netns, port, "--heartbeat-ms", "20") as emu:
         runner = subprocess.run(
             ["ip", "netns", "exec", netns, sys.executable, "-c", RUNNER,
              GROUP, str(log_path), str(emu.pid), str(port)],
@@ -174,7 +161,7 @@ def test_runtime_cli_and_emulator_in_separate_processes(netns: str, tmp_path: Pa
         "--udp-port", str(port), "--frames", "8", "--bringup-out", str(out),
         "--can-log", str(log_path), "--stats-json", str(stats_path),
     ]  # fmt: skip
-    with emulator_process(netns, port) as emu:
+    with emulator_in(netns, port) as emu:
         run = subprocess.run(run_cmd, capture_output=True, text=True, timeout=90, env=KEY_ENV)
     assert run.returncode == 0, run.stderr[-3000:]
     assert emu.returncode == 0, emu.stderr.read() if emu.stderr else ""
@@ -237,7 +224,7 @@ def _run_export_in_netns(netns: str, tmp_path: Path, export: Path, base_port: in
         "--udp-port", str(port), "--frames", "8", "--boxes-out", str(boxes), "--can-objects",
         "--can-log", str(log_path), "--stats-json", str(stats_path),
     ]  # fmt: skip
-    with emulator_process(netns, port) as emu:
+    with emulator_in(netns, port) as emu:
         run = subprocess.run(run_cmd, capture_output=True, text=True, timeout=90, env=KEY_ENV)
     assert run.returncode == 0, run.stderr[-3000:]
     assert emu.returncode == 0, emu.stderr.read() if emu.stderr else ""
