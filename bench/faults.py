@@ -43,11 +43,12 @@ from typing import Any
 
 import numpy as np
 
+from deeperradar.hwconfig.can_options import DEFAULT_CHANNELS
 from deeperradar.hwconfig.emu.process import emulator_process
 
 RESULTS = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parent.parent
-GROUP = "239.74.163.2"
+GROUP = DEFAULT_CHANNELS["udp_multicast"]
 RX = (1, 4, 7, 10)
 PACKET_HEADER_NBYTES = 10
 MAX_PAYLOAD = 1456

@@ -46,10 +46,13 @@ from typing import Any
 
 import numpy as np
 
+from deeperradar.hwconfig.can_options import DEFAULT_CHANNELS
+from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
+
 RESULTS = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parent.parent
-GROUP = "239.74.163.2"
-PORT = 4098
+GROUP = DEFAULT_CHANNELS["udp_multicast"]
+PORT = DEFAULT_UDP_PORT
 # A starved receiver on an overloaded machine stalls for seconds: let the case finish and
 # count its drops rather than end it at the runtime's default 5 s stall budget.
 STALL_BUDGET_S = 30.0

@@ -21,6 +21,8 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE
+from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 from deeperradar.training.cli_entry import TRAIN_EXTRA
 
 PROG = "deeperradar-demo"
@@ -28,7 +30,7 @@ DEFAULT_OUT = Path("demo-run")
 # Training defaults: chosen so that training + export + streaming finish within 5 minutes on
 # 2 CPU cores (README, "Demo"); None in the parser so that --reuse can tell a flag was given.
 TRAIN_DEFAULTS: dict[str, Any] = {
-    "profile": "mini",
+    "profile": DEFAULT_PROFILE,
     # About 2 minutes in all on 2 idle cores (bench/demo.py): 3D AP ~50 at the learned budget.
     "steps": 500,
     "n_train": 320,
@@ -69,7 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--replay-frames", type=int, default=25, help="test frames the radar replays (25)"
     )
     stream.add_argument(
-        "--udp-port", type=int, default=4098, help="port the runtime receives ADC on (4098)"
+        "--udp-port",
+        type=int,
+        default=DEFAULT_UDP_PORT,
+        help=f"port the runtime receives ADC on ({DEFAULT_UDP_PORT})",
     )
     stream.add_argument(
         "--min-score", type=float, default=0.3, help="boxes scoring at least this (0.3)"

@@ -46,8 +46,9 @@ from deeperradar.hwconfig.emu.process import emulator_process
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
 from deeperradar.hwconfig.secoc import KEY_ENV, SecOcKey
+from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 from deeperradar.runtime import pictures
-from deeperradar.runtime.config import DEFAULT_UDP_PORT, RuntimeConfig
+from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.dsp import range_azimuth
 from deeperradar.runtime.manifest import Manifest
 from deeperradar.runtime.png import encode_png, ra_image

@@ -15,6 +15,7 @@ import numpy as np
 import onnxruntime as ort
 
 from deeperradar.hwconfig.errors import ExportError
+from deeperradar.runtime.runner import SessionConfig
 
 SCORE_TOL = 1e-4  # |score_onnx - score_torch|
 CENTRE_TOL_M = 0.01  # box centre distance (x, y, z), metres
@@ -23,11 +24,7 @@ AP_TOL = 0.1  # AP points (percent), exported vs PyTorch
 
 def session(model: bytes, threads: int = 1) -> ort.InferenceSession:
     """A CPU ONNX Runtime session for small machines: fixed threads, sequential, no spinning."""
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    opts = SessionConfig(intra_op_threads=threads).session_options()  # the vehicle's
     try:
         return ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
     except Exception as err:  # ORT raises its own exception types for a bad graph

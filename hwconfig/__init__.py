@@ -1,6 +1,13 @@
 """The radar as hardware: profiles, geometry, steering, ADC format and physics, CAN."""
 
 from .errors import ConfigError, DeeperRadarError
-from .profile import Profile, load_profile, shipped_profiles
+from .profile import DEFAULT_PROFILE, Profile, load_profile, shipped_profiles
 
-__all__ = ["ConfigError", "DeeperRadarError", "Profile", "load_profile", "shipped_profiles"]
+__all__ = [
+    "DEFAULT_PROFILE",
+    "ConfigError",
+    "DeeperRadarError",
+    "Profile",
+    "load_profile",
+    "shipped_profiles",
+]

@@ -24,6 +24,7 @@ from .errors import ConfigError
 
 SPEED_OF_LIGHT = 299_792_458.0  # m/s
 PROFILE_DIR = Path(__file__).with_name("profiles")
+DEFAULT_PROFILE = "mini"  # the embedded default every command starts from
 WINDOWS = ("hann", "hamming", "rect")
 
 FloatArray = npt.NDArray[np.float64]

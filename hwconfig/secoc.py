@@ -38,6 +38,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 
 from . import can_codec as cc
 from .errors import CanError, ConfigError
+from .files import write_atomic
 
 KEY_ENV = "DEEPERRADAR_CAN_KEY"
 KEY_BYTES = 16  # AES-128
@@ -230,15 +231,9 @@ class FreshnessStore:
         return value
 
     def save(self, value: int) -> None:
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
         try:
-            with open(tmp, "w", encoding="ascii") as f:
-                f.write(f"{value}\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
+            write_atomic(self.path, f"{value}\n", fsync=True)
         except OSError as err:
-            tmp.unlink(missing_ok=True)
             raise ConfigError(f"cannot keep the freshness value in {self.path}: {err}") from err
 
 

@@ -46,6 +46,7 @@ from dataclasses import dataclass
 
 from .errors import FrameError
 
+DEFAULT_UDP_PORT = 4098  # the DCA1000's data port: where the radar sends ADC by default
 PACKET_HEADER = struct.Struct("<IIH")  # seq, byte count low 32, byte count high 16
 PACKET_HEADER_NBYTES = PACKET_HEADER.size  # 10
 MAX_PAYLOAD = 1456

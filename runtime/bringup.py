@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -34,6 +33,7 @@ import numpy.typing as npt
 
 from deeperradar.hwconfig.adc import to_complex
 from deeperradar.hwconfig.errors import ConfigError, FrameError
+from deeperradar.hwconfig.files import atomic_path
 from deeperradar.hwconfig.geometry import validate_rx
 from deeperradar.hwconfig.profile import Profile
 
@@ -145,15 +145,8 @@ class BringupWriter:
 
 def _write_atomic(path: Path, write: Callable[[BinaryIO], object]) -> None:
     """``write(file)`` into a temporary file beside ``path``, then rename it to ``path``."""
-    tmp = path.with_name(f".{path.name}.part")
     try:
-        with open(tmp, "wb") as f:
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
             write(f)
-            f.flush()
-        os.replace(tmp, path)
     except OSError as err:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
         raise FrameError(f"cannot write {path}: {err}") from err

@@ -36,8 +36,9 @@ from pathlib import Path
 
 from deeperradar.hwconfig.can_options import add_can_arguments, can_options_from_args
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
-from .config import DEFAULT_UDP_PORT, EmulateConfig, RuntimeConfig
+from .config import EmulateConfig, RuntimeConfig
 from .radar_link import add_link_arguments, outage_budget_from_args
 from .session import run
 

@@ -14,11 +14,11 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from deeperradar.hwconfig.can_codec import DEFAULT_BITRATE
+from deeperradar.hwconfig.can_options import DEFAULT_CHANNELS
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.secoc import SecOcKey
-
-DEFAULT_UDP_PORT = 4098  # the DCA1000's data port
-DEFAULT_CAN_CHANNELS = {"virtual": "deeperradar", "udp_multicast": "239.74.163.2"}
+from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 
 @dataclass(frozen=True)
@@ -43,13 +43,15 @@ class EmulateConfig:
 class RuntimeConfig:
     """One run of the vehicle runtime: radar link, stream, stop condition, outputs, threads."""
 
-    profile: str | None = None  # profile name or TOML path; None: the export's, else "mini"
+    profile: str | None = (
+        None  # profile name or TOML path; None: the export's, else DEFAULT_PROFILE
+    )
     rx: tuple[int, ...] | None = None  # None (and no channels file): the whole array
     tx: tuple[int, ...] | None = None
     channels: Path | None = None  # ChannelConfig JSON (e.g. from an export)
     can_interface: str = "virtual"
-    can_channel: str | None = None  # None: the interface's default (DEFAULT_CAN_CHANNELS)
-    can_bitrate: int = 500_000
+    can_channel: str | None = None  # None: the interface's default (DEFAULT_CHANNELS)
+    can_bitrate: int = DEFAULT_BITRATE
     can_log: Path | None = None
     ack_timeout_s: float = 0.1
     retries: int = 3
@@ -135,7 +137,7 @@ class RuntimeConfig:
         """The CAN channel to open: the one given, else the interface's default."""
         if self.can_channel is not None:
             return self.can_channel
-        return DEFAULT_CAN_CHANNELS.get(self.can_interface)
+        return DEFAULT_CHANNELS.get(self.can_interface)
 
     def preflight(self) -> None:
         """Check the output paths against the file system (before the radar is touched)."""

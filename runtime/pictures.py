@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import importlib.util
 import io
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import ConfigError, FrameError
+from deeperradar.hwconfig.files import write_atomic
 from deeperradar.hwconfig.profile import Profile
 
 if TYPE_CHECKING:
@@ -131,11 +131,8 @@ def frame_picture(
 def write_picture(path: str | Path, png: bytes) -> Path:
     """Write PNG bytes atomically (temporary file beside ``path``, then rename)."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.part")
     try:
-        tmp.write_bytes(png)
-        os.replace(tmp, path)
+        write_atomic(path, png)
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise FrameError(f"cannot write {path}: {err}") from err
     return path

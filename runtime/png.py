@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import FrameError
+from deeperradar.hwconfig.files import write_atomic
 
 U8Array = npt.NDArray[np.uint8]
 
@@ -58,10 +59,7 @@ def encode_png(image: U8Array) -> bytes:
 def write_png(path: str | Path, image: U8Array) -> Path:
     """Write ``image`` as a PNG atomically (temporary file, then rename)."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(encode_png(image))
-    tmp.replace(path)
-    return path
+    return write_atomic(path, encode_png(image))
 
 
 def colormap(values: npt.NDArray[np.floating]) -> U8Array:

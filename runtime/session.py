@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import signal
 import threading
 import time
@@ -37,7 +36,8 @@ from deeperradar.hwconfig.emu.adc_sources import AdcSource, ReplaySource, Simula
 from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.emu.emulator import EmulatorFaults, RadarEmulator
 from deeperradar.hwconfig.errors import CanError, ConfigError, DeeperRadarError, StreamError
-from deeperradar.hwconfig.profile import Profile, load_profile
+from deeperradar.hwconfig.files import write_atomic
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile
 
 from .bringup import BringupWriter, RaMaps
 from .can_bus import TrafficLog, open_bus
@@ -152,7 +152,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 profile, export = load_export(config.export, config.profile)
                 channels = export.channels
             else:
-                profile = load_profile(config.profile or "mini")
+                profile = load_profile(config.profile or DEFAULT_PROFILE)
                 channels = _channel_config(config, profile)
             if config.fft_threads is not None:
                 spectra.set_fft_workers(config.fft_threads)
@@ -315,12 +315,9 @@ def _summary(
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.part")
     try:
-        tmp.write_text(json.dumps(doc, indent=1) + "\n")
-        os.replace(tmp, path)
+        write_atomic(path, json.dumps(doc, indent=1) + "\n")
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise ConfigError(f"cannot write {path}: {err}") from err
 
 

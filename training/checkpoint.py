@@ -21,6 +21,7 @@ from typing import Any
 import torch
 
 from deeperradar.hwconfig.errors import CheckpointError
+from deeperradar.hwconfig.files import atomic_path
 from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .config import TrainConfig
@@ -39,18 +40,13 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> Path:
     """Write ``payload`` (plus format tags) to ``path`` atomically; the old file becomes .prev."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     full = {"format": FORMAT, "version": FORMAT_VERSION, **payload}
     try:
-        with open(tmp, "wb") as fh:
-            torch.save(full, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        if path.exists():
-            os.replace(path, previous_path(path))
-        os.replace(tmp, path)
+        with atomic_path(path, fsync=True) as tmp:
+            torch.save(full, tmp)
+            if path.exists():
+                os.replace(path, previous_path(path))
     except OSError as err:
-        tmp.unlink(missing_ok=True)
         raise CheckpointError(f"could not write checkpoint {path}: {err}") from err
     return path
 

@@ -19,7 +19,7 @@ import numpy as np
 from deeperradar.hwconfig.adc import quantize
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.geometry import validate_rx
-from deeperradar.hwconfig.profile import Profile, load_profile, shipped_profiles
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile, shipped_profiles
 from deeperradar.training.data.boxes import box_corners
 from deeperradar.training.data.camera import CameraConfig, project_boxes
 from deeperradar.training.data.synthetic import Sample, SceneConfig, SyntheticDataset
@@ -43,7 +43,9 @@ _DYNAMIC_RANGE_DB = 30.0
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="deeperradar-sim", description=__doc__.splitlines()[0])
     ap.add_argument(
-        "--profile", default="mini", help=f"radar profile: {shipped_profiles()} or a TOML path"
+        "--profile",
+        default=DEFAULT_PROFILE,
+        help=f"radar profile: {shipped_profiles()} or a TOML path",
     )
     ap.add_argument("--n-frames", type=int, default=4, help="frames to write (default 4)")
     ap.add_argument("--seed", type=int, default=0)

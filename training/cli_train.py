@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
 from .config import DATA_SOURCES, DEVICES, DataConfig, TrainConfig
 from .data.camera import CameraConfig
@@ -31,7 +32,7 @@ DEFAULTS = TrainConfig()
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="deeperradar-train", description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="mini", help="radar profile name or TOML path")
+    ap.add_argument("--profile", default=DEFAULT_PROFILE, help="radar profile name or TOML path")
     ap.add_argument("--stack", default="R+C", choices=STACKS)
     ap.add_argument("--mode", default="budget", choices=MODES, help="design module mode")
     ap.add_argument(

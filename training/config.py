@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from deeperradar.hwconfig.errors import ConfigError
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
 from .model import ModelConfig
 
@@ -52,7 +53,7 @@ class TrainConfig:
     """One training run. ``lr`` trains the detector, ``lr_mimo`` the design module;
     the temperature of the relaxed top-K falls from ``tau_start`` to ``tau_end``."""
 
-    profile: str = "mini"
+    profile: str = DEFAULT_PROFILE
     model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     steps: int = 1500

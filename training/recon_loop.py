@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import pickle
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,22 +23,23 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from deeperradar.hwconfig.errors import ConfigError
-from deeperradar.hwconfig.profile import Profile, load_profile
+from deeperradar.hwconfig.errors import CheckpointError, ConfigError
+from deeperradar.hwconfig.files import atomic_path, write_atomic
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile
 
+from .checkpoint import check_profile, read_payload, save_checkpoint
 from .frontend import FrontendConfig, RadarFrontend
 from .mimo import MimoConfig, MimoDesign, temperature_at
 from .recon import FrameCache, UNet, UNetConfig, build_cache, data_range, psnr, source_fingerprint
 
 log = logging.getLogger(__name__)
-CHECKPOINT_VERSION = 1
 
 
 @dataclass(frozen=True)
 class ReconTrainConfig:
     """Everything one reconstruction run needs; stored in its checkpoint."""
 
-    profile: str = "mini"
+    profile: str = DEFAULT_PROFILE
     mode: str = "budget"
     n_rx: float | None = None  # fixed n_R (heuristic/learned) or initial kappa (budget)
     layout: int = 0
@@ -108,10 +107,9 @@ def load_or_build_cache(
     train = build_cache(profile, "train", cfg.n_train, cfg.data_seed, cfg.source, cfg.method)
     test = build_cache(profile, "test", cfg.n_test, cfg.data_seed, cfg.source, cfg.method)
     directory.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, rd_train=train.rd, target_train=train.target, rd_test=test.rd,
-             target_test=test.target)  # fmt: skip
-    tmp.replace(path)
+    with atomic_path(path, unique=True) as tmp, open(tmp, "wb") as fh:  # np.savez adds no suffix
+        np.savez(fh, rd_train=train.rd, target_train=train.target, rd_test=test.rd,
+                 target_test=test.target)  # fmt: skip
     log.info("cached %d+%d frames in %.1f s -> %s", cfg.n_train, cfg.n_test,
              time.perf_counter() - t0, path)  # fmt: skip
     return train, test
@@ -218,55 +216,35 @@ def train(
         torch_threads=torch.get_num_threads(),
     )
     out_dir.mkdir(parents=True, exist_ok=True)
-    save_atomic(
+    save_checkpoint(  # the project's one checkpoint format (atomic, fsynced, weights-only)
+        out_dir / "checkpoint.pt",
         {
-            "version": CHECKPOINT_VERSION,
             "config": asdict(cfg),
-            "profile_hash": profile.hash,
+            "profile": {"name": profile.name, "hash": profile.hash},
+            "model": {"unet": unet.state_dict(), "design": design.state_dict()},
+            "step": cfg.steps,
             "unet_config": asdict(unet.config),
-            "unet": unet.state_dict(),
-            "design": design.state_dict(),
             "hard_mask": design.hard_mask(),
             "metrics": metrics,
             "history": history,
         },
-        out_dir / "checkpoint.pt",
     )
-    tmp = out_dir / ".metrics.json.tmp"  # written last and atomically: its presence = run done
-    tmp.write_text(json.dumps({"config": asdict(cfg), **metrics}, indent=2))
-    os.replace(tmp, out_dir / "metrics.json")
+    # written last and atomically: its presence = run done
+    write_atomic(out_dir / "metrics.json", json.dumps({"config": asdict(cfg), **metrics}, indent=2))
     return metrics
 
 
-def save_atomic(payload: dict[str, Any], path: Path) -> None:
-    """``torch.save`` to a temp file, then rename: a kill never leaves a half-written file."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        torch.save(payload, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
 def load_checkpoint(path: Path) -> tuple[ReconTrainConfig, UNet, MimoDesign, dict[str, Any]]:
-    """Rebuild a run from its checkpoint (weights_only load: no pickled objects)."""
+    """Rebuild a run from its checkpoint (``training.checkpoint``: a weights-only load)."""
+    ckpt = read_payload(path)
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as err:
-        first = (str(err).splitlines() or [type(err).__name__])[0]  # torch's text runs long
-        raise ConfigError(f"{path}: not a readable reconstruction checkpoint ({first})") from err
-    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
-        version = ckpt.get("version") if isinstance(ckpt, dict) else None
-        raise ConfigError(f"{path}: checkpoint version {version!r} unsupported")
-    cfg = ReconTrainConfig(**ckpt["config"])
+        cfg = ReconTrainConfig(**ckpt["config"])
+    except TypeError as err:
+        raise CheckpointError(f"{path} is not a reconstruction checkpoint: {err}") from err
     profile = load_profile(cfg.profile)
-    if ckpt.get("profile_hash") != profile.hash:
-        raise ConfigError(
-            f"{path}: trained for profile {cfg.profile!r} with hash "
-            f"{str(ckpt.get('profile_hash'))[:12]}, the installed one has {profile.hash[:12]}"
-        )
+    check_profile(ckpt, profile, path)
     unet = UNet(UNetConfig(**ckpt["unet_config"]))
-    unet.load_state_dict(ckpt["unet"])
+    unet.load_state_dict(ckpt["model"]["unet"])
     design = MimoDesign(profile.rx_az, cfg.mimo_config())
-    design.load_state_dict(ckpt["design"])
+    design.load_state_dict(ckpt["model"]["design"])
     return cfg, unet, design, ckpt["metrics"]

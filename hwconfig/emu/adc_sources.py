@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -37,6 +36,7 @@ import numpy as np
 
 from ..adc import IqArray, frame_nbytes, pack_frame, unpack_frame
 from ..errors import ConfigError, FrameError
+from ..files import write_atomic
 from ..geometry import validate_rx
 from ..physics import Scatterers, simulate_frame_int16
 from ..profile import Profile, load_profile
@@ -286,16 +286,9 @@ class ReplayWriter:
 def _write_atomic(path: Path, data: bytes, what: str) -> None:
     """Write ``data`` to a hidden temporary file beside ``path``, then rename it to ``path``:
     a full disk leaves either the whole file or no file by that name, never a partial one."""
-    tmp = path.with_name(f".{path.name}.part")
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
+        write_atomic(path, data)
     except OSError as err:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
         raise FrameError(f"cannot write {what} {path}: {err}") from err
 
 

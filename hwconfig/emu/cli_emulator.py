@@ -25,7 +25,8 @@ from types import FrameType
 
 from ..can_options import add_can_arguments, can_options_from_args
 from ..errors import ConfigError, DeeperRadarError
-from ..profile import Profile, load_profile
+from ..profile import DEFAULT_PROFILE, Profile, load_profile
+from ..udp_packets import DEFAULT_UDP_PORT
 from .emulator import NullStreamer, RadarEmulator, Streamer
 
 log = logging.getLogger("deeperradar.radar_emu")
@@ -40,7 +41,11 @@ def _udp_dest(text: str) -> tuple[str, int]:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="deeperradar-radar-emu", description=__doc__.splitlines()[0])
-    p.add_argument("--profile", default="mini", help="profile name or TOML path (default mini)")
+    p.add_argument(
+        "--profile",
+        default=DEFAULT_PROFILE,
+        help=f"profile name or TOML path (default {DEFAULT_PROFILE})",
+    )
     add_can_arguments(p)
     p.add_argument(
         "--freshness-file",
@@ -48,7 +53,10 @@ def _parser() -> argparse.ArgumentParser:
         help="keep the SecOC freshness value here across restarts (a real radar's NVM)",
     )
     p.add_argument(
-        "--udp-dest", type=_udp_dest, default=("127.0.0.1", 4098), help="ADC stream HOST:PORT"
+        "--udp-dest",
+        type=_udp_dest,
+        default=("127.0.0.1", DEFAULT_UDP_PORT),
+        help="ADC stream HOST:PORT",
     )
     p.add_argument("--source", default="sim", help="'sim' (simulated scene) or a replay DIR")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated scene")

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.errors import ConfigError
+from deeperradar.hwconfig.errors import CheckpointError
 from deeperradar.training import cli_recon, recon, recon_loop
 from deeperradar.training.data import SceneConfig
 
@@ -39,19 +39,19 @@ def test_cli_trains_checkpoint_reloads_and_bad_files_are_clear_errors(
     ckpt_path = out / "checkpoint.pt"
     cfg, _, design, metrics = recon_loop.load_checkpoint(ckpt_path)
     assert cfg.n_rx == 3 and len(design.selected_rx()) == 3 == metrics["n_rx_deploy"]
-    assert not list(out.glob(".*.tmp"))  # the atomic write left no temp file behind
+    assert not list(out.glob(".*.part"))  # the atomic write left no temp file behind
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(ckpt_path.read_bytes()[:200])
-    with pytest.raises(ConfigError, match="not a readable"):
+    with pytest.raises(CheckpointError, match="not a readable"):
         recon_loop.load_checkpoint(truncated)
     other = torch.load(ckpt_path, weights_only=True)
-    other["profile_hash"] = "0" * 64
+    other["profile"]["hash"] = "0" * 64
     torch.save(other, tmp_path / "other.pt")
-    with pytest.raises(ConfigError, match="hash"):
+    with pytest.raises(CheckpointError, match="hash"):
         recon_loop.load_checkpoint(tmp_path / "other.pt")
     other["version"] = 99
     torch.save(other, tmp_path / "v99.pt")
-    with pytest.raises(ConfigError, match="version"):
+    with pytest.raises(CheckpointError, match="version"):
         recon_loop.load_checkpoint(tmp_path / "v99.pt")
 
 

@@ -9,8 +9,6 @@ back holds the very float64 values that were written.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import DataError
+from deeperradar.hwconfig.files import write_atomic
 from deeperradar.training.eval.ap import PRED_DIM, evaluate
 from deeperradar.training.eval.boxes3d import BOX_DIM, check_boxes
 
@@ -66,23 +65,10 @@ def write_predictions(path: str | Path, frames: Iterable[FramePredictions]) -> i
         seen.add(fp.frame)
         record = {"frame": fp.frame, "pred": fp.pred.tolist(), "gt": fp.gt.tolist()}
         lines.append(json.dumps(record, allow_nan=False) + "\n")
-    directory = target.parent if str(target.parent) else Path(".")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+        write_atomic(target, "".join(lines), fsync=True, unique=True)
     except OSError as err:
         raise DataError(f"cannot write predictions to {target}: {err}") from err
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.writelines(lines)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except OSError as err:
-        Path(tmp).unlink(missing_ok=True)
-        raise DataError(f"cannot write predictions to {target}: {err}") from err
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return len(lines)
 
 

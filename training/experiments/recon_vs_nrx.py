@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack
@@ -35,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from deeperradar.hwconfig.errors import ConfigError, DeeperRadarError
-from deeperradar.hwconfig.profile import load_profile
+from deeperradar.hwconfig.files import write_atomic
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE, load_profile
 
 from ..mimo import N_UNIFORM, POOL_SIZE, heuristic_pool
 from ..recon import source_fingerprint
@@ -355,7 +355,7 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--profile", default="mini")
+    ap.add_argument("--profile", default=DEFAULT_PROFILE)
     ap.add_argument("--n-rx", type=int, nargs="+", default=[3, 5, 7, 9, 12, 16])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--lambdas", type=float, nargs="+", default=[5e-4, 1e-4, 2e-5])
@@ -403,9 +403,7 @@ def _finished_run(job: dict[str, Any], runs_dir: Path, fingerprint: str) -> dict
 
 
 def _write_json(path: Path, blob: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")  # atomic: a kill never leaves half a file
-    tmp.write_text(json.dumps(_json_safe(blob), indent=2))
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(_json_safe(blob), indent=2))  # a kill never leaves half a file
 
 
 def main(argv: list[str] | None = None) -> int:
