@@ -7,8 +7,9 @@ The seam where computation plugs in::
 
 The *processor* is the per-frame computation (bring-up: ``runtime.bringup.RaMaps``, the RA
 map; with a model: the ONNX runner's boxes). *Sinks* take the frame and that result and
-put it somewhere (``BringupWriter``: npz + PNG; ``RecordSink``: a replay directory; box
-writers to come); ``close(summary)`` is called once at the end of a run with the run's
+put it somewhere (``BringupWriter``: npz + PNG; ``RecordSink``: a replay directory;
+``runtime.sinks``: boxes as JSON lines and CAN objects; ``runtime.mcap_sink``: an MCAP
+recording); ``close(summary)`` is called once at the end of a run with the run's
 summary, on every exit path.
 
 ``consume`` counts deliveries (latency = sensor timestamp to dequeue), calls the radar

@@ -111,12 +111,6 @@ def visible_faces(boxes: npt.ArrayLike, sensor: npt.ArrayLike = (0.0, 0.0, 0.0))
     return visible
 
 
-def box_range_azimuth(boxes: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Ground range sqrt(x^2 + y^2) and azimuth atan2(y, x) of the box centres, each (M,)."""
-    b = check_boxes(boxes)
-    return np.hypot(b[:, 0], b[:, 1]), np.arctan2(b[:, 1], b[:, 0])
-
-
 def ray_box_intersect(
     origin: npt.ArrayLike, directions: npt.ArrayLike, boxes: npt.ArrayLike
 ) -> tuple[FloatArray, npt.NDArray[np.int64]]:

@@ -143,10 +143,6 @@ class DirectionGrid:
         self.max_sin = float(min(s[-1] + margin_bins * self.step_sin, 0.99))
         self.step_el = math.radians(elevation_step_deg)
 
-    @property
-    def max_azimuth(self) -> float:
-        return math.asin(self.max_sin)
-
     def columns(self) -> FloatArray:
         """Azimuth of every column, ascending, (n_col,)."""
         n = int(math.floor(self.max_sin / self.step_sin))

@@ -8,7 +8,6 @@ them into a fixed number of boxes.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -131,6 +130,3 @@ class FusionDetector(nn.Module):
             self.grid.range_step,
             self.config.top_k,
         )
-
-    def n_parameters(self) -> int:
-        return int(sum(np.prod(p.shape) for p in self.parameters()))
