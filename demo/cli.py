@@ -20,10 +20,10 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
+from deeperradar.hwconfig.cli_common import add_version_flag, guarded
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
-from deeperradar.training.cli_entry import TRAIN_EXTRA
 
 PROG = "deeperradar-demo"
 DEFAULT_OUT = Path("demo-run")
@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--threads", type=int, help="torch threads (default: all cores)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    return ap
+    return add_version_flag(ap)
 
 
 def _train_config(args: argparse.Namespace) -> Any:
@@ -184,55 +184,42 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr
     )
-    try:
-        # --profile with --reuse is a check (the run must be of that profile), not a change
-        given = [
-            f"--{k.replace('_', '-')}"
-            for k in TRAIN_DEFAULTS
-            if k != "profile" and getattr(args, k) is not None
-        ]
-        if args.reuse is not None and given:
-            raise DeeperRadarError(
-                f"{', '.join(given)} set(s) up a new run; --reuse {args.reuse} keeps that run's "
-                "own training (drop the flag, or start a new run with --out)"
-            )
-        if args.threads is not None:
-            if args.threads < 1:
-                raise DeeperRadarError(f"--threads must be >= 1, got {args.threads}")
-            import torch
+    return guarded(PROG, lambda: _demo(args), interrupt_note="continue with --reuse")
 
-            torch.set_num_threads(args.threads)
-        from .stages import DemoConfig, run_demo
 
-        train_cfg = _train_config(args)
-        out = args.reuse if args.reuse is not None else (args.out or DEFAULT_OUT)
-        config = DemoConfig(
-            out=out,
-            train=train_cfg,
-            reuse=args.reuse is not None,
-            frames=args.frames,
-            replay_frames=args.replay_frames,
-            udp_port=args.udp_port,
-            min_score=args.min_score,
-            progress=not args.quiet,
+def _demo(args: argparse.Namespace) -> int:
+    # --profile with --reuse is a check (the run must be of that profile), not a change
+    given = [
+        f"--{k.replace('_', '-')}"
+        for k in TRAIN_DEFAULTS
+        if k != "profile" and getattr(args, k) is not None
+    ]
+    if args.reuse is not None and given:
+        raise DeeperRadarError(
+            f"{', '.join(given)} set(s) up a new run; --reuse {args.reuse} keeps that run's "
+            "own training (drop the flag, or start a new run with --out)"
         )
-        result = run_demo(config, say=lambda line: print(line, flush=True))
-    except DeeperRadarError as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        print(f"{PROG}: error: {first}", file=sys.stderr)
-        return 2
-    except ModuleNotFoundError as err:  # the lean vehicle install: no torch, onnx, ...
-        if (err.name or "").split(".")[0] not in TRAIN_EXTRA:
-            raise
-        print(
-            f"{PROG}: error: this needs the [train] extra ({err.name} is not installed): "
-            "pip install 'deeperradar[train]'",
-            file=sys.stderr,
-        )
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; continue with --reuse", file=sys.stderr)
-        return 130
+    if args.threads is not None:
+        if args.threads < 1:
+            raise DeeperRadarError(f"--threads must be >= 1, got {args.threads}")
+        import torch
+
+        torch.set_num_threads(args.threads)
+    from .stages import DemoConfig, run_demo
+
+    train_cfg = _train_config(args)
+    out = args.reuse if args.reuse is not None else (args.out or DEFAULT_OUT)
+    config = DemoConfig(
+        out=out,
+        train=train_cfg,
+        reuse=args.reuse is not None,
+        frames=args.frames,
+        replay_frames=args.replay_frames,
+        udp_port=args.udp_port,
+        min_score=args.min_score,
+        progress=not args.quiet,
+    )
+    result = run_demo(config, say=lambda line: print(line, flush=True))
     print_summary(result.summary, result.config, result.out, result.stream)
     return 0
 

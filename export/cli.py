@@ -1,7 +1,9 @@
 """``deeperradar-export CHECKPOINT --out DIR [--n-rx N | --rx 0,3,...] [--int8]``.
 
 Parses the flags into an ``ExportConfig`` and calls ``run_export``; a project error is one
-line on stderr and exit status 2, never a traceback.
+line on stderr and exit status 2, never a traceback. The exporter (torch, onnx) is imported
+only after the flags are parsed: ``--help`` is instant, and the lean install refuses in one
+line naming the ``[train]`` extra.
 """
 
 from __future__ import annotations
@@ -9,14 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 from pathlib import Path
 
-from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.cli_common import add_version_flag, guarded
 from deeperradar.runtime.manifest import STACKS
-
-from .exporter import ExportConfig, run_export
-from .select import parse_rx_list
 
 PROG = "deeperradar-export"
 
@@ -39,7 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--calib-frames", type=int, default=16, help="INT8 calibration frames")
     ap.add_argument("--threads", type=int, default=1, help="ONNX Runtime threads")
     ap.add_argument("--quiet", action="store_true", help="only errors and the summary")
-    return ap
+    return add_version_flag(ap)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,29 +49,27 @@ def main(argv: list[str] | None = None) -> int:
     # the exporter's own chatter (optional torchvision ops, IR pass notes) is not ours to show
     for noisy in ("torch.onnx", "onnx_ir", "onnxscript"):
         logging.getLogger(noisy).setLevel(logging.ERROR)
-    try:
-        config = ExportConfig(
-            checkpoint=args.checkpoint,
-            out=args.out,
-            n_rx=args.n_rx,
-            rx=None if args.rx is None else tuple(parse_rx_list(args.rx)),
-            stack=args.stack,
-            int8=args.int8,
-            force=args.force,
-            verify_frames=args.verify_frames,
-            ap_frames=args.ap_frames,
-            calib_frames=args.calib_frames,
-            threads=args.threads,
-        )
-        result = run_export(config)
-    except DeeperRadarError as err:
-        # one line: a wrapped library message (torch.load's) can run over several
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        print(f"{PROG}: error: {first}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; nothing was written", file=sys.stderr)
-        return 130
+    return guarded(PROG, lambda: _export(args), interrupt_note="nothing was written")
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .exporter import ExportConfig, run_export  # torch and onnx: the [train] extra
+    from .select import parse_rx_list
+
+    config = ExportConfig(
+        checkpoint=args.checkpoint,
+        out=args.out,
+        n_rx=args.n_rx,
+        rx=None if args.rx is None else tuple(parse_rx_list(args.rx)),
+        stack=args.stack,
+        int8=args.int8,
+        force=args.force,
+        verify_frames=args.verify_frames,
+        ap_frames=args.ap_frames,
+        calib_frames=args.calib_frames,
+        threads=args.threads,
+    )
+    result = run_export(config)
     m, man = result.metrics, result.manifest
     summary = {
         "out": str(result.out),

@@ -2,6 +2,9 @@
 
 from .errors import ConfigError, DeeperRadarError
 from .profile import DEFAULT_PROFILE, Profile, load_profile, shipped_profiles
+from .version import package_version
+
+__version__ = package_version()
 
 __all__ = [
     "DEFAULT_PROFILE",
@@ -10,4 +13,5 @@ __all__ = [
     "Profile",
     "load_profile",
     "shipped_profiles",
+    "__version__",
 ]

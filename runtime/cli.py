@@ -35,12 +35,15 @@ import sys
 from pathlib import Path
 
 from deeperradar.hwconfig.can_options import add_can_arguments, can_options_from_args
+from deeperradar.hwconfig.cli_common import add_version_flag, fail
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 from .config import EmulateConfig, RuntimeConfig
 from .radar_link import add_link_arguments, outage_budget_from_args
 from .session import run
+
+PROG = "deeperradar-run"
 
 
 def _int_list(text: str) -> list[int]:
@@ -54,7 +57,7 @@ def _int_list(text: str) -> list[int]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="deeperradar-run",
+        prog=PROG,
         description="Configure the radar over CAN, receive its ADC stream and run an export "
         "on it (or, without one, bring-up mode).",
     )
@@ -130,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     emu.add_argument("--emulate-drop", type=float, default=0.0, help="datagram loss probability")
     p.add_argument("-v", "--verbose", action="store_true")
-    return p
+    return add_version_flag(p)
 
 
 def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
@@ -190,8 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = config_from_args(args)
     except DeeperRadarError as err:
-        print(f"deeperradar-run: error: {err}", file=sys.stderr)
-        return 2
+        return fail(PROG, err)
     report = run(config, announce=lambda line: print(line, flush=True))
     if report.stats.accounted or report.error is None:
         print("== deeperradar-run stats")
@@ -205,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"p99 {model['infer_p99_ms']:.2f} ms"
             )
     if report.error is not None:
-        print(f"deeperradar-run: error: {report.error}", file=sys.stderr)
+        fail(PROG, report.error)
     return report.exit_code
 
 

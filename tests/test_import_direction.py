@@ -29,7 +29,7 @@ EXPORT_FROM_TRAINING = {
     "deeperradar.training.selection",  # the checkpoint's held-out frames to verify on
     "deeperradar.training.eval.ap",  # the AP both sides are held to
 }
-HEAVY = ("torch", "onnx", "onnxscript", "scipy")  # the [train] extra; matplotlib is [viz]
+HEAVY = ("torch", "onnx", "onnxscript")  # the [train] extra the vehicle never has
 
 
 def _module_name(path: Path) -> str:

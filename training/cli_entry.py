@@ -7,24 +7,19 @@ install instead of printing an import traceback.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable
 
-TRAIN_EXTRA = frozenset({"torch", "onnx", "onnxscript", "scipy", "matplotlib", "tqdm", "PIL"})
+from deeperradar.hwconfig.cli_common import missing_train_extra
 
 
 def _run(prog: str, load: Callable[[], Callable[[], int]]) -> int:
     try:
         main = load()
     except ModuleNotFoundError as err:
-        if (err.name or "").split(".")[0] not in TRAIN_EXTRA:
+        code = missing_train_extra(prog, err)
+        if code is None:
             raise
-        print(
-            f"{prog}: error: this needs the [train] extra ({err.name} is not installed): "
-            "pip install 'deeperradar[train]'",
-            file=sys.stderr,
-        )
-        return 2
+        return code
     return main()
 
 

@@ -14,17 +14,17 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from deeperradar.hwconfig.cli_common import add_version_flag, fail, guarded
 from deeperradar.hwconfig.errors import DeeperRadarError
 
-from .checkpoint import load_checkpoint
 from .eval.ap import PROTOCOLS
 from .eval.preds import FramePredictions, write_predictions
-from .predict import evaluate_model
-from .selection import frames_for
+
+PROG = "deeperradar-eval"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="deeperradar-eval", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--split", default="test", choices=("train", "val", "test"))
     ap.add_argument("--n-frames", type=int, default=None, help="default: the run's split size")
@@ -33,12 +33,20 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dump-preds", type=Path, default=None, help="predictions JSONL")
     ap.add_argument("--cache-dir", type=Path, default=None, help="frame cache directory")
     ap.add_argument("--profile", default=None, help="refuse a checkpoint of another profile")
-    return ap
+    return add_version_flag(ap)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
+    return guarded(PROG, lambda: _evaluate(args))
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from .checkpoint import load_checkpoint  # torch: after the flags, so --help is instant
+    from .predict import evaluate_model
+    from .selection import frames_for
+
     try:
         ck = load_checkpoint(args.checkpoint, profile=args.profile)
         cfg = ck.config
@@ -61,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
                     for i, (p, g) in enumerate(zip(preds, frames.boxes, strict=True))
                 ),
             )
-    except (DeeperRadarError, OSError) as err:
-        print(f"deeperradar-eval: error: {err}", file=sys.stderr)
-        return 2
+    except OSError as err:
+        return fail(PROG, err)
     print(json.dumps({k: metrics[k] for k in ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev")}))
     return 0
 

@@ -16,16 +16,18 @@ import logging
 import sys
 from pathlib import Path
 
+from deeperradar.hwconfig.cli_common import add_version_flag, fail
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import shipped_profiles
 from deeperradar.training.data.radial import RadialDataset
 from deeperradar.training.data.radial_sync import LABELLED_TOLERANCE_US, SYNC_MODES
 
+PROG = "python -m deeperradar.training.cli_radial"
+
 
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(
-        prog="python -m deeperradar.training.cli_radial", description=__doc__.splitlines()[0]
-    )
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    add_version_flag(ap)
     ap.add_argument("--radial-root", type=Path, required=True, help="RADIal folder")
     ap.add_argument("--radial-labels", type=Path, required=True, help="3D label CSV")
     ap.add_argument("--index-csv", type=Path, default=None, help="default ROOT/labels.csv")
@@ -54,8 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.json is not None:
             args.json.write_text(json.dumps(report, indent=2) + "\n")
     except (DeeperRadarError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return fail(PROG, err)
     print(
         "| recording | split | radar frames | missing chip | out of tolerance | synchronised "
         "| labelled | past end |"

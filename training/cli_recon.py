@@ -12,27 +12,28 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
+from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
 
-from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.cli_common import TRAIN_EXTRA, add_version_flag, guarded
 
+PROG = "deeperradar-recon"
 # The lean (vehicle) install has the console script but not the training extra: say so in one
 # line rather than with a traceback from deep inside the import.
-_TRAIN_EXTRA = {"torch", "onnx", "onnxscript", "scipy", "matplotlib", "tqdm"}
 _missing: ModuleNotFoundError | None = None
 try:
     from .recon_loop import ReconTrainConfig, train
 except ModuleNotFoundError as err:
-    if (err.name or "").split(".")[0] not in _TRAIN_EXTRA:
+    if (err.name or "").split(".")[0] not in TRAIN_EXTRA:
         raise
     _missing = err
 
 
 # --------------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="deeperradar-recon", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    add_version_flag(ap)
     d = ReconTrainConfig()
     ap.add_argument("--profile", default=d.profile)
     ap.add_argument("--mode", choices=["heuristic", "learned", "budget"], default=d.mode)
@@ -53,23 +54,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     if _missing is not None:
-        print(
-            f"deeperradar-recon: error: training needs the [train] extra ({_missing.name} is not "
-            "installed): pip install 'deeperradar[train]'",
-            file=sys.stderr,
-        )
-        return 2
+        return guarded(PROG, _raise(_missing))
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return guarded(PROG, lambda: _train(args))
+
+
+def _raise(err: BaseException) -> Callable[[], int]:
+    def body() -> int:
+        raise err
+
+    return body
+
+
+def _train(args: argparse.Namespace) -> int:
     values = {f.name: getattr(args, f.name) for f in fields(ReconTrainConfig)}
     if args.mode != "budget" and values["n_rx"] is not None:
         values["n_rx"] = int(values["n_rx"])
-    try:
-        cfg = ReconTrainConfig(**values)
-        metrics = train(cfg, args.out, args.cache_dir or args.out, progress=not args.quiet)
-    except DeeperRadarError as err:
-        print(f"error: {err}")
-        return 2
+    cfg = ReconTrainConfig(**values)
+    metrics = train(cfg, args.out, args.cache_dir or args.out, progress=not args.quiet)
     print(json.dumps({k: v for k, v in metrics.items()}, indent=2))
     return 0
 

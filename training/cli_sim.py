@@ -11,19 +11,21 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from deeperradar.hwconfig.adc import quantize
-from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.cli_common import add_version_flag, fail, guarded
 from deeperradar.hwconfig.geometry import validate_rx
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile, shipped_profiles
-from deeperradar.training.data.boxes import box_corners
-from deeperradar.training.data.camera import CameraConfig, project_boxes
-from deeperradar.training.data.synthetic import Sample, SceneConfig, SyntheticDataset
-from deeperradar.training.data.weather import Weather
+
+if TYPE_CHECKING:  # the simulator (scipy) is imported after the flags are parsed
+    from deeperradar.training.data.camera import CameraConfig
+    from deeperradar.training.data.synthetic import Sample
+
+PROG = "deeperradar-sim"
 
 log = logging.getLogger("deeperradar.sim")
 
@@ -41,7 +43,8 @@ _DYNAMIC_RANGE_DB = 30.0
 
 
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="deeperradar-sim", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    add_version_flag(ap)
     ap.add_argument(
         "--profile",
         default=DEFAULT_PROFILE,
@@ -86,6 +89,8 @@ def plot_frame(
     from matplotlib.patches import Polygon
 
     from deeperradar.runtime.dsp import range_azimuth
+    from deeperradar.training.data.boxes import box_corners
+    from deeperradar.training.data.camera import project_boxes
 
     colours = plt.get_cmap("tab10")
     fig = plt.figure(figsize=(15, 8.4), dpi=100)
@@ -146,6 +151,16 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s"
     )
+    return guarded(PROG, lambda: _simulate(args))
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from deeperradar.training.data.synthetic import SceneConfig, SyntheticDataset
+    from deeperradar.training.data.weather import Weather
+
+    if not args.no_png:
+        import matplotlib  # noqa: F401  (the [train] extra: refuse before any frame is written)
+
     try:
         profile = load_profile(args.profile)
         config = SceneConfig(
@@ -156,11 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         ds = SyntheticDataset(profile, args.split, seed=args.seed, config=config)
         stop = args.start + args.n_frames
         if stop > len(ds):
-            print(
-                f"error: split {args.split!r} has {len(ds)} frames, asked for up to {stop}",
-                file=sys.stderr,
-            )
-            return 2
+            return fail(PROG, f"split {args.split!r} has {len(ds)} frames, asked for up to {stop}")
         args.out.mkdir(parents=True, exist_ok=True)
         for i in range(args.start, stop):
             s = ds[i]
@@ -185,9 +196,8 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 plot_frame(s, profile, config.camera, stem.with_suffix(".png"), title)
             print(f"{stem}.npz: {len(s.boxes)} boxes, {len(s.lidar_points)} LiDAR points")
-    except (DeeperRadarError, OSError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 1
+    except (OSError, ValueError) as err:  # project errors are ValueErrors too
+        return fail(PROG, err)
     return 0
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import torch
 
+from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
@@ -73,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--cache-dir", type=Path, default=None, help="frame cache (default OUT/cache)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --out")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    return ap
+    return add_version_flag(ap)
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
@@ -144,11 +145,9 @@ def main(argv: list[str] | None = None) -> int:
             workers=args.workers,
         )
     except DeeperRadarError as err:
-        print(f"deeperradar-train: error: {err}", file=sys.stderr)
-        return 2
+        return fail("deeperradar-train", err)
     except KeyboardInterrupt:
-        print("deeperradar-train: interrupted; resume with --resume", file=sys.stderr)
-        return 130
+        return interrupted("deeperradar-train", "resume with --resume")
     m = result.metrics
     summary = {"checkpoint": str(result.checkpoint), "mimo": m.get("mimo")}
     if "test" in m:

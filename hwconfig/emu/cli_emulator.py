@@ -24,10 +24,13 @@ from pathlib import Path
 from types import FrameType
 
 from ..can_options import add_can_arguments, can_options_from_args
+from ..cli_common import add_version_flag, fail
 from ..errors import ConfigError, DeeperRadarError
 from ..profile import DEFAULT_PROFILE, Profile, load_profile
 from ..udp_packets import DEFAULT_UDP_PORT
 from .emulator import NullStreamer, RadarEmulator, Streamer
+
+PROG = "deeperradar-radar-emu"
 
 log = logging.getLogger("deeperradar.radar_emu")
 
@@ -40,7 +43,8 @@ def _udp_dest(text: str) -> tuple[str, int]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="deeperradar-radar-emu", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    add_version_flag(p)
     p.add_argument(
         "--profile",
         default=DEFAULT_PROFILE,
@@ -103,8 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         streamer, close_streamer = _streamer(args, profile)
         bus = can_options.open()
     except DeeperRadarError as err:
-        print(f"deeperradar-radar-emu: {err}", file=sys.stderr)
-        return 2
+        return fail(PROG, err)
     heartbeat_s = None if args.heartbeat_ms is None else args.heartbeat_ms / 1e3
     try:
         emu = RadarEmulator(
@@ -116,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             freshness_file=args.freshness_file,
         )
     except DeeperRadarError as err:  # a bad heartbeat period or freshness file
-        print(f"deeperradar-radar-emu: {err}", file=sys.stderr)
+        fail(PROG, err)
         if close_streamer is not None:
             close_streamer()
         bus.shutdown()

@@ -10,17 +10,21 @@ import pytest
 PROBE = """
 import sys
 sys.modules["torch"] = None  # as on the vehicle: the [train] extra is not installed
-sys.argv = ["{prog}", "--help"]
+sys.argv = ["{prog}", *{args!r}]
 from deeperradar.training import cli_entry as entry
 raise SystemExit(entry.{func}())
 """
 
 
 @pytest.mark.parametrize(
-    ("prog", "func"), [("deeperradar-train", "train"), ("deeperradar-eval", "evaluate")]
+    ("prog", "func", "args"),
+    [
+        ("deeperradar-train", "train", ["--help"]),  # its flags are read from torch modules
+        ("deeperradar-eval", "evaluate", ["ckpt.pt", "--out", "m.json"]),  # --help needs none
+    ],
 )
-def test_lean_install_says_what_to_install(prog: str, func: str) -> None:
-    code = PROBE.format(prog=prog, func=func)
+def test_lean_install_says_what_to_install(prog: str, func: str, args: list[str]) -> None:
+    code = PROBE.format(prog=prog, func=func, args=args)
     proc = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
     )

@@ -20,6 +20,6 @@ def test_recon_without_torch_says_what_to_install() -> None:
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     assert proc.stderr.strip() == (
-        "deeperradar-recon: error: training needs the [train] extra (torch is not installed): "
+        "deeperradar-recon: error: this needs the [train] extra (torch is not installed): "
         "pip install 'deeperradar[train]'"
     )

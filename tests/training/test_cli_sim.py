@@ -63,6 +63,6 @@ def test_cli_with_radial_labels_and_fog(tmp_path: Path, radial_labels: Path) -> 
 
 def test_cli_reports_errors(tmp_path: Path) -> None:
     res = _run("--profile", "nope", "--out", str(tmp_path))
-    assert res.returncode == 1 and "unknown profile" in res.stderr
+    assert res.returncode == 2 and "deeperradar-sim: error: unknown profile" in res.stderr
     res = _run("--fog", "2", "--out", str(tmp_path))
     assert res.returncode == 2 and "--fog" in res.stderr

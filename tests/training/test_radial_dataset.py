@@ -320,7 +320,8 @@ def test_check_cli_reports_the_sync_and_the_join(dataset_root: Path, tmp_path: P
     )  # fmt: skip
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines() == [
-        f"error: RADIal root {tmp_path / 'absent'} is not a directory"
+        "python -m deeperradar.training.cli_radial: error: "
+        f"RADIal root {tmp_path / 'absent'} is not a directory"
     ]
 
 

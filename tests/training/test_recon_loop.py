@@ -61,5 +61,6 @@ def test_cli_unknown_profile_is_one_line_error(
     argv = ["--profile", "no-such-profile", "--mode", "learned", "--n-rx", "3", "--out",
             str(tmp_path), "--quiet"]  # fmt: skip
     assert cli_recon.main(argv) == 2
-    out = capsys.readouterr().out.strip()
-    assert out.startswith("error:") and "no-such-profile" in out and "\n" not in out
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("deeperradar-recon: error:") and "no-such-profile" in err
+    assert "\n" not in err

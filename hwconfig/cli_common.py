@@ -1,0 +1,73 @@
+"""What every ``deeperradar-*`` command shares: ``--version``, the error line, the exit codes.
+
+A command parses its flags first (so ``--help`` and ``--version`` never import torch), then
+runs its body inside ``guarded``: a project error is one line ``PROG: error: ...`` and exit
+status 2, a missing ``[train]`` extra is one line naming it and status 2, and Ctrl-C is
+``PROG: interrupted`` and status 130 -- never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+from .errors import DeeperRadarError
+from .version import package_version
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2  # bad flags, bad files, a refused radar: any project error
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports after Ctrl-C
+# Import names of the [train] extra: without them a training-side command refuses in one line.
+TRAIN_EXTRA = frozenset({"torch", "onnx", "onnxscript", "scipy", "matplotlib", "tqdm", "PIL"})
+INSTALL_TRAIN = "pip install 'deeperradar[train]'"
+
+
+def add_version_flag(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """``--version``: prints ``PROG VERSION`` and exits 0."""
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
+    return parser
+
+
+def first_line(err: BaseException | str) -> str:
+    """The first line of an error's text (a wrapped library message may run over several)."""
+    text = str(err).strip()
+    if not text:
+        return type(err).__name__ if isinstance(err, BaseException) else "error"
+    return text.splitlines()[0]
+
+
+def fail(prog: str, err: BaseException | str) -> int:
+    """Print ``PROG: error: MESSAGE`` on stderr; returns ``EXIT_BAD_INPUT``."""
+    print(f"{prog}: error: {first_line(err)}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def interrupted(prog: str, note: str = "") -> int:
+    """Print ``PROG: interrupted[; NOTE]`` on stderr; returns ``EXIT_INTERRUPTED``."""
+    print(f"{prog}: interrupted{'; ' + note if note else ''}", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def missing_train_extra(prog: str, err: ModuleNotFoundError) -> int | None:
+    """The one-line refusal when ``err`` is a module of the ``[train]`` extra, else None."""
+    if (err.name or "").split(".")[0] not in TRAIN_EXTRA:
+        return None
+    return fail(
+        prog, f"this needs the [train] extra ({err.name} is not installed): {INSTALL_TRAIN}"
+    )
+
+
+def guarded(prog: str, body: Callable[[], int], interrupt_note: str = "") -> int:
+    """Run a command's body: project errors, a missing extra and Ctrl-C become one line."""
+    try:
+        return body()
+    except DeeperRadarError as err:
+        return fail(prog, err)
+    except ModuleNotFoundError as err:
+        code = missing_train_extra(prog, err)
+        if code is None:
+            raise
+        return code
+    except KeyboardInterrupt:
+        return interrupted(prog, interrupt_note)
