@@ -78,7 +78,6 @@ RUNNER = textwrap.dedent(
     """
     import json, os, signal, socket, sys, time
     from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.emu.process import emulator_process
     from deeperradar.hwconfig.channels import ChannelConfig
     from deeperradar.hwconfig.secoc import load_key
     from deeperradar.runtime.can_bus import TrafficLog, open_bus
