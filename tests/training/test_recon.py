@@ -86,4 +86,5 @@ def test_cli_runs_end_to_end_and_checkpoint_reloads(
 
 def test_cli_rejects_bad_config(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli_recon.main(["--mode", "learned"]) == 2  # no --n-rx
-    assert "n_active" in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert err.startswith("deeperradar-recon: error: ") and "n_active" in err
