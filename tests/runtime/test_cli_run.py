@@ -58,15 +58,23 @@ def _run(
     return proc, json.loads(stats.read_text())
 
 
+# Drop reasons that only a loaded host explains (a slow consumer, lost datagrams, frames
+# still queued at exit); every other reason is a fault whatever the load.
+LOAD_DROPS = {"queue_overflow", "incomplete", "missing", "unconsumed", "stalled"}
+
+
 def test_run_emulated_bringup_end_to_end(tmp_path: Path) -> None:
+    """What does not depend on the machine's load: a fixed number of frames delivered, each
+    processed with the right content, every frame between the first and the last accounted
+    for (delivered or dropped with a reason). Rates and drop counts are bench/runtime.py's."""
     rx = [0, 2, 5, 9]
     out, log = tmp_path / "bringup", tmp_path / "can.asc"
     proc, stats = _run(
         tmp_path,
         "--rx",
         ",".join(map(str, rx)),
-        "--duration",
-        "1.5",
+        "--frames",
+        "6",
         "--bringup-out",
         str(out),
         "--can-log",
@@ -74,15 +82,22 @@ def test_run_emulated_bringup_end_to_end(tmp_path: Path) -> None:
     )
     assert "configured mini: rx=[0, 2, 5, 9]" in proc.stdout
     assert "latency p99" in proc.stdout and "frames delivered" in proc.stdout
-    assert stats["frames_delivered"] >= 5
-    bad = {k: v for k, v in stats["drops"].items() if v and k not in ("unconsumed",)}
-    assert not bad or sum(bad.values()) <= 1, bad  # a loaded CI host may lose one frame
+    assert stats["frames_delivered"] == stats["frames_processed"] == 6
+    faults = {k: v for k, v in stats["drops"].items() if v and k not in LOAD_DROPS}
+    assert not faults, faults
 
     maps = sorted(out.glob("ra_*.npz"))
-    assert len(maps) == stats["frames_processed"] >= 5
-    with np.load(maps[-1]) as z:
-        assert z["ra"].shape == (MINI.n_angle, MINI.n_range) and z["ra"].dtype == np.float32
-        assert list(z["rx"]) == rx and np.all(np.isfinite(z["ra"])) and z["ra"].max() > 0
+    assert len(maps) == stats["frames_processed"]
+    counters = []
+    for path in maps:
+        with np.load(path) as z:
+            assert z["ra"].shape == (MINI.n_angle, MINI.n_range) and z["ra"].dtype == np.float32
+            assert list(z["rx"]) == rx and np.all(np.isfinite(z["ra"])) and z["ra"].max() > 0
+            counters.append(int(z["frame_counter"]))
+    assert counters == sorted(set(counters)), counters
+    # Every frame the radar sent between the first and the last delivered one is accounted.
+    skipped = counters[-1] - counters[0] + 1 - len(counters)
+    assert skipped <= stats["frames_dropped"], (counters, stats["drops"])
     assert (out / "latest.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((out / "bringup.json").read_text())["frames_written"] == len(maps)
 
