@@ -308,13 +308,18 @@ def encode(name: str, signals: Mapping[str, SignalValue], counter: int) -> tuple
     """Build frame ``name`` from physical values: returns (arbitration_id, payload).
 
     ``signals`` names every signal except the CRC and counter (for multiplexed messages:
-    the page signal and that page's signals). Values outside the DBC's ranges are errors.
+    the page signal and that page's signals); a signal with a DBC start value
+    (GenSigStartValue, e.g. RADAR_CMD.HOST_NONCE) may be left out and takes it. Values
+    outside the DBC's ranges are errors.
     """
     msg = message(name)
     crc_name, counter_name = _role(msg, "_CRC").name, _role(msg, "_COUNTER").name
     if not 0 <= counter < COUNTER_MODULO:
         raise CanError(f"{name}: counter must be in 0..{COUNTER_MODULO - 1}, got {counter}")
-    values: dict[str, SignalValue] = {**signals, crc_name: 0, counter_name: counter}
+    values: dict[str, SignalValue] = {
+        s.name: s.initial for s in msg.signals if isinstance(s.initial, int | float)
+    }
+    values.update({**signals, crc_name: 0, counter_name: counter})
     try:
         payload = bytearray(msg.encode(values, strict=True))
     except (EncodeError, KeyError, ValueError) as err:

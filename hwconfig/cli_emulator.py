@@ -6,7 +6,10 @@ Example (two terminals, or the runtime in another process)::
         --can-channel 239.74.163.2 --udp-dest 127.0.0.1:4098 --source sim
 
 Configuration frames must be authenticated with the radar's key (``--key-file`` or
-``$DEEPERRADAR_CAN_KEY``, the same key the runtime holds) unless ``--no-auth``.
+``$DEEPERRADAR_CAN_KEY``, the same key the runtime holds) unless ``--no-auth``. The last
+accepted freshness value is kept across restarts (a real radar's NVM): by default under the
+state directory (``hwconfig.freshness_store``), else in ``--freshness-file``, which must
+exist (a mistyped path is refused, never a silent restart at 0).
 SIGINT/SIGTERM stop it; SIGUSR1 makes it reboot to its default configuration (all Rx,
 idle), which the runtime must notice and repair. A line ``radar-emu ready ...`` on stdout
 tells scripts that the node is listening.
@@ -26,7 +29,9 @@ from types import FrameType
 from .can_options import add_can_arguments, can_options_from_args
 from .emulator import NullStreamer, RadarEmulator, Streamer
 from .errors import ConfigError, DeeperRadarError
+from .freshness_store import STATE_ENV, radar_store
 from .profile import Profile, load_profile
+from .secoc import SecOcKey
 
 log = logging.getLogger("deeperradar.radar_emu")
 
@@ -45,7 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--freshness-file",
         type=Path,
-        help="keep the SecOC freshness value here across restarts (a real radar's NVM)",
+        help="keep the SecOC freshness value in this existing file across restarts (a real "
+        f"radar's NVM; default: a file per key under ${STATE_ENV} or ~/.local/state)",
     )
     p.add_argument(
         "--udp-dest", type=_udp_dest, default=("127.0.0.1", 4098), help="ADC stream HOST:PORT"
@@ -80,6 +86,22 @@ def _streamer(
     return streamer, streamer.close
 
 
+def _freshness_file(given: Path | None, key: SecOcKey | None) -> Path | None:
+    """The freshness file to keep: the one given (it must exist), else the default per key."""
+    if key is None:
+        if given is not None:
+            raise ConfigError("--freshness-file needs authentication: drop --no-auth or the file")
+        return None
+    if given is None:
+        return radar_store(key).path
+    if not given.is_file():
+        raise ConfigError(
+            f"--freshness-file {given} does not exist or is not a file: check the path "
+            "(a new radar key starts from a file holding 0: echo 0 > FILE)"
+        )
+    return given
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(
@@ -92,6 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f"--heartbeat-ms must be positive, got {args.heartbeat_ms}")
         profile = load_profile(args.profile)
         can_options = can_options_from_args(args)
+        freshness_file = _freshness_file(args.freshness_file, can_options.key)
         streamer, close_streamer = _streamer(args, profile)
         bus = can_options.open()
     except DeeperRadarError as err:
@@ -105,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             streamer,
             heartbeat_s=heartbeat_s,
             key=can_options.key,
-            freshness_file=args.freshness_file,
+            freshness_file=freshness_file,
         )
     except DeeperRadarError as err:  # a bad heartbeat period or freshness file
         print(f"deeperradar-radar-emu: {err}", file=sys.stderr)

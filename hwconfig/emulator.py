@@ -11,11 +11,15 @@ with RADAR_CFG_ACK; configurations it cannot run are rejected with an `AckReason
 sent every GenMsgCycleTime (the DBC's heartbeat period) and at once on every state change.
 
 Host sessions: RADAR_CMD SYNC is accepted with any rolling counter and restarts the host
-counter stream there, so a new host session never starts out of sequence. With a key
+counter stream there, so a new host session never starts out of sequence. SYNC answers
+with RADAR_SESSION (profile id, a new random radar challenge). With a key
 (`hwconfig.secoc`), every other host frame waits for its RADAR_AUTH (at most
-``auth_timeout_s``) and runs only if the MAC verifies under a fresh freshness value; it is
-otherwise refused with AUTH_MISSING, BAD_MAC or STALE_FRESHNESS and changes nothing. SYNC
-answers with RADAR_FRESHNESS (the last accepted value, kept across reboots).
+``auth_timeout_s``) and runs only if the MAC verifies under this session
+(`hwconfig.secoc_session`) and a fresh freshness value; it is otherwise refused with
+AUTH_MISSING, BAD_MAC or STALE_FRESHNESS and changes nothing. SYNC also answers with
+RADAR_FRESHNESS (the last accepted value, kept across reboots in ``freshness_file``), and
+every ack, status, freshness and session frame of an open session is followed by its
+RADAR_RAUTH. A reboot closes the session.
 
 Fault injection (`EmulatorFaults`, for tests): refuse every configuration, never ack, ack
 but apply another Rx mask, drop the periodic heartbeat (or every status), and reboot after
@@ -36,6 +40,7 @@ import can
 
 from . import can_codec as cc
 from . import secoc
+from . import secoc_session as ss
 from .channels import indices_of, mask_of
 from .errors import CanError, ConfigError
 from .profile import Profile
@@ -154,6 +159,8 @@ class RadarEmulator:
             )
         self.auth_timeout_s = auth_timeout_s
         self._freshness_counter = cc.RollingCounter()
+        self._session_counter = cc.RollingCounter()
+        self._sessions = ss.RadarSessions(self._verifier) if self._verifier is not None else None
         self._unauthenticated: _Unauthenticated | None = None
         self.rejected: dict[str, int] = {}  # reason name -> count, frames and configurations
         self.reboots = 0
@@ -178,6 +185,7 @@ class RadarEmulator:
         self._pending: tuple[tuple[int, ...], tuple[int, ...], int] | None = None
         self._pages_ok: set[int] = set()
         self._unauthenticated = None
+        self._close_session()
         self._host = cc.CounterTracker()
         self._ack_counter = cc.RollingCounter()
         self._status_counter = cc.RollingCounter()
@@ -311,15 +319,23 @@ class RadarEmulator:
         self._expire_unauthenticated(force=True)
         self._host.reset()
         self._host.check("host", frame.counter, frame.arbitration_id)
+        # The answers to this SYNC are authenticated under the session it proposes.
+        signer, radar_nonce = None, ss.new_nonce()
+        if self._sessions is not None:
+            radar_nonce, signer = self._sessions.propose(frame.int("HOST_NONCE"))
+        values = {"PROFILE_ID": self.profile.profile_id, "RADAR_NONCE": radar_nonce}
+        self._send(*cc.encode("RADAR_SESSION", values, self._session_counter.next()), signer)
         if self._verifier is not None:
+            values = {"FRESHNESS": self._verifier.last}
             self._send(
-                *cc.encode(
-                    "RADAR_FRESHNESS",
-                    {"FRESHNESS": self._verifier.last},
-                    self._freshness_counter.next(),
-                )
+                *cc.encode("RADAR_FRESHNESS", values, self._freshness_counter.next()), signer
             )
-        self._ack(cc.AckedMsg.RADAR_CMD, frame.counter, cc.AckReason.NONE)
+        self._ack(cc.AckedMsg.RADAR_CMD, frame.counter, cc.AckReason.NONE, signer)
+
+    def _close_session(self) -> None:
+        """A reboot ends the session: host MACs cannot verify until the next SYNC."""
+        if self._sessions is not None:
+            self._sessions.close()
 
     def _authenticate(
         self, verifier: secoc.FreshnessVerifier, arbitration_id: int, data: bytes
@@ -339,7 +355,8 @@ class RadarEmulator:
             return
         self._unauthenticated = None
         try:
-            result = verifier.verify(
+            assert self._sessions is not None  # there is a verifier
+            result = self._sessions.verify(
                 waiting.frame.arbitration_id, waiting.data, auth.int("FV_LSB"), auth.int("MAC")
             )
         except ConfigError as err:  # the freshness value could not be kept: do not use it
@@ -450,12 +467,18 @@ class RadarEmulator:
         return reason
 
     # ------------------------------------------------------------------ radar frames
-    def _ack(self, acked: cc.AckedMsg, echo: int, reason: cc.AckReason) -> None:
+    def _ack(
+        self,
+        acked: cc.AckedMsg,
+        echo: int,
+        reason: cc.AckReason,
+        signer: ss.RadarSigner | None = None,
+    ) -> None:
         if self.faults.never_ack:
             return
         result = cc.AckResult.OK if reason == cc.AckReason.NONE else cc.AckResult.REJECTED
         values = {"CFG_COUNTER_ECHO": echo, "ACKED_MSG": acked, "RESULT": result, "REASON": reason}
-        self._send(*cc.encode("RADAR_CFG_ACK", values, self._ack_counter.next()))
+        self._send(*cc.encode("RADAR_CFG_ACK", values, self._ack_counter.next()), signer)
 
     def _send_status(self) -> None:
         if self.faults.drop_all_status:
@@ -470,7 +493,16 @@ class RadarEmulator:
         }
         self._send(*cc.encode("RADAR_STATUS", values, self._status_counter.next()))
 
-    def _send(self, arbitration_id: int, data: bytes) -> None:
+    def _send(self, arbitration_id: int, data: bytes, signer: ss.RadarSigner | None = None) -> None:
+        """Send a radar frame, followed by its RADAR_RAUTH under ``signer`` (default: the
+        current session's) when authentication is on and a session is open."""
+        self._send_one(arbitration_id, data)
+        if signer is None and self._sessions is not None:
+            signer = self._sessions.current
+        if signer is not None and cc.message(arbitration_id).name in ss.AUTHENTICATED:
+            self._send_one(*signer.authenticator(arbitration_id, data))
+
+    def _send_one(self, arbitration_id: int, data: bytes) -> None:
         msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg, timeout=0.1)

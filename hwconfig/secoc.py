@@ -6,6 +6,12 @@ monotonic freshness value (FV) and a MAC: the 40 most significant bits of AES-12
 (RFC 4493) over
 
     frame id (2 bytes, big-endian) || payload (the DLC bytes as sent) || FV (6 bytes, big-endian)
+        || session (HOST_NONCE || RADAR_NONCE of the last SYNC, 5 bytes big-endian each)
+
+The session is the two sides' challenges (`hwconfig.secoc_session`): a session recorded on
+the bus and replayed later, after the radar restarted or lost its freshness state, is
+authenticated under a session that no longer exists and changes nothing. The radar's own
+frames are authenticated the same way (RADAR_RAUTH, `hwconfig.secoc_session`).
 
 Why an authenticator frame and not CAN FD: the database is classic CAN (8-byte frames, the
 design's default and what every radar controller speaks), an 8-byte frame has no room for a
@@ -18,9 +24,12 @@ received FV as the smallest value above it with the transmitted low bits; a fram
 verifies only under an FV it already used is a replay (`AuthResult.STALE`). The host learns
 where to continue from RADAR_FRESHNESS, which the radar sends in answer to RADAR_CMD SYNC.
 
-The key (16 bytes) comes from a file (raw 16 bytes, or 32 hex digits) or the environment
-variable ``DEEPERRADAR_CAN_KEY`` (32 hex digits); it is never logged: `SecOcKey` prints only
-a fingerprint, so two sides can be compared without showing the key.
+The key (16 bytes) comes from a file or the environment variable ``DEEPERRADAR_CAN_KEY``.
+A key is written as 32 hex digits (surrounding white space ignored); a file of exactly 16
+raw bytes is taken as the key itself only when it is not printable text: 16 printable ASCII
+characters could be a mistyped hex key as well as raw bytes, and are refused. The key is
+never logged: `SecOcKey` prints only a fingerprint, so two sides can be compared without
+showing the key.
 """
 
 from __future__ import annotations
@@ -86,10 +95,23 @@ class SecOcKey:
         return hash(self.fingerprint)
 
 
+def _printable(raw: bytes) -> bool:
+    return all(0x20 <= b < 0x7F or b in b"\t\r\n" for b in raw)
+
+
 def parse_key(text: str | bytes, source: str) -> SecOcKey:
-    """A key from 32 hex digits (surrounding white space ignored) or 16 raw bytes."""
+    """A key from 32 hex digits (surrounding white space ignored) or 16 raw binary bytes.
+
+    16 bytes that are all printable text are refused: they read as a (short) hex or
+    ASCII key as well as raw bytes, and guessing would put a weak or wrong key in use.
+    """
     raw = text.encode() if isinstance(text, str) else bytes(text)
     if len(raw) == KEY_BYTES and isinstance(text, bytes):
+        if _printable(raw):
+            raise ConfigError(
+                f"SecOC key from {source}: 16 bytes of printable text are ambiguous (raw key "
+                f"bytes or a mistyped hex key?); write the key as {2 * KEY_BYTES} hex digits"
+            )
         return SecOcKey(raw)
     stripped = raw.strip()
     try:
@@ -142,23 +164,36 @@ def write_key(path: Path, key: SecOcKey | None = None) -> SecOcKey:
 
 
 # ---------------------------------------------------------------------- the MAC
-def mac40(key: SecOcKey, arbitration_id: int, payload: bytes, freshness: int) -> int:
-    """The truncated MAC (40 most significant bits of the CMAC) as an integer."""
+def mac40(
+    key: SecOcKey, arbitration_id: int, payload: bytes, freshness: int, session: bytes = b""
+) -> int:
+    """The truncated MAC (40 most significant bits of the CMAC) as an integer.
+
+    ``session``: the session's challenges (`secoc_session.session_bytes`, 10 bytes).
+    """
     if not 0 <= freshness <= FRESHNESS_MAX:
         raise ConfigError(f"freshness value must be in 0..{FRESHNESS_MAX}, got {freshness}")
     data = (
-        arbitration_id.to_bytes(2, "big") + bytes(payload) + freshness.to_bytes(6, "big")
-    )  # (2 + DLC + 6,) bytes
+        arbitration_id.to_bytes(2, "big")
+        + bytes(payload)
+        + freshness.to_bytes(6, "big")
+        + bytes(session)
+    )  # (2 + DLC + 6 + len(session),) bytes
     return int.from_bytes(key.cmac(data)[: MAC_BITS // 8], "big")
 
 
 def authenticator(
-    key: SecOcKey, arbitration_id: int, payload: bytes, counter: int, freshness: int
+    key: SecOcKey,
+    arbitration_id: int,
+    payload: bytes,
+    counter: int,
+    freshness: int,
+    session: bytes = b"",
 ) -> tuple[int, bytes]:
     """The RADAR_AUTH frame for the host frame (``arbitration_id``, ``payload``, ``counter``)."""
     values = {
         "FV_LSB": freshness % _FV_LSB_MOD,
-        "MAC": mac40(key, arbitration_id, payload, freshness),
+        "MAC": mac40(key, arbitration_id, payload, freshness, session),
     }
     return cc.encode("RADAR_AUTH", values, counter)
 
@@ -174,14 +209,20 @@ class FreshnessVerifier:
 
     ``on_accept(value)`` runs before a value counts as used (e.g. `FreshnessStore.save`); if
     it raises, the frame is not accepted, so a value is never used without being kept.
+    ``session`` is mixed into every MAC (the current session's challenges).
     """
 
     def __init__(
-        self, key: SecOcKey, last: int = 0, on_accept: Callable[[int], None] | None = None
+        self,
+        key: SecOcKey,
+        last: int = 0,
+        on_accept: Callable[[int], None] | None = None,
+        session: bytes = b"",
     ) -> None:
         self.key = key
         self.last = last  # 0: nothing accepted yet (the host's first value is 1)
         self.on_accept = on_accept
+        self.session = session
 
     def verify(self, arbitration_id: int, payload: bytes, fv_lsb: int, mac: int) -> AuthResult:
         """Check one authenticator; on OK the freshness value is consumed."""
@@ -197,8 +238,9 @@ class FreshnessVerifier:
         return AuthResult.BAD_MAC
 
     def _matches(self, arbitration_id: int, payload: bytes, freshness: int, mac: int) -> bool:
-        want = mac40(self.key, arbitration_id, payload, freshness).to_bytes(5, "big")
-        return hmac.compare_digest(want, (mac & ((1 << MAC_BITS) - 1)).to_bytes(5, "big"))
+        want = mac40(self.key, arbitration_id, payload, freshness, self.session)
+        want_bytes = want.to_bytes(5, "big")
+        return hmac.compare_digest(want_bytes, (mac & ((1 << MAC_BITS) - 1)).to_bytes(5, "big"))
 
 
 class FreshnessStore:
@@ -211,12 +253,22 @@ class FreshnessStore:
     def __init__(self, path: Path) -> None:
         self.path = path
 
-    def load(self) -> int:
-        """The stored value; 0 when the file does not exist yet."""
+    def load(self, create: bool = True) -> int:
+        """The stored value; 0 when the file does not exist yet and ``create`` (a new radar).
+
+        ``create=False`` (a file the user named): a missing file is an error, not a silent 0,
+        so a mistyped path cannot roll the freshness back.
+        """
         try:
             text = self.path.read_text(encoding="ascii")
-        except FileNotFoundError:
-            return 0
+        except FileNotFoundError as err:
+            if create and self.path.parent.is_dir():
+                return 0
+            raise ConfigError(
+                f"freshness file {self.path} does not exist"
+                + ("" if self.path.parent.is_dir() else f" (nor its directory {self.path.parent})")
+                + "; check the path, or create it with the value 0 for a new key"
+            ) from err
         except (OSError, UnicodeDecodeError) as err:
             raise ConfigError(f"cannot read the freshness file {self.path}: {err}") from err
         try:
@@ -243,23 +295,34 @@ class FreshnessStore:
 
 
 class FreshnessCounter:
-    """The host's side: hands out strictly increasing freshness values from a synced start."""
+    """The host's side: hands out strictly increasing freshness values from a synced start.
 
-    def __init__(self) -> None:
+    With a ``store`` (the host's own non-volatile state for this key) the counter never
+    goes back below a value it used before, whatever the radar says, and every value is
+    kept before it is used.
+    """
+
+    def __init__(self, store: FreshnessStore | None = None) -> None:
         self._next: int | None = None
+        self.store = store
+        self._used = store.load() if store is not None else 0
 
     @property
     def synced(self) -> bool:
         return self._next is not None
 
     def sync(self, radar_last: int) -> None:
-        """Continue above the radar's last accepted value (from RADAR_FRESHNESS)."""
-        self._next = radar_last + 1
+        """Continue above the radar's last accepted value (from an authenticated
+        RADAR_FRESHNESS) and above the last value this host used."""
+        self._next = max(radar_last, self._used) + 1
 
     def next(self) -> int:
         if self._next is None:
             raise CanError("freshness value not synchronised with the radar (no SYNC yet)")
         if self._next > FRESHNESS_MAX:
             raise CanError("freshness values exhausted: the radar needs a new key")
-        value, self._next = self._next, self._next + 1
+        value = self._next
+        if self.store is not None:
+            self.store.save(value)  # kept before use: a restart never reuses it
+        self._next, self._used = value + 1, value
         return value

@@ -2,10 +2,17 @@
 
 `HostEndpoint` sends host frames and reads the radar's answers: one rolling-counter stream
 for everything this host sends, opened by RADAR_CMD SYNC (the radar accepts it with any
-counter, so a new session is never out of sequence); with a key, every other host frame is
-followed by its RADAR_AUTH authenticator (``hwconfig.secoc``), the freshness value continuing
-from the radar's RADAR_FRESHNESS answer to SYNC. `transact` sends one frame until the radar
-acks it OK (bounded retries; refusals raise `RadarRejectedError` saying why).
+counter, so a new session is never out of sequence). SYNC carries the host's random
+challenge and the radar answers with RADAR_SESSION (its profile id, checked here before any
+frame that changes the radar's state, and its own challenge). With a key, every other host
+frame is followed by its RADAR_AUTH authenticator (``hwconfig.secoc``), MACed under the
+session, the freshness value continuing from the radar's RADAR_FRESHNESS answer to SYNC and
+never below the last value this host used (its own ``freshness_store``). `transact` sends one
+frame until the radar acks it OK (bounded retries; refusals raise `RadarRejectedError`).
+
+With a key, the radar frames the host acts on (acks, statuses, freshness, session) count
+only when their RADAR_RAUTH verifies (``hwconfig.secoc_session``): a spoofed or replayed one
+is dropped and counted (``rejected_frames``), never acted on.
 
 Received frames are validated (CRC, DLC, counters); rejected ones are counted and reported
 through ``on_rejected``, never used. Acks answer this host's frames or, when they match none
@@ -24,6 +31,7 @@ import can
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import secoc
+from deeperradar.hwconfig import secoc_session as ss
 from deeperradar.hwconfig.errors import CanError, CanTimeoutError, RadarRejectedError
 
 from .can_bus import TrafficLog
@@ -52,6 +60,8 @@ RADAR_IDS = {
     cc.frame_id("RADAR_CFG_ACK"),
     cc.frame_id("RADAR_STATUS"),
     cc.frame_id("RADAR_FRESHNESS"),
+    cc.frame_id("RADAR_SESSION"),
+    cc.frame_id("RADAR_RAUTH"),
 }
 
 
@@ -69,6 +79,8 @@ class HostEndpoint:
         on_status: Callable[[cc.Decoded], None] | None = None,
         on_rejected: Callable[[str], None] | None = None,
         context: str = "",
+        profile_id: int | None = None,
+        freshness_store: secoc.FreshnessStore | None = None,
     ) -> None:
         self.bus = bus
         self.context = context  # said after the frame in a refusal, e.g. " for profile 'mini'"
@@ -81,8 +93,12 @@ class HostEndpoint:
         self.rejected_frames: dict[str, int] = {}
         self.validator = cc.FrameValidator()
         self._counter = cc.RollingCounter()
-        self._freshness = secoc.FreshnessCounter()
+        self.profile_id = profile_id  # the radar must run this profile (None: not checked)
+        self._freshness = secoc.FreshnessCounter(freshness_store)
+        self._gate = ss.RadarFrameGate(key) if key is not None else None
         self._radar_freshness: tuple[int, int] | None = None  # (value, frame sequence)
+        self._session: tuple[int, int] | None = None  # (PROFILE_ID, frame sequence)
+        self.unauthenticated = 0  # radar frames dropped for want of a valid authenticator
         self._frame_seq = 0  # radar frames accepted so far
         self._acks: list[cc.Decoded] = []
         self._ours: set[tuple[int, int]] = set()  # (ACKED_MSG, counter) of the transaction
@@ -91,23 +107,76 @@ class HostEndpoint:
 
     # ------------------------------------------------------------------ the protocol
     def sync(self, tries: int | None = None) -> None:
-        """SYNC: the radar counts this host's frames from here, and says its freshness."""
-        before = self._frame_seq
-        self.transact("RADAR_CMD", {"CMD": cc.Command.SYNC}, "SYNC", tries, authenticate=False)
+        """SYNC: a new session; the radar counts this host's frames from here, says its
+        profile and challenge (RADAR_SESSION) and, with a key, its freshness."""
+        before, sessions = self._frame_seq, self._session
+        bad_macs = self.rejected_frames.get("BAD_RADAR_MAC", 0)
+        unauthenticated = self.unauthenticated
+        tries = 1 + self.retries if tries is None else tries
+        for _ in range(tries):
+            # A fresh challenge per try: a late answer to an earlier try opens no session.
+            nonce = ss.new_nonce()
+            if self._gate is not None:
+                self._gate.begin(nonce)
+            signals = {"CMD": cc.Command.SYNC, "HOST_NONCE": nonce}
+            try:
+                self.transact("RADAR_CMD", signals, "SYNC", 1, authenticate=False)
+                break
+            except CanTimeoutError:
+                continue
+        else:
+            if self.key is not None and self._session is sessions:  # no session opened
+                if self.rejected_frames.get("BAD_RADAR_MAC", 0) > bad_macs:
+                    reason = cc.AckReason.BAD_MAC
+                    raise RadarRejectedError(
+                        f"radar answered SYNC{self.context} with authenticators that do not "
+                        f"verify: {reason.name}{_hint(reason)}; nothing was changed on the radar",
+                        int(reason),
+                    )
+                if self.unauthenticated > unauthenticated:
+                    raise RadarRejectedError(
+                        "radar answered SYNC without authenticating its answer (no RADAR_RAUTH): "
+                        "it does not authenticate configuration (start the host with --no-auth "
+                        "for such a radar)",
+                        int(cc.AckReason.NONE),
+                    )
+            raise CanTimeoutError(
+                f"no RADAR_CFG_ACK for RADAR_CMD (SYNC) after {tries} tries of "
+                f"{self.ack_timeout_s * 1e3:.0f} ms on {self.bus.channel_info}"
+            )
+        session = self._await(lambda: self._session, before, "RADAR_SESSION")
+        if self.profile_id is not None and session != self.profile_id:
+            raise RadarRejectedError(
+                f"the radar runs profile id {session}, this host's configuration is for profile "
+                f"id {self.profile_id}{self.context}: nothing was changed on the radar; run the "
+                "export (or --profile) made for the radar's profile",
+                int(cc.AckReason.PROFILE_ID_MISMATCH),
+            )
         if self.key is None:
             return
-        # The radar sends RADAR_FRESHNESS before its ack; allow a moment for reordering.
+        self._freshness.sync(self._await(lambda: self._radar_freshness, before, "RADAR_FRESHNESS"))
+
+    def _await(
+        self, latest: Callable[[], tuple[int, int] | None], after_seq: int, name: str
+    ) -> int:
+        """The value of the first ``name`` frame accepted after ``after_seq``."""
+        # The radar sends it before its ack to SYNC; allow a moment for reordering.
         deadline = time.monotonic() + self.ack_timeout_s
-        while self._radar_freshness is None or self._radar_freshness[1] <= before:
+        while (got := latest()) is None or got[1] <= after_seq:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise RadarRejectedError(
-                    "radar acknowledged SYNC but sent no RADAR_FRESHNESS: it does not "
-                    "authenticate configuration (start the host with --no-auth for such a radar)",
+                    f"radar acknowledged SYNC but sent no {name}"
+                    + (
+                        ": it does not authenticate configuration (start the host with "
+                        "--no-auth for such a radar)"
+                        if name == "RADAR_FRESHNESS"
+                        else ": it does not speak this database's session protocol"
+                    ),
                     int(cc.AckReason.NONE),
                 )
             self.pump(remaining)
-        self._freshness.sync(self._radar_freshness[0])
+        return got[0]
 
     def transact(
         self,
@@ -126,10 +195,16 @@ class HostEndpoint:
             counter = self._counter.next()
             self._ours.add((int(acked), counter))
             arbitration_id, payload = cc.encode(name, signals, counter)
-            self.send(arbitration_id, payload)
-            if authenticate and self.key is not None:
+            auth = None
+            if authenticate and self.key is not None and self._gate is not None:
+                # The authenticator is made (and its freshness kept) before the frame goes
+                # out: a frame that cannot be authenticated never reaches the bus.
                 fv = self._freshness.next()
-                self.send(*secoc.authenticator(self.key, arbitration_id, payload, counter, fv))
+                session = self._gate.session
+                auth = secoc.authenticator(self.key, arbitration_id, payload, counter, fv, session)
+            self.send(arbitration_id, payload)
+            if auth is not None:
+                self.send(*auth)
             ack = self._wait_ack(acked, counter)
             if ack is None:
                 log.warning("no ack for %s %s (try %d)", name, what, attempt + 1)
@@ -203,7 +278,13 @@ class HostEndpoint:
         if msg.arbitration_id not in RADAR_IDS:
             return True  # host frames of another node, object output: not ours to judge
         try:
-            frame = self.validator.validate(msg.arbitration_id, bytes(msg.data))
+            if self._gate is None:
+                frame = self.validator.validate(msg.arbitration_id, bytes(msg.data))
+            else:
+                # With a key the rolling counters are not tracked: anyone can send a frame
+                # with a plausible counter and so push the tracking off the radar's own
+                # stream. The session's sequence numbers (RADAR_RAUTH) keep frames fresh.
+                frame = cc.decode(msg.arbitration_id, bytes(msg.data))
         except cc.CanFrameError as err:
             key = err.reason.name
             self.rejected_frames[key] = self.rejected_frames.get(key, 0) + 1
@@ -211,14 +292,41 @@ class HostEndpoint:
                 self.on_rejected(key)
             log.warning("radar link drops a frame: %s", err)
             return True
+        if self._gate is not None:
+            if frame.name == "RADAR_RAUTH":
+                authentic, why = self._gate.authenticate(frame)
+                if authentic is None:
+                    self._unauthentic(why or "UNAUTHENTICATED")
+                    return True
+                frame = authentic
+            else:
+                dropped = self._gate.offer(frame, bytes(msg.data))
+                if dropped is not None:
+                    self._unauthentic(dropped)
+                return True  # acted on once its authenticator verifies
+        elif frame.name == "RADAR_RAUTH":
+            return True  # a radar that authenticates its frames; this host has no key
+        self._dispatch(frame)
+        return True
+
+    def _dispatch(self, frame: cc.Decoded) -> None:
         self._frame_seq += 1
         if frame.name == "RADAR_CFG_ACK":
             self._on_ack(frame)
         elif frame.name == "RADAR_FRESHNESS":
             self._radar_freshness = (frame.int("FRESHNESS"), self._frame_seq)
+        elif frame.name == "RADAR_SESSION":
+            self._session = (frame.int("PROFILE_ID"), self._frame_seq)
         elif self.on_status is not None:
             self.on_status(frame)
-        return True
+
+    def _unauthentic(self, reason: str) -> None:
+        """A radar frame not acted on: spoofed, replayed, or its authenticator lost."""
+        self.unauthenticated += 1
+        self.rejected_frames[reason] = self.rejected_frames.get(reason, 0) + 1
+        if self.on_rejected is not None:
+            self.on_rejected(reason)
+        log.warning("radar link drops an unauthenticated radar frame: %s", reason)
 
     def _on_ack(self, frame: cc.Decoded) -> None:
         ours = (frame.int("ACKED_MSG"), frame.int("CFG_COUNTER_ECHO"))

@@ -31,11 +31,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
 from deeperradar.hwconfig.can_options import add_can_arguments, can_options_from_args
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.freshness_store import host_store
+from deeperradar.hwconfig.secoc import KEY_ENV
 
 from .config import DEFAULT_UDP_PORT, EmulateConfig, RuntimeConfig
 from .radar_link import add_link_arguments, outage_budget_from_args
@@ -144,6 +147,8 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         )
     # --emulate runs both ends here: without a provisioned key they share a random one.
     can = can_options_from_args(args, ephemeral=emulate is not None)
+    provisioned = args.key_file is not None or bool(os.environ.get(KEY_ENV, "").strip())
+    host_freshness = host_store(can.key).path if can.key is not None and provisioned else None
     return RuntimeConfig(
         profile=args.profile,
         rx=None if args.rx is None else tuple(args.rx),
@@ -153,6 +158,7 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         can_channel=can.channel,
         can_bitrate=can.bitrate,
         can_key=can.key,
+        host_freshness=host_freshness,
         outage_budget_s=outage_budget_from_args(args),
         can_log=args.can_log,
         ack_timeout_s=args.ack_timeout,

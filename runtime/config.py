@@ -54,6 +54,9 @@ class RuntimeConfig:
     ack_timeout_s: float = 0.1
     retries: int = 3
     can_key: SecOcKey | None = None  # SecOC key of the radar; None: no authentication
+    # The host's own freshness state for can_key (hwconfig.freshness_store); None: in RAM,
+    # for a key that lives in this process only (--emulate without a key file).
+    host_freshness: Path | None = None
     outage_budget_s: float = 5.0  # the radar may be unreachable this long before an error
     udp_host: str = "127.0.0.1"
     udp_port: int = DEFAULT_UDP_PORT
@@ -156,6 +159,22 @@ class RuntimeConfig:
                 raise ConfigError(f"--stats-json {path}: directory {path.parent} does not exist")
             if not os.access(path.parent, os.W_OK):
                 raise ConfigError(f"--stats-json {path}: directory {path.parent} is not writable")
+            probe_writable(path.parent, f"--stats-json {path}")
+
+
+def probe_writable(directory: Path, what: str) -> None:
+    """Raise ConfigError unless a file can really be created in ``directory``.
+
+    ``os.access`` says yes for root on a read-only mount and for pseudo file systems such as
+    /proc; creating (and removing) a probe file is the only answer that holds.
+    """
+    probe = directory / f".deeperradar-probe-{os.getpid()}"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        os.close(fd)
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"{what}: cannot write in {directory}: {err.strerror or err}") from err
 
 
 def _positive(flag: str, value: float) -> None:

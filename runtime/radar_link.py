@@ -141,6 +141,7 @@ class RadarLink:
         outage_budget_s: float = DEFAULT_OUTAGE_BUDGET_S,
         stall_timeout_s: float | None = None,
         on_rejected: Callable[[str], None] | None = None,
+        freshness_store: secoc.FreshnessStore | None = None,
     ) -> None:
         config.check_profile(profile)
         if ack_timeout_s <= 0 or retries < 0:
@@ -178,6 +179,8 @@ class RadarLink:
             on_status=self._on_status,
             on_rejected=on_rejected,
             context=f" for profile {profile.name!r}",
+            profile_id=profile.profile_id,
+            freshness_store=freshness_store,
         )
         self._status_seq = 0
         self._expect: _Expect | None = None  # what the status must show; None while unverified
@@ -341,7 +344,14 @@ class RadarLink:
         last = self.status.received_at if self.status is not None else None
         if last is None or now - last > self.heartbeat_timeout_s:
             age = "never" if last is None else f"{(now - last) * 1e3:.0f} ms ago"
-            return LinkEventKind.HEARTBEAT_LOST, f"last valid RADAR_STATUS {age}"
+            detail = f"last valid RADAR_STATUS {age}"
+            if self._host.unauthenticated:
+                # With a key, a rebooted radar's statuses (its session gone) are not taken.
+                detail += (
+                    f"; {self._host.unauthenticated} unauthenticated radar frames dropped "
+                    "(a radar that rebooted and lost the session, or a spoofer)"
+                )
+            return LinkEventKind.HEARTBEAT_LOST, detail
         if self._lost is not None:
             return LinkEventKind.CONFIG_LOST, self._lost
         if self._expect is None:

@@ -37,7 +37,9 @@ from deeperradar.hwconfig.can_options import hands_back_own_frames
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.emulator import EmulatorFaults, RadarEmulator
 from deeperradar.hwconfig.errors import CanError, ConfigError, DeeperRadarError, StreamError
+from deeperradar.hwconfig.freshness_store import radar_store
 from deeperradar.hwconfig.profile import Profile, load_profile
+from deeperradar.hwconfig.secoc import FreshnessStore
 
 from .bringup import BringupWriter, RaMaps
 from .can_bus import TrafficLog, open_bus
@@ -199,6 +201,9 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 key=config.can_key,
                 outage_budget_s=config.outage_budget_s,
                 on_rejected=stats.record_can_rejected,
+                freshness_store=(
+                    None if config.host_freshness is None else FreshnessStore(config.host_freshness)
+                ),
             )
             parts.append(("radar link", link, False))
             took = link.configure()
@@ -375,6 +380,12 @@ class _Emulated:
             self.streamer,
             faults=EmulatorFaults(reboot_after_frames=emu.reboot_after_frames),
             key=config.can_key,
+            # A provisioned key: the radar keeps its freshness across runs like the host.
+            freshness_file=(
+                radar_store(config.can_key).path
+                if config.can_key is not None and config.host_freshness is not None
+                else None
+            ),
         )
         self.node.start()
 

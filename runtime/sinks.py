@@ -104,6 +104,10 @@ class BoxesJsonl:
 
     def close(self, summary: Mapping[str, Any] | None = None) -> None:
         self._file.close()
+        if self.frames == 0:
+            # A run that wrote no frame (refused by the radar, stopped early) leaves no empty
+            # file behind to block its rerun; the file was this run's own (opened "x").
+            self.path.unlink(missing_ok=True)
 
 
 def read_boxes(path: str | Path) -> list[dict[str, Any]]:

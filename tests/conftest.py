@@ -6,11 +6,15 @@ this file lives in the checkout, so it points ``$DEEPERRADAR_RADIAL_LABELS`` the
 variable is unset. The ``radial_labels`` fixture fails, never skips, when the file is
 missing in CI (``$CI`` or ``$DEEPERRADAR_REQUIRE_RADIAL_LABELS`` set) or in a checkout that
 has a ``../shared`` folder; it skips only elsewhere (e.g. a bare source tarball).
+
+The SecOC freshness state (``hwconfig.freshness_store``) of every process a test starts
+goes to a throw-away directory, never the user's ``~/.local/state``.
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -28,6 +32,8 @@ REQUIRE_ENV = "DEEPERRADAR_REQUIRE_RADIAL_LABELS"
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    if not os.environ.get("DEEPERRADAR_STATE_DIR"):
+        os.environ["DEEPERRADAR_STATE_DIR"] = tempfile.mkdtemp(prefix="deeperradar-state-")
     if not os.environ.get(RADIAL_LABELS_ENV) and CHECKOUT_LABELS.is_file():
         os.environ[RADIAL_LABELS_ENV] = str(CHECKOUT_LABELS)
 

@@ -17,7 +17,8 @@ from deeperradar.hwconfig.errors import CanError
 
 # One valid value set per message (or per page of a multiplexed message).
 SAMPLES: list[tuple[str, dict[str, float]]] = [
-    ("RADAR_CMD", {"CMD": cc.Command.APPLY}),
+    ("RADAR_CMD", {"CMD": cc.Command.APPLY, "HOST_NONCE": 0}),
+    ("RADAR_CMD", {"CMD": cc.Command.SYNC, "HOST_NONCE": 0xFE_DCBA_9876}),
     ("RADAR_CFG_CHANNELS", {"PROFILE_ID": 2, "RX_EN_MASK": 0x1089, "TX_EN_MASK": 0xFFF}),
     ("RADAR_CFG_PROFILE", {"PRF_PAGE": 0, "N_SAMPLE": 512, "N_CHIRP": 256, "FRAME_PERIOD": 200.0}),
     ("RADAR_CFG_PROFILE", {"PRF_PAGE": 1, "START_FREQ": 76_627_442_000, "RAMP_SLOPE": 23.284}),
@@ -38,6 +39,8 @@ SAMPLES: list[tuple[str, dict[str, float]]] = [
         },
     ),
     ("RADAR_AUTH", {"FV_LSB": 0xABC, "MAC": 0xFE_DCBA_9876}),
+    ("RADAR_SESSION", {"PROFILE_ID": 2, "RADAR_NONCE": 0x12_3456_789A}),
+    ("RADAR_RAUTH", {"SEQ_LSB": 0x123, "MAC": 0xFE_DCBA_9876}),
     ("RADAR_FRESHNESS", {"FRESHNESS": 0xFFFF_FFFF_FFFE}),
     ("RADAR_OBJECT_HEADER", {"N_OBJECTS": 3, "FRAME_ID": 123_456_789, "LATENCY": 17}),
     ("RADAR_OBJECT", {"OBJ_PAGE": 0, "OBJ_INDEX": 2, "OBJ_X": 97.36, "OBJ_Y": -12.5, "OBJ_Z": 0.8}),
@@ -142,15 +145,13 @@ def test_rejects_unknown_id_wrong_dlc_bad_crc() -> None:
     assert err.value.reason is cc.FrameReason.UNKNOWN_ID
     with pytest.raises(cc.CanFrameError) as err:
         cc.decode(arb, data + b"\x00")
-    assert err.value.reason is cc.FrameReason.BAD_DLC and "DLC 5, expected 4" in str(err.value)
-    corrupt = bytes([data[0], data[1], data[2] ^ 0x01, data[3]])
+    assert err.value.reason is cc.FrameReason.BAD_DLC and "DLC 9, expected 8" in str(err.value)
+    corrupt = bytes([data[0], data[1], data[2] ^ 0x01, *data[3:]])
     with pytest.raises(cc.CanFrameError) as err:
         cc.decode(arb, corrupt)
     assert err.value.reason is cc.FrameReason.BAD_CRC
     # The same payload under another id of the same length fails its CRC: the id is covered.
-    ack_like = cc.encode(
-        "RADAR_CFG_ACK", {"CFG_COUNTER_ECHO": 0, "ACKED_MSG": 1, "RESULT": 0, "REASON": 0}, 1
-    )[1]
+    ack_like = cc.encode("RADAR_SESSION", {"PROFILE_ID": 1, "RADAR_NONCE": 3}, 1)[1]
     with pytest.raises(cc.CanFrameError) as err:
         cc.decode(arb, ack_like)
     assert err.value.reason is cc.FrameReason.BAD_CRC
@@ -159,7 +160,7 @@ def test_rejects_unknown_id_wrong_dlc_bad_crc() -> None:
 
 def test_rejects_value_outside_val_table() -> None:
     # A CMD of 9 with a valid CRC: intact on the wire, meaningless to the radar.
-    payload = bytearray([0, 0x02, 9, 0])
+    payload = bytearray([0, 0x02, 9, 0, 0, 0, 0, 0])
     payload[0] = cc.frame_crc(0x100, bytes(payload))
     with pytest.raises(cc.CanFrameError) as err:
         cc.decode(0x100, bytes(payload))

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
+from deeperradar.hwconfig import secoc_session as ss
 from deeperradar.hwconfig.channels import mask_of
 from deeperradar.hwconfig.emulator import NullStreamer, RadarEmulator
 
@@ -96,10 +97,14 @@ class Host:
         self.emu, self.bus = emu, bus
         self.counter = cc.RollingCounter()
         self.fv = secoc.FreshnessCounter()
+        self.session: bytes | None = None  # from the answer to our own SYNC (HOST_NONCE 0)
 
     def acks(self) -> list[cc.Decoded]:
         out = []
         while (msg := self.bus.recv(0.0)) is not None:
+            if msg.arbitration_id == cc.frame_id("RADAR_SESSION") and self.session is None:
+                nonce = cc.decode(msg.arbitration_id, bytes(msg.data)).int("RADAR_NONCE")
+                self.session = ss.session_bytes(0, nonce)
             if msg.arbitration_id == cc.frame_id("RADAR_FRESHNESS"):
                 self.fv.sync(cc.decode(msg.arbitration_id, bytes(msg.data)).int("FRESHNESS"))
             if msg.arbitration_id == cc.frame_id("RADAR_CFG_ACK"):
@@ -114,7 +119,9 @@ class Host:
             arb, payload = cc.encode(name, signals, c)
             self.emu.handle(arb, payload)
             if not (name == "RADAR_CMD" and signals["CMD"] == cc.Command.SYNC):
-                self.emu.handle(*secoc.authenticator(KEY, arb, payload, c, self.fv.next()))
+                assert self.session is not None
+                auth = secoc.authenticator(KEY, arb, payload, c, self.fv.next(), self.session)
+                self.emu.handle(*auth)
             mine = [
                 a
                 for a in self.acks()

@@ -12,6 +12,7 @@ import pytest
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
+from deeperradar.hwconfig import secoc_session as ss
 from deeperradar.hwconfig.emulator import EmulatorFaults, NullStreamer, RadarEmulator
 
 MINI = load_profile("mini")
@@ -271,7 +272,10 @@ def _auth_node() -> tuple[RadarEmulator, Recorder, Host, list[can.BusABC]]:
 def test_authenticating_radar_waits_for_the_authenticator() -> None:
     emu, rec, host, buses = _auth_node()
     try:
-        c = host.send("RADAR_CMD", {"CMD": cc.Command.SYNC})
+        c = host.send("RADAR_CMD", {"CMD": cc.Command.SYNC})  # HOST_NONCE 0
+        (opened,) = host.frames("RADAR_SESSION", wait=0.05, first=True)
+        assert opened.int("PROFILE_ID") == MINI.profile_id
+        session = ss.session_bytes(0, opened.int("RADAR_NONCE"))
         announced = host.frames("RADAR_FRESHNESS", wait=0.05, first=True)
         assert [f.int("FRESHNESS") for f in announced] == [0]
         host.frames("RADAR_CFG_ACK", wait=0.0)
@@ -287,11 +291,17 @@ def test_authenticating_radar_waits_for_the_authenticator() -> None:
         emu.handle(*secoc.authenticator(secoc.SecOcKey(bytes(16)), arb, payload, 9, 1))
         ack = host.ack()
         assert ack.int("ACKED_MSG") == cc.AckedMsg.RADAR_AUTH and reasons([ack]) == ["AUTH_ORPHAN"]
-        # A good pair runs; the freshness state survives a reboot (non-volatile).
+        # Without the session in its MAC, a pair made with the right key is refused.
         c = host.counter.next()
         arb, payload = cc.encode("RADAR_CMD", {"CMD": cc.Command.START}, c)
         emu.handle(arb, payload)
         emu.handle(*secoc.authenticator(secoc.SecOcKey(bytes(16)), arb, payload, c, 1))
+        assert reasons([host.ack()]) == ["BAD_MAC"] and not rec.running
+        # A good pair runs; the freshness state survives a reboot (non-volatile).
+        c = host.counter.next()
+        arb, payload = cc.encode("RADAR_CMD", {"CMD": cc.Command.START}, c)
+        emu.handle(arb, payload)
+        emu.handle(*secoc.authenticator(secoc.SecOcKey(bytes(16)), arb, payload, c, 1, session))
         assert reasons([host.ack()]) == ["NONE"] and rec.running
         emu.reboot()
         host.frames("RADAR_STATUS", wait=0.0)

@@ -125,7 +125,12 @@ def test_run_survives_radar_reboot(tmp_path: Path) -> None:
         "--bringup-out",
         str(out),
     )
-    assert any("configuration lost" in e for e in stats["link_events"]), stats
+    # --emulate authenticates: the rebooted radar lost the session, so its statuses (showing
+    # its defaults) are not taken, and the host notices the silence instead.
+    assert any(
+        "heartbeat lost" in e and "unauthenticated radar frames dropped" in e
+        for e in stats["link_events"]
+    ), stats
     counters = []
     for path in sorted(out.glob("ra_*.npz")):
         with np.load(path) as z:

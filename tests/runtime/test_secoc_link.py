@@ -134,7 +134,9 @@ def test_host_with_key_refuses_a_radar_without_authentication() -> None:
     emu.start()
     try:
         link = RadarLink(host_bus, MINI, ChannelConfig.for_profile(MINI, RX_A), key=KEY)
-        with pytest.raises(RadarRejectedError, match="sent no RADAR_FRESHNESS.*--no-auth"):
+        with pytest.raises(
+            RadarRejectedError, match="without authenticating its answer.*--no-auth"
+        ):
             link.configure()
         assert emu.rx_mask == 0xFFFF  # nothing went out beyond SYNC
     finally:
@@ -155,12 +157,13 @@ def test_replayed_configuration_is_refused(bench: Bench) -> None:
     send(attacker, recorded)  # replays session 1 whole, SYNC included
     acks = acks_on(attacker)
     reasons = [cc.AckReason(a.int("REASON")) for a in acks]
-    assert reasons.count(cc.AckReason.STALE_FRESHNESS) == 6, reasons
+    # Its MACs cover session 1's challenges: under the radar's new ones they are forgeries.
+    assert reasons.count(cc.AckReason.BAD_MAC) == 6, reasons
     assert bench.emu.rx_mask == mask_of(RX_B) and bench.streamer.rx == tuple(RX_B)
     assert bench.emu.state == cc.RadarState.RUNNING and bench.streamer.running
     event = live.check()  # the host reports what it saw the radar refuse
     assert event is not None and event.kind == LinkEventKind.FOREIGN_FRAME
-    assert "this host did not send: REJECTED STALE_FRESHNESS" in event.detail
+    assert "this host did not send: REJECTED BAD_MAC" in event.detail
 
 
 def test_forged_apply_is_refused(bench: Bench) -> None:
@@ -219,9 +222,69 @@ def test_radar_restarted_with_its_freshness_file_still_refuses_a_replay(tmp_path
             else:
                 send(spy.bus, recorded)
                 reasons = [cc.AckReason(a.int("REASON")) for a in acks_on(host_bus)]
-                assert reasons.count(cc.AckReason.STALE_FRESHNESS) == 6, reasons
+                assert reasons.count(cc.AckReason.BAD_MAC) == 6, reasons
                 assert emu.rx_mask == 0xFFFF  # still its boot default
+                # A rightful host continues above the stored value (never reuses one).
+                link = RadarLink(host_bus, MINI, ChannelConfig.for_profile(MINI, RX_B), key=KEY)
+                link.configure()
+                assert int(fv_file.read_text()) == 12 and emu.rx_mask == mask_of(RX_B)
         finally:
             emu.stop()
             for bus in (radar_bus, host_bus, spy.bus):
                 bus.shutdown()
+
+
+def test_radar_restarted_without_freshness_state_refuses_a_replayed_session() -> None:
+    """Issue 15.2: a full configuration session captured on the bus, replayed after the radar
+    restarted with its freshness in RAM only (freshness back at 0), changes nothing."""
+    channel = f"secoc-ram-{uuid.uuid4().hex}"
+    recorded: list[tuple[int, bytes]] = []
+    for boot in range(2):  # two runs of the radar, no freshness file: it starts at 0 twice
+        radar_bus, host_bus = open_bus("virtual", channel), open_bus("virtual", channel)
+        spy = Sniffer(open_bus("virtual", channel))
+        emu = RadarEmulator(radar_bus, MINI, NullStreamer(), key=KEY)
+        emu.start()
+        try:
+            if boot == 0:
+                link = RadarLink(host_bus, MINI, ChannelConfig.for_profile(MINI, RX_A), key=KEY)
+                link.configure()
+                link.start()
+                recorded = spy.host_frames()  # SYNC .. START, each with its RADAR_AUTH
+            else:
+                send(spy.bus, recorded)
+                reasons = [cc.AckReason(a.int("REASON")) for a in acks_on(host_bus)]
+                assert reasons.count(cc.AckReason.NONE) == 1, reasons  # the SYNC alone
+                assert reasons.count(cc.AckReason.BAD_MAC) == 7, reasons
+                assert emu.rx_mask == 0xFFFF and emu.state == cc.RadarState.IDLE
+                assert emu.streamer.rx == tuple(range(16))
+        finally:
+            emu.stop()
+            for bus in (radar_bus, host_bus, spy.bus):
+                bus.shutdown()
+
+
+def test_host_freshness_never_rolls_back_across_host_restarts(tmp_path: Path) -> None:
+    """The host keeps its own freshness per key: a radar that answers SYNC with an old value
+    (its state lost) still gets values above every one this host used."""
+    channel = f"secoc-host-{uuid.uuid4().hex}"
+    store = secoc.FreshnessStore(tmp_path / "host.fv")
+    used = []
+    for _ in range(2):  # the radar restarts with its freshness in RAM: it says 0 both times
+        radar_bus, host_bus = open_bus("virtual", channel), open_bus("virtual", channel)
+        emu = RadarEmulator(radar_bus, MINI, NullStreamer(), key=KEY)
+        emu.start()
+        try:
+            link = RadarLink(
+                host_bus,
+                MINI,
+                ChannelConfig.for_profile(MINI, RX_A),
+                key=KEY,
+                freshness_store=store,
+            )
+            link.configure()
+            used.append(store.load())
+        finally:
+            emu.stop()
+            radar_bus.shutdown()
+            host_bus.shutdown()
+    assert used == [6, 12]
