@@ -1,4 +1,4 @@
-"""``deeperradar-export CHECKPOINT --out DIR [--n-rx N | --rx 0,3,...] [--int8]``.
+"""``deeperradar-export CHECKPOINT --out DIR [--n-rx N | --rx 0,3,...] [--int8] [--sign-key K]``.
 
 Parses the flags into an ``ExportConfig`` and calls ``run_export``; a project error is one
 line on stderr and exit status 2, never a traceback.
@@ -38,6 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ap-frames", type=int, default=32, help="held-out frames for the AP check")
     ap.add_argument("--calib-frames", type=int, default=16, help="INT8 calibration frames")
     ap.add_argument("--threads", type=int, default=1, help="ONNX Runtime threads")
+    ap.add_argument(
+        "--sign-key",
+        type=Path,
+        metavar="PRIV",
+        help="sign the bundle with this Ed25519 key (deeperradar-keys signing PRIV)",
+    )
     ap.add_argument("--quiet", action="store_true", help="only errors and the summary")
     return ap
 
@@ -64,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             ap_frames=args.ap_frames,
             calib_frames=args.calib_frames,
             threads=args.threads,
+            sign_key=args.sign_key,
         )
         result = run_export(config)
     except DeeperRadarError as err:
@@ -81,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         "rx": list(man.active_rx),
         "precision": man.precision,
         "sha256": man.onnx.sha256,
+        "signed": args.sign_key is not None,
         "agreement": m["agreement"],
         "ap3d_torch": m["ap_torch"]["ap3d"],
         "ap3d_onnx": m["ap_onnx_fp32"]["ap3d"],

@@ -6,7 +6,10 @@ exports it with the dynamo exporter, checks the graph (``onnx.checker`` full che
 design-module operators, the radar input has n_R receivers), runs it in ONNX Runtime against
 the PyTorch source model on held-out simulated frames (scores within 1e-4, centres within
 1 cm, AP within 0.1 points), optionally quantises it to INT8, and only then writes
-``DIR/model.onnx``, ``DIR/manifest.json`` and ``DIR/channels.json`` in one atomic rename.
+``DIR/model.onnx``, ``DIR/manifest.json`` and ``DIR/channels.json`` in one atomic rename;
+with ``sign_key`` also ``DIR/signature.json`` (Ed25519 over the three files' hashes,
+``export.signing``). The model carries its manifest (less the sha256) in its metadata, which
+the runtime checks against manifest.json (``runtime.model_binding``).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import onnx
 from deeperradar.hwconfig.adc import quantize
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.errors import ConfigError, ExportError
+from deeperradar.runtime.bundle_trust import SIGNATURE_FILE
 from deeperradar.runtime.manifest import (
     CHANNELS_FILE,
     IMAGE_INPUT,
@@ -55,6 +59,7 @@ from .onnx_io import (
 )
 from .quantize import quantize_int8
 from .select import RxChoice, choose_rx
+from .signing import load_signing_key, sign_files
 from .verify import AP_TOL, CENTRE_TOL_M, SCORE_TOL, ap_gap, ap_summary, compare_boxes, session
 
 log = logging.getLogger(__name__)
@@ -79,6 +84,7 @@ class ExportConfig:
     ap_frames: int = 32
     calib_frames: int = 16
     threads: int = 1
+    sign_key: Path | None = None  # Ed25519 private key (PEM, mode 600): sign the bundle
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "checkpoint", Path(self.checkpoint))
@@ -184,6 +190,7 @@ def build_manifest(
 def run_export(config: ExportConfig) -> ExportResult:
     """Export, verify and write one checkpoint (see the module docstring)."""
     check_out_dir(config.out, config.force)  # refuse before any work
+    signer = None if config.sign_key is None else load_signing_key(config.sign_key)
     ckpt = load_checkpoint(config.checkpoint)
     model = ckpt.model.eval()
     if config.stack is not None and config.stack != model.stack:
@@ -261,5 +268,7 @@ def run_export(config: ExportConfig) -> ExportResult:
         MANIFEST_FILE: (manifest.to_json() + "\n").encode(),
         CHANNELS_FILE: (channels.to_json(indent=2) + "\n").encode(),
     }
+    if signer is not None:
+        files[SIGNATURE_FILE] = sign_files(signer, files)
     out = write_dir(config.out, files, config.force)
     return ExportResult(out, manifest, choice, metrics)

@@ -20,15 +20,16 @@ import numpy as np
 import onnx
 import torch
 
-from deeperradar.hwconfig.errors import ExportError
+from deeperradar.hwconfig.errors import ConfigError, ExportError
+from deeperradar.runtime.config import probe_writable
 from deeperradar.runtime.manifest import RADAR_INPUT, Manifest
+from deeperradar.runtime.model_binding import METADATA_KEY
 
 from .graph import DeployModel
 
 log = logging.getLogger(__name__)
 
 OPSET = 18
-METADATA_KEY = "deeperradar.manifest"
 # Operators a deploy graph must not hold: the design module samples (random ops) and its
 # relaxed top-K lives on parameters named after it; neither may survive the strip.
 RANDOM_OPS = frozenset(
@@ -156,11 +157,20 @@ def with_metadata(model: onnx.ModelProto, manifest: Manifest) -> onnx.ModelProto
 
 
 def check_out_dir(out: Path, force: bool) -> None:
-    """Refuse early (before any work) an output path that would be overwritten."""
+    """Refuse early (before any work) an output path that would be overwritten, or one whose
+    directory cannot be written (the export is made in a sibling and renamed into place)."""
     if out.exists() and not out.is_dir():
         raise ExportError(f"output {out} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise ExportError(f"output directory {out} is not empty: pass --force to replace it")
+    parent = out.absolute().parent
+    existing = next(p for p in (parent, *parent.parents) if p.exists())  # "/" always exists
+    if not existing.is_dir():
+        raise ExportError(f"output {out}: {existing} is not a directory")
+    try:
+        probe_writable(existing, f"output {out}")
+    except ConfigError as err:
+        raise ExportError(str(err)) from err
 
 
 def write_dir(out: Path, files: Mapping[str, bytes], force: bool) -> Path:

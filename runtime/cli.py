@@ -85,6 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--stats-json", type=Path, help="write the final stats as JSON")
     model = p.add_argument_group("with an export")
+    model.add_argument(
+        "--trust-key",
+        type=Path,
+        metavar="PUB",
+        help="refuse an export not signed by this Ed25519 public key (PEM)",
+    )
     model.add_argument("--boxes-out", type=Path, metavar="FILE", help="boxes as JSON lines here")
     model.add_argument(
         "--can-objects", action="store_true", help="send the boxes as CAN object messages"
@@ -177,6 +183,7 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         stall_budget_s=args.stall_budget,
         emulate=emulate,
         export=args.export,
+        trust_key=args.trust_key,
         boxes_out=args.boxes_out,
         can_objects=args.can_objects,
         min_score=args.min_score,

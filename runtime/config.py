@@ -72,6 +72,7 @@ class RuntimeConfig:
     stall_budget_s: float = 5.0  # a stall longer than this ends the run with an error
     emulate: EmulateConfig | None = None
     export: Path | None = None  # an export directory: run its model (runtime.runner)
+    trust_key: Path | None = None  # Ed25519 public key: the export must be signed by it
     boxes_out: Path | None = None  # boxes as JSON lines (runtime.sinks.BoxesJsonl)
     can_objects: bool = False  # boxes as CAN object messages on the radar bus
     min_score: float = 0.0  # boxes below this score are not written or sent
@@ -89,6 +90,8 @@ class RuntimeConfig:
                 raise ConfigError(
                     "bring-up mode (--bringup-out) runs without a model: drop the export"
                 )
+        elif self.trust_key is not None:
+            raise ConfigError("--trust-key checks an export's signature: give the export DIR")
         else:
             model_flags = [
                 flag

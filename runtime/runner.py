@@ -2,12 +2,15 @@
 
 ``open_export(DIR, profile)`` reads ``manifest.json``, validates it (schema, profile name and
 hash, channels), checks the sha256 of the .onnx against it and that ``channels.json`` is the
-manifest's channel configuration: every refusal is an `ExportError` raised before anything
+manifest's channel configuration; with a trust key (``--trust-key``) the bundle's signature
+first (``runtime.bundle_trust``). Every refusal is an `ExportError` raised before anything
 is pushed to the radar. `ModelRunner` then holds one ONNX Runtime session tuned for a small
-CPU (a fixed thread count, sequential execution, no spin waiting) and warmed up before the
-first frame; `ModelRunner.run` binds the reassembled frame's ADC bytes as the graph's radar
-input with ``np.frombuffer(...).reshape`` (the wire layout *is* the input layout: no copy,
-no transpose) and returns the boxes ``(K, 8)`` = score, x, y, z, w, l, h, yaw.
+CPU (a fixed thread count, sequential execution, no spin waiting), refused unless the
+model's own metadata says it was built for exactly this manifest (``runtime.model_binding``)
+and its inputs and outputs are the manifest's, and warmed up before the first frame;
+`ModelRunner.run` binds the reassembled frame's ADC bytes as the graph's radar input with
+``np.frombuffer(...).reshape`` (the wire layout *is* the input layout: no copy, no
+transpose) and returns the boxes ``(K, 8)`` = score, x, y, z, w, l, h, yaw.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.errors import ConfigError, ExportError, FrameError
 from deeperradar.hwconfig.profile import Profile, load_profile
 
+from .bundle_trust import load_public_key, verify_bundle
 from .manifest import (
     BOXES_OUTPUT,
     CHANNELS_FILE,
@@ -39,6 +43,7 @@ from .manifest import (
     Manifest,
     TensorSpec,
 )
+from .model_binding import check_binding
 from .reassembly import AssembledFrame
 from .sensor_replay import SensorReplay
 from .sinks import Detections
@@ -77,8 +82,19 @@ def read_manifest(directory: str | Path) -> Manifest:
     return Manifest.from_json(_read(root / MANIFEST_FILE, "manifest"))
 
 
-def load_export(directory: str | Path, profile: str | Path | None = None) -> tuple[Profile, Export]:
-    """The radar profile (``profile``, else the one the manifest names) and the checked export."""
+def load_export(
+    directory: str | Path,
+    profile: str | Path | None = None,
+    trust_key: Path | None = None,
+) -> tuple[Profile, Export]:
+    """The radar profile (``profile``, else the one the manifest names) and the checked export.
+
+    ``trust_key``: an Ed25519 public key (PEM); the bundle must be signed by it.
+    """
+    if trust_key is not None:
+        public = load_public_key(trust_key)
+        manifest = read_manifest(directory)  # names the model file the signature must cover
+        verify_bundle(Path(directory), public, manifest.onnx.file)
     manifest = read_manifest(directory)
     loaded = load_profile(manifest.profile_name if profile is None else profile)
     return loaded, open_export(directory, loaded)
@@ -153,6 +169,7 @@ class ModelRunner:
                 f"ONNX Runtime cannot load {export.manifest.onnx.file}: {err}"
             ) from err
         self._check_signature()
+        check_binding(self.manifest, self.session.get_modelmeta().custom_metadata_map)
         radar = self.manifest.input(RADAR_INPUT)
         self._radar_shape = None if radar is None else radar.shape
         self._rx = self.manifest.active_rx

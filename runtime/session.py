@@ -151,7 +151,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             config.preflight()
             export: Export | None = None
             if config.export is not None:  # checked before anything is pushed to the radar
-                profile, export = load_export(config.export, config.profile)
+                profile, export = load_export(config.export, config.profile, config.trust_key)
                 channels = export.channels
             else:
                 profile = load_profile(config.profile or "mini")

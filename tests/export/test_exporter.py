@@ -202,3 +202,62 @@ def test_console_script_prints_one_line(tmp_path: Path) -> None:
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("deeperradar-export: error:"), proc.stderr
     assert proc.stdout == "" and not (tmp_path / "exp").exists()
+
+
+def test_signed_export_is_trusted_only_with_its_key(
+    export_dir: Path, ckpt_r: Path, tmp_path: Path
+) -> None:
+    """Issue 15.1: ``--sign-key`` writes signature.json; ``--trust-key`` checks it."""
+    from deeperradar.export.cli_keys import main as keys_main
+    from deeperradar.runtime.bundle_trust import SIGNATURE_FILE
+    from deeperradar.runtime.runner import load_export
+
+    assert keys_main(["signing", str(tmp_path / "k")]) == 0
+    assert keys_main(["signing", str(tmp_path / "other")]) == 0
+    assert (tmp_path / "k").stat().st_mode & 0o777 == 0o600
+    out = tmp_path / "signed"
+    assert main([str(ckpt_r), "--out", str(out), "--sign-key", str(tmp_path / "k"), *FAST]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "channels.json",
+        "manifest.json",
+        "model.onnx",
+        SIGNATURE_FILE,
+    ]
+    _, export = load_export(out, trust_key=tmp_path / "k.pub")
+    assert export.manifest.active_rx
+    with pytest.raises(ExportError, match="not by the trusted key"):
+        load_export(out, trust_key=tmp_path / "other.pub")
+    with pytest.raises(ExportError, match="is not signed"):
+        load_export(export_dir, trust_key=tmp_path / "k.pub")
+    # A manifest edited after signing (the Rx list, consistently) is refused.
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["source"]["step"] += 1
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ExportError, match="manifest.json has sha256 .* changed after signing"):
+        load_export(out, trust_key=tmp_path / "k.pub")
+
+
+def test_signing_key_others_may_read_is_refused_before_the_export(
+    ckpt_r: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from deeperradar.export.cli_keys import main as keys_main
+
+    assert keys_main(["signing", str(tmp_path / "k")]) == 0
+    (tmp_path / "k").chmod(0o644)
+    out = tmp_path / "exp"
+    assert main([str(ckpt_r), "--out", str(out), "--sign-key", str(tmp_path / "k"), *FAST]) == 2
+    assert "chmod 600" in _error(capsys) and not out.exists()
+
+
+def test_unwritable_output_is_refused_before_the_export_runs(
+    ckpt_r: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 15.6: found before the checkpoint is even loaded, not after the whole export."""
+
+    def never(*_a: object, **_k: object) -> None:
+        raise AssertionError("the export ran before its output was checked")
+
+    monkeypatch.setattr(exporter_mod, "load_checkpoint", never)
+    assert main([str(ckpt_r), "--out", "/proc/deeperradar-export/r", *FAST]) == 2
+    err = _error(capsys)
+    assert "output /proc/deeperradar-export/r" in err and "cannot write" in err

@@ -9,6 +9,7 @@ mis-sliced radar input gives a different sum.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ from deeperradar.runtime.manifest import (
     steering_for,
     uses,
 )
+from deeperradar.runtime.model_binding import METADATA_KEY
 
 IMAGE_SHAPE = (24, 40, 3)
 TOP_K = 6
@@ -109,14 +111,22 @@ def fixture_inputs(profile: Profile, stack: str, n_rx: int) -> tuple[TensorSpec,
     return tuple(inputs)
 
 
+def with_manifest(model: bytes, manifest: Manifest) -> bytes:
+    """``model`` with ``manifest`` (less its sha256) in its metadata, as the exporter writes."""
+    proto = onnx.load_from_string(model)
+    del proto.metadata_props[:]
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = METADATA_KEY, manifest.to_json(indent=None, with_sha256=False)
+    return bytes(proto.SerializeToString())
+
+
 def write_fixture_export(
     directory: Path, profile: Profile, rx: tuple[int, ...], stack: str = "R"
 ) -> Manifest:
     """An export directory (model.onnx, manifest.json, channels.json) of the fixture graph."""
     channels = ChannelConfig.for_profile(profile, rx)
     inputs = fixture_inputs(profile, stack, len(rx))
-    model = fixture_graph(inputs)
-    manifest = Manifest(
+    draft = Manifest(
         profile.name,
         profile.hash,
         stack,
@@ -124,10 +134,13 @@ def write_fixture_export(
         steering_for(profile, channels),
         inputs,
         (boxes_output(TOP_K),),
-        OnnxFile("model.onnx", sha256_hex(model), 18),
+        OnnxFile("model.onnx", "0" * 64, 18),
         source={"checkpoint": "fixture", "step": 0, "metrics": {}},
         exported_metrics={},
     )
+    # Like the exporter: the model carries the manifest (less its sha256) in its metadata.
+    model = with_manifest(fixture_graph(inputs), draft)
+    manifest = dataclasses.replace(draft, onnx=OnnxFile("model.onnx", sha256_hex(model), 18))
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "model.onnx").write_bytes(model)
     (directory / MANIFEST_FILE).write_text(manifest.to_json())
