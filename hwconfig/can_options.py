@@ -91,7 +91,7 @@ def add_can_arguments(parser: argparse.ArgumentParser) -> None:
     a.add_argument(
         "--key-file",
         type=Path,
-        help=f"SecOC key (32 hex digits or 16 bytes, mode 600); default ${secoc.KEY_ENV}",
+        help=f"SecOC key (32 hex digits, or 16 binary bytes; mode 600); default ${secoc.KEY_ENV}",
     )
     a.add_argument(
         "--no-auth",

@@ -273,6 +273,13 @@ class Manifest:
                 f"({len(self.channels.tx)} Tx x {self.n_rx} Rx) with A as in full_shape "
                 f"{list(self.steering.full_shape)}"
             )
+        sparsity = 1.0 - self.steering.shape[1] / self.steering.full_shape[1]
+        if not math.isclose(self.steering.sparsity, sparsity, abs_tol=1e-9):
+            raise ExportError(
+                f"steering sparsity {self.steering.sparsity} does not match its shapes "
+                f"({self.steering.shape[1]} of {self.steering.full_shape[1]} columns kept: "
+                f"{sparsity:.6f})"
+            )
         _object(self.source, "source", ("checkpoint", "step", "metrics"))
         if not isinstance(self.source["checkpoint"], str):
             raise ExportError(

@@ -147,6 +147,7 @@ _DELETE = object()
         ("onnx.opset", 17, "opset must be an integer >= 18"),
         ("steering.shape", [64, 48], "steering shape"),
         ("steering.sparsity", 1.5, "sparsity"),
+        ("steering.sparsity", 0.5, "does not match its shapes"),
         ("source.step", -1, "non-negative"),
         ("channels.rx_mask", 7, "disagrees with its index list"),
         ("exported_metrics", {"ap": float("nan")}, "without NaN"),

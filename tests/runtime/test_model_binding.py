@@ -82,7 +82,9 @@ TAMPERINGS = {
     "other-model": (other_model, "active_rx is"),
     "precision": (field(lambda m: m.update(precision="int8")), "precision is"),
     "opset": (field(lambda m: m["onnx"].update(opset=19)), "onnx is"),
-    "sparsity": (field(lambda m: m["steering"].update(sparsity=0.5)), "steering is"),
+    # Sparsity follows from the steering shapes: the manifest itself refuses a wrong one.
+    "sparsity": (field(lambda m: m["steering"].update(sparsity=0.5)), "does not match its shapes"),
+    "steering": (field(lambda m: m["steering"].update(shape=[64, 48])), "steering shape"),
     "source": (field(lambda m: m["source"].update(step=99)), "source is"),
     "no-metadata": (no_metadata, "does not say what it was built for"),
 }
@@ -94,8 +96,8 @@ def test_tampered_bundle_is_refused_by_the_model_itself(tmp_path: Path, name: st
     d = tmp_path / "export"
     write_fixture_export(d, MINI, RX)
     tamper(d)
-    _, export = load_export(d)  # manifest, sha256 and channels.json agree with each other
     with pytest.raises(ExportError, match=message):
+        _, export = load_export(d)  # manifest, sha256 and channels.json agree
         ModelRunner(export)
 
 
