@@ -31,12 +31,15 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
 from deeperradar.hwconfig.can_options import add_can_arguments, can_options_from_args
 from deeperradar.hwconfig.cli_common import add_version_flag, fail
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.freshness_store import host_store
+from deeperradar.hwconfig.secoc import KEY_ENV
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 from .config import EmulateConfig, RuntimeConfig
@@ -86,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--stats-json", type=Path, help="write the final stats as JSON")
     model = p.add_argument_group("with an export")
+    model.add_argument(
+        "--trust-key",
+        type=Path,
+        metavar="PUB",
+        help="refuse an export not signed by this Ed25519 public key (PEM)",
+    )
     model.add_argument("--boxes-out", type=Path, metavar="FILE", help="boxes as JSON lines here")
     model.add_argument(
         "--can-objects", action="store_true", help="send the boxes as CAN object messages"
@@ -148,6 +157,8 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         )
     # --emulate runs both ends here: without a provisioned key they share a random one.
     can = can_options_from_args(args, ephemeral=emulate is not None)
+    provisioned = args.key_file is not None or bool(os.environ.get(KEY_ENV, "").strip())
+    host_freshness = host_store(can.key).path if can.key is not None and provisioned else None
     return RuntimeConfig(
         profile=args.profile,
         rx=None if args.rx is None else tuple(args.rx),
@@ -157,6 +168,7 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         can_channel=can.channel,
         can_bitrate=can.bitrate,
         can_key=can.key,
+        host_freshness=host_freshness,
         outage_budget_s=outage_budget_from_args(args),
         can_log=args.can_log,
         ack_timeout_s=args.ack_timeout,
@@ -175,6 +187,7 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         stall_budget_s=args.stall_budget,
         emulate=emulate,
         export=args.export,
+        trust_key=args.trust_key,
         boxes_out=args.boxes_out,
         can_objects=args.can_objects,
         min_score=args.min_score,

@@ -56,6 +56,9 @@ class RuntimeConfig:
     ack_timeout_s: float = 0.1
     retries: int = 3
     can_key: SecOcKey | None = None  # SecOC key of the radar; None: no authentication
+    # The host's own freshness state for can_key (hwconfig.freshness_store); None: in RAM,
+    # for a key that lives in this process only (--emulate without a key file).
+    host_freshness: Path | None = None
     outage_budget_s: float = 5.0  # the radar may be unreachable this long before an error
     udp_host: str = "127.0.0.1"
     udp_port: int = DEFAULT_UDP_PORT
@@ -71,6 +74,7 @@ class RuntimeConfig:
     stall_budget_s: float = 5.0  # a stall longer than this ends the run with an error
     emulate: EmulateConfig | None = None
     export: Path | None = None  # an export directory: run its model (runtime.runner)
+    trust_key: Path | None = None  # Ed25519 public key: the export must be signed by it
     boxes_out: Path | None = None  # boxes as JSON lines (runtime.sinks.BoxesJsonl)
     can_objects: bool = False  # boxes as CAN object messages on the radar bus
     min_score: float = 0.0  # boxes below this score are not written or sent
@@ -88,6 +92,8 @@ class RuntimeConfig:
                 raise ConfigError(
                     "bring-up mode (--bringup-out) runs without a model: drop the export"
                 )
+        elif self.trust_key is not None:
+            raise ConfigError("--trust-key checks an export's signature: give the export DIR")
         else:
             model_flags = [
                 flag
@@ -158,6 +164,22 @@ class RuntimeConfig:
                 raise ConfigError(f"--stats-json {path}: directory {path.parent} does not exist")
             if not os.access(path.parent, os.W_OK):
                 raise ConfigError(f"--stats-json {path}: directory {path.parent} is not writable")
+            probe_writable(path.parent, f"--stats-json {path}")
+
+
+def probe_writable(directory: Path, what: str) -> None:
+    """Raise ConfigError unless a file can really be created in ``directory``.
+
+    ``os.access`` says yes for root on a read-only mount and for pseudo file systems such as
+    /proc; creating (and removing) a probe file is the only answer that holds.
+    """
+    probe = directory / f".deeperradar-probe-{os.getpid()}"
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        os.close(fd)
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"{what}: cannot write in {directory}: {err.strerror or err}") from err
 
 
 def _positive(flag: str, value: float) -> None:

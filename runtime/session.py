@@ -37,7 +37,9 @@ from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.emu.emulator import EmulatorFaults, RadarEmulator
 from deeperradar.hwconfig.errors import CanError, ConfigError, DeeperRadarError, StreamError
 from deeperradar.hwconfig.files import write_atomic
+from deeperradar.hwconfig.freshness_store import radar_store
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile
+from deeperradar.hwconfig.secoc import FreshnessStore
 
 from .bringup import BringupWriter, RaMaps
 from .can_bus import TrafficLog, open_bus
@@ -149,7 +151,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             config.preflight()
             export: Export | None = None
             if config.export is not None:  # checked before anything is pushed to the radar
-                profile, export = load_export(config.export, config.profile)
+                profile, export = load_export(config.export, config.profile, config.trust_key)
                 channels = export.channels
             else:
                 profile = load_profile(config.profile or DEFAULT_PROFILE)
@@ -199,6 +201,9 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 key=config.can_key,
                 outage_budget_s=config.outage_budget_s,
                 on_rejected=stats.record_can_rejected,
+                freshness_store=(
+                    None if config.host_freshness is None else FreshnessStore(config.host_freshness)
+                ),
             )
             parts.append(("radar link", link, False))
             took = link.configure()
@@ -372,6 +377,12 @@ class _Emulated:
             self.streamer,
             faults=EmulatorFaults(reboot_after_frames=emu.reboot_after_frames),
             key=config.can_key,
+            # A provisioned key: the radar keeps its freshness across runs like the host.
+            freshness_file=(
+                radar_store(config.can_key).path
+                if config.can_key is not None and config.host_freshness is not None
+                else None
+            ),
         )
         self.node.start()
 

@@ -71,7 +71,7 @@ def _stderr_lines(proc: subprocess.CompletedProcess[str]) -> list[str]:
 
 
 def test_every_script_is_one_of_ours() -> None:
-    assert len(SCRIPTS) == 8 and all(p.startswith("deeperradar-") for p in SCRIPTS)
+    assert len(SCRIPTS) == 9 and all(p.startswith("deeperradar-") for p in SCRIPTS)
 
 
 @pytest.mark.parametrize("prog", sorted(SCRIPTS))
