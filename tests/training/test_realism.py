@@ -91,9 +91,11 @@ def test_one_radar_instance_per_dataset_seed() -> None:
     )
 
 
-def test_ghost_amplitudes_follow_path_loss() -> None:
-    scene = random_scene(np.random.default_rng(0), LayoutConfig(n_cars=(0, 0)), 0.4, 103.0)
-    rail = scene.guardrail_y[1]
+@pytest.mark.parametrize("kind", ["highway", "varied"])
+def test_ghost_amplitudes_follow_path_loss(kind: str) -> None:
+    layout = LayoutConfig(n_cars=(0, 0), kind=kind)
+    scene = random_scene(np.random.default_rng(0), layout, 0.4, 103.0)
+    rail = scene.guardrail_y[1] + float(scene.road_offset(20.0))  # where it passes x = 20 m
     pts = np.array([[20.0, rail - 3.0, 0.0]])
     amp = np.array([1.0 + 0j])
     cfg = RadarSceneConfig()
@@ -248,8 +250,10 @@ def test_roadside_objects_are_seen_by_camera_and_lidar_but_not_labelled() -> Non
     from deeperradar.training.data.scenes import POLE, Statics
     from deeperradar.training.data.weather import Weather
 
-    scene = random_scene(np.random.default_rng(3), LayoutConfig(n_cars=(0, 0)), 0.4, 103.0)
-    pole = np.array([[20.0, scene.guardrail_y[0] - 1.0, scene.ground_z + 4.0, 0.3, 0.3, 8.0, 0]])
+    layout = LayoutConfig(n_cars=(0, 0), parking_probability=0.0)
+    scene = random_scene(np.random.default_rng(3), layout, 0.4, 103.0)
+    y_pole = scene.guardrail_y[0] - 1.0 + float(scene.road_offset(20.0))
+    pole = np.array([[20.0, y_pole, float(scene.ground_at(20.0)) + 4.0, 0.3, 0.3, 8.0, 0]])
     only_pole = replace(scene, statics=Statics(pole, np.array([POLE])))
     bare = replace(scene, statics=Statics.empty())
     cam = CameraConfig()

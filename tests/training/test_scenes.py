@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -21,40 +23,51 @@ from deeperradar.training.data.scenes import (
 )
 
 
-def test_random_scene_keeps_cars_in_view_and_apart() -> None:
-    cfg = LayoutConfig(n_cars=(4, 6), n_parked=(0, 2))
+@pytest.mark.parametrize("kind", ["highway", "varied"])
+def test_random_scene_keeps_cars_in_view_and_apart(kind: str) -> None:
+    cfg = LayoutConfig(n_cars=(4, 6), n_parked=(0, 2), kind=kind)
     fov = np.radians(24.0)
-    for seed in range(5):
+    for seed in range(8):
         sc = random_scene(np.random.default_rng(seed), cfg, fov, max_range_m=103.0)
-        parked = np.all(sc.velocity == 0.0, axis=1) & (sc.boxes[:, 1] < sc.road_right_y)
-        assert 4 <= len(sc.boxes) - parked.sum() <= 6 and parked.sum() <= 2
+        lat = sc.lateral(sc.boxes[:, 0], sc.boxes[:, 1])
+        parked = np.all(sc.velocity == 0.0, axis=1) & (lat < sc.road_right_y)
+        n_moving = len(sc.boxes) - parked.sum()
+        assert (4 if kind == "highway" else 1) <= n_moving <= 6 and parked.sum() <= 2
         assert sc.velocity.shape == (len(sc.boxes), 2)
         assert parked.sum() == 0 or sc.parking_width_m > 0
         corners = box_corners(sc.boxes)  # (M, 8, 3)
         assert np.all(np.abs(np.arctan2(corners[..., 1], corners[..., 0])) <= fov + 1e-9)
         r = np.hypot(corners[..., 0], corners[..., 1])
         assert r.min() >= cfg.min_range_m - 1e-9 and r.max() <= cfg.max_range_m + 1e-9
-        # Cars stand on the ground.
-        assert np.allclose(sc.boxes[:, 2] - sc.boxes[:, 5] / 2, sc.ground_z)
+        # Cars stand on the ground where they are (it rises with the scene's grade).
+        bottom = sc.boxes[:, 2] - sc.boxes[:, 5] / 2
+        tol = 1e-9 if kind == "highway" else 0.25
+        assert np.allclose(bottom, sc.ground_at(sc.boxes[:, 0]), atol=tol)
         for i in range(len(sc.boxes)):
             for j in range(i):
                 d = np.hypot(*(sc.boxes[i, :2] - sc.boxes[j, :2]))
                 assert d > 2.0
-        assert sc.paved_right_y < sc.boxes[:, 1].min() and sc.boxes[:, 1].max() < sc.road_left_y
+        if kind == "highway":
+            assert sc.paved_right_y < lat.min() and lat.max() < sc.road_left_y
         # Roadside objects stand beyond the guard rails, never on the paved area.
         right, left = sc.guardrail_y
         off_road = sc.statics.boxes[sc.statics.kind != RAIL]
-        assert np.all((off_road[:, 1] < right) | (off_road[:, 1] > left))
+        off_lat = sc.lateral(off_road[:, 0], off_road[:, 1])
+        assert np.all((off_lat < right) | (off_lat > left))
 
 
-def test_moving_traffic_does_not_depend_on_the_roadside_knobs() -> None:
+@pytest.mark.parametrize("kind", ["highway", "varied"])
+def test_moving_traffic_does_not_depend_on_the_roadside_knobs(kind: str) -> None:
     fov = np.radians(24.0)
-    full = random_scene(np.random.default_rng(4), LayoutConfig(), fov, max_range_m=103.0)
-    bare = random_scene(np.random.default_rng(4), LayoutConfig.bare(), fov, max_range_m=103.0)
+    bare_cfg = replace(LayoutConfig.bare(), kind=kind)
+    full = random_scene(np.random.default_rng(4), LayoutConfig(kind=kind), fov, max_range_m=103.0)
+    bare = random_scene(np.random.default_rng(4), bare_cfg, fov, max_range_m=103.0)
     moving = ~np.all(full.velocity == 0.0, axis=1)
     np.testing.assert_array_equal(full.boxes[moving], bare.boxes)
     assert len(bare.statics.of(POLE)) == 0 and len(bare.statics.of(BUILDING)) == 0
-    assert len(bare.statics.of(RAIL)) == 2 and bare.parking_width_m == 0.0
+    assert bare.parking_width_m == 0.0
+    if kind == "highway":
+        assert len(bare.statics.of(RAIL)) == 2
 
 
 def test_layout_config_rejects_bad_knobs() -> None:

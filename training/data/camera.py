@@ -143,7 +143,7 @@ def _draw_statics(
     point = origin + t[hit, None] * rays[hit]  # (H, 3)
     # Building fronts: a grid of darker windows.
     bld = kind == BUILDING
-    z_rel = point[bld, 2] - scene.ground_z
+    z_rel = point[bld, 2] - scene.ground_at(point[bld, 0])
     win = ((point[bld, 0] % 3.0) < 1.6) & ((z_rel % 3.2) > 1.0) & ((z_rel % 3.2) < 2.4)
     win &= z_rel > 0.8
     colour[np.flatnonzero(bld)[win]] = [60.0, 75.0, 95.0]
@@ -191,11 +191,15 @@ def render_image(
     depth[wall] = t_sky[wall] * np.linalg.norm(rays[wall], axis=1)
 
     # Ground: road (asphalt, lane markings) and grass.
-    down = rays[:, 2] < -1e-6
-    t_g = np.where(down, (scene.ground_z - origin[2]) / np.where(down, rays[:, 2], -1.0), np.inf)
+    # The ground plane z = ground_z + slope x; the lane pattern follows the road's curve.
+    slope = scene.ground_slope
+    dz = rays[:, 2] - slope * rays[:, 0]
+    down = dz < -1e-6
+    g0 = scene.ground_z + slope * origin[0] - origin[2]
+    t_g = np.where(down, g0 / np.where(down, dz, -1.0), np.inf)
     ground = down & (t_g * rays[:, 0] < _SKYLINE_X_M)
     gx = origin[0] + t_g[ground] * rays[ground, 0]
-    gy = origin[1] + t_g[ground] * rays[ground, 1]
+    gy = scene.lateral(gx, origin[1] + t_g[ground] * rays[ground, 1])
     tex = tile[(np.floor(gx * 2.0) % 64).astype(int), (np.floor(gy * 2.0) % 64).astype(int)]
     on_road = (gy >= scene.paved_right_y - 0.1) & (gy <= scene.road_left_y + 0.1)
     road = np.array([92.0, 92.0, 96.0]) * (1.0 + 0.12 * tex)[:, None]

@@ -180,12 +180,13 @@ def road_patches(
     ground = r_edges + rng.uniform(0.0, step, (len(cols), len(r_edges)))  # (A, Rg) jittered
     az = cols[:, None]
     x, y = ground * np.cos(az), ground * np.sin(az)
-    paved = (y >= scene.paved_right_y) & (y <= scene.road_left_y)
+    lat = scene.lateral(x, y)
+    paved = (lat >= scene.paved_right_y) & (lat <= scene.road_left_y)
     gamma = 10.0 ** (np.where(paved, config.road_gamma_db, config.verge_gamma_db) / 10.0)
     sin_graze = h / np.hypot(h, ground)
     area = ground * d_az[:, None] * step  # (A, Rg)
     rcs = gamma * sin_graze * area * rng.exponential(1.0, ground.shape)
-    pos = np.stack([x, y, np.full_like(x, -h)], axis=-1).reshape(-1, 3)
+    pos = np.stack([x, y, scene.ground_at(x)], axis=-1).reshape(-1, 3)
     return grid.snap(pos, rcs.reshape(-1))
 
 
@@ -198,19 +199,21 @@ def rail_returns(
 ) -> StaticReturns:
     """Both guard rails as continuous lines of scatterers, plus their posts."""
     step = max(profile.range_bin_m, config.patch_min_m) / 2.0
-    z_rail = scene.ground_z + sum(_RAIL_HEIGHT_M) / 2.0
+    z_rail = sum(_RAIL_HEIGHT_M) / 2.0
     parts = []
-    for y in scene.guardrail_y:
+    for lat in scene.guardrail_y if scene.has_rails else ():
         x = np.arange(1.0, profile.max_range_m, step) + rng.uniform(0.0, step)
-        obliquity = np.abs(y) / np.hypot(x, y)  # sin of the LOS angle to the rail's axis
+        y = lat + scene.road_offset(x)
+        # sin of the LOS angle to the rail's axis (which turns with the road)
+        obliquity = np.abs(np.sin(np.arctan2(y, x) - scene.road_heading(x)))
         rcs = config.rail_rcs_per_m * step * obliquity * rng.exponential(1.0, len(x))
-        line = np.stack([x, np.full_like(x, y), np.full_like(x, z_rail)], axis=1)
+        line = np.stack([x, y, scene.ground_at(x) + z_rail], axis=1)
         xp = np.arange(
             rng.uniform(1.0, 1.0 + config.post_spacing_m),
             profile.max_range_m,
             config.post_spacing_m,
         )
-        posts = np.stack([xp, np.full_like(xp, y), np.full_like(xp, z_rail)], axis=1)
+        posts = np.stack([xp, lat + scene.road_offset(xp), scene.ground_at(xp) + z_rail], axis=1)
         post_rcs = config.post_rcs_m2 * rng.exponential(1.0, len(xp))
         parts.append(grid.snap(np.concatenate([line, posts]), np.concatenate([rcs, post_rcs])))
     return StaticReturns.concat(parts)
@@ -224,14 +227,13 @@ def object_returns(
     grid: DirectionGrid,
 ) -> StaticReturns:
     """Poles, signs and building fronts of ``scene.statics``."""
-    st, g = scene.statics, scene.ground_z
+    st = scene.statics
     parts: list[StaticReturns] = []
     poles = st.of(POLE)
     if len(poles):
         # Two returns per pole at bumper and head height, where the elevation beam looks.
-        pos = np.concatenate(
-            [np.column_stack([poles[:, :2], np.full(len(poles), g + zz)]) for zz in (0.6, 1.6)]
-        )
+        g_pole = scene.ground_at(poles[:, 0])
+        pos = np.concatenate([np.column_stack([poles[:, :2], g_pole + zz]) for zz in (0.6, 1.6)])
         parts.append(
             _exact(pos, _lognormal(rng, config.pole_rcs_m2 / 2, config.spread_db, len(pos)))
         )
@@ -241,18 +243,25 @@ def object_returns(
     step = max(profile.range_bin_m, config.patch_min_m)
     gamma = 10.0 ** (config.facade_gamma_db / 10.0)
     for b in st.of(BUILDING):
-        side = np.sign(b[1])
-        y_front = b[1] - side * b[3] / 2.0
-        x0, x1 = b[0] - b[4] / 2.0, b[0] + b[4] / 2.0
-        x = np.arange(x0, x1, step) + rng.uniform(0.0, step)
+        # The front face, in the building's own frame (it turns with the road).
+        side = np.sign(b[1] - scene.road_offset(b[0]))
+        c, s = np.cos(b[6]), np.sin(b[6])
+        along = np.arange(-b[4] / 2.0, b[4] / 2.0, step) + rng.uniform(0.0, step)
+        x = b[0] + along * c + side * b[3] / 2.0 * s
+        y = b[1] + along * s - side * b[3] / 2.0 * c
+        g = scene.ground_at(x)
         heights = np.array([0.5, 1.5, 3.0])
         heights = heights[heights < b[5]]
-        xx, zz = np.meshgrid(x, g + heights, indexing="ij")
-        sin_graze = np.abs(y_front) / np.hypot(xx, y_front)
+        xx, zz = np.meshgrid(x, heights, indexing="ij")
+        yy = np.broadcast_to(y[:, None], xx.shape)
+        zz = zz + g[:, None]
+        sin_graze = np.abs(np.sin(np.arctan2(yy, xx) - b[6]))
         rcs = gamma * sin_graze * step * 1.2 * rng.exponential(1.0, xx.shape)
-        pos = np.stack([xx, np.full_like(xx, y_front), zz], axis=-1).reshape(-1, 3)
+        pos = np.stack([xx, yy, zz], axis=-1).reshape(-1, 3)
         parts.append(grid.snap(pos, rcs.reshape(-1)))
-        corner = np.array([[x0, y_front, g + 1.0]])
+        x0 = b[0] - b[4] / 2.0 * c + side * b[3] / 2.0 * s
+        y0 = b[1] - b[4] / 2.0 * s - side * b[3] / 2.0 * c
+        corner = np.array([[x0, y0, float(scene.ground_at(x0)) + 1.0]])
         parts.append(_exact(corner, _lognormal(rng, config.building_corner_rcs_m2, 4.0, 1)))
     return StaticReturns.concat(parts)
 
@@ -262,14 +271,16 @@ def sparse_clutter(
 ) -> StaticReturns:
     """The earlier simulator's clutter: scattered ground points and rail posts."""
     fov = float(np.max(np.abs(profile.angles)))
-    z, n = scene.ground_z, config.n_sparse
+    z, n = scene.ground_z, config.n_sparse  # the ground under the radar
     r = rng.uniform(2.0, profile.max_range_m, n)
     az = np.arcsin(rng.uniform(-np.sin(fov), np.sin(fov), n))
-    ground = np.stack([r * np.cos(az), r * np.sin(az), np.full(n, z)], axis=1)  # (n, 3)
+    gx = r * np.cos(az)
+    ground = np.stack([gx, r * np.sin(az), z + scene.ground_slope * gx], axis=1)  # (n, 3)
     x_post = np.arange(2.0, profile.max_range_m, config.post_spacing_m)
+    z_post = z + 0.6 + scene.ground_slope * x_post
     posts = np.concatenate(
         [
-            np.stack([x_post, np.full_like(x_post, y), np.full_like(x_post, z + 0.6)], axis=1)
+            np.stack([x_post, y + scene.road_offset(x_post), z_post], axis=1)
             for y in scene.guardrail_y
         ]
     )

@@ -101,13 +101,18 @@ def scan_lidar(
     refl = np.zeros(n)
     cos_inc = np.ones(n)
 
-    down = d[:, 2] < -1e-6
-    t_ground = (scene.ground_z - origin[2]) / np.where(down, d[:, 2], -1.0)
+    # The ground plane z = ground_z + slope x; the paved area follows the road's curve.
+    dz = d[:, 2] - scene.ground_slope * d[:, 0]
+    down = dz < -1e-6
+    g0 = scene.ground_z + scene.ground_slope * origin[0] - origin[2]
+    t_ground = g0 / np.where(down, dz, -1.0)
     t = np.where(down, t_ground, t)
     gy = origin[1] + t * d[:, 1]
+    gx = origin[0] + np.where(down, t, 0.0) * d[:, 0]
+    gy = np.where(down, scene.lateral(gx, np.where(down, gy, 0.0)), gy)
     on_road = (gy >= scene.paved_right_y) & (gy <= scene.road_left_y)
     refl[:] = np.where(on_road, 0.12, 0.3) * rng.uniform(0.8, 1.2, n)
-    cos_inc = np.where(down, -d[:, 2], 1.0)
+    cos_inc = np.where(down, -dz / np.hypot(1.0, scene.ground_slope), 1.0)
 
     st = scene.statics
     if len(st):

@@ -1,4 +1,4 @@
-"""Propagation effects on the radar returns: shadowing by cars and multipath ghosts.
+"""Propagation effects on the radar returns: shadowing, multipath ghosts, ground bounce.
 
 - **Occlusion**: a return loses ``loss_db`` for each car between the radar and it (a
   car at 77 GHz lets little through; what arrives is diffraction round its edges).
@@ -9,6 +9,8 @@
 - **Double bounce** off the ego car's front, radar -> car -> ego -> car -> radar: at twice
   the range and Doppler; chaining the radar equation over the legs gives an amplitude
   ``sqrt(sigma_car sigma_ego) / (4 pi R^2)`` of the direct return.
+- **Ground bounce** (two-ray): each return also travels via the road surface; the two
+  paths interfere, so a target's power fades with range (``ground_bounce``).
 - ``model="fixed"``: the earlier simulator's constant 0.3 and 0.25, for comparison.
 """
 
@@ -96,8 +98,10 @@ def ghosts(
     radial velocity (K,)) each. ``pts`` (K, 3) with amplitudes ``amp``, velocities relative
     to the radar ``rel_v`` (K, 2) and their car's total RCS ``rcs_total`` (K,); ``level``
     scales both ghosts."""
-    rails = np.array(scene.guardrail_y)
-    rail = rails[np.argmin(np.abs(pts[:, 1:2] - rails[None, :]), axis=1)]  # (K,)
+    # The nearer rail (in town: the line of kerbside fronts), where it passes the point.
+    offset = scene.road_offset(pts[:, 0])  # (K,)
+    rails = np.array(scene.guardrail_y)[None, :] + offset[:, None]  # (K, 2)
+    rail = rails[np.arange(len(pts)), np.argmin(np.abs(pts[:, 1:2] - rails), axis=1)]  # (K,)
     mirror = pts.copy()
     mirror[:, 1] = 2.0 * rail - pts[:, 1]
     mirror_v = rel_v * np.array([1.0, -1.0])
@@ -112,3 +116,28 @@ def ghosts(
         (mirror, amp * k_mirror * level, radial_velocity(mirror, mirror_v)),
         (2.0 * pts, amp * k_double * level, 2.0 * radial_velocity(pts, rel_v)),
     ]
+
+
+def ground_bounce(
+    scene: Scene, points: FloatArray, wavelength_m: float, reflection: float
+) -> ComplexArray:
+    """Two-ray multipath factor (K,) on the amplitude of point scatterers above the ground.
+
+    Each way, the wave arrives directly and once off the ground (image theory: the path
+    from the image below the ground plane is longer by ``2 h_r h_t / R`` to first order);
+    a grazing wave reflects with coefficient ``-reflection`` (phase reversal). Monostatic,
+    so the one-way factor ``1 - rho exp(-j k d)`` applies twice: returns fade in and out
+    with range (nulls where the path difference is a whole wavelength) by up to
+    ``(1 + rho)^2`` and down to ``(1 - rho)^2``.
+    """
+    if reflection == 0 or len(points) == 0:
+        return np.ones(len(points), dtype=np.complex128)
+    ground_r = np.hypot(points[:, 0], points[:, 1])
+    h_r = scene.sensor_height_m
+    h_t = np.maximum(points[:, 2] - scene.ground_at(points[:, 0]), 0.02)  # above the ground
+    direct = np.hypot(ground_r, h_t - h_r)
+    image = np.hypot(ground_r, h_t + h_r)
+    phase = np.exp(-2j * np.pi * (image - direct) / wavelength_m).astype(np.complex128)
+    one_way: ComplexArray = 1.0 - reflection * phase
+    out: ComplexArray = one_way * one_way
+    return out

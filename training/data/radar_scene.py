@@ -1,8 +1,11 @@
 """Radar returns of a scene: cars, their ghosts and the static clutter -> the radar's ADC frame.
 
 Each car contributes point scatterers on its faces that look at the radar (several per
-face, weighted by the incidence angle, Swerling-1 fluctuating RCS) plus a strong corner
-return; its total RCS depends on the aspect angle. Multipath ghosts (a mirror via the
+face, weighted by the incidence angle, Swerling-1 fluctuating RCS) plus 1-3 dominant
+scattering centres (the nearest corner, wheel houses, plate: Swerling 1) that hold most of
+its RCS; its total RCS depends on the aspect angle. Car returns also come via the road
+(two-ray ground bounce: they fade with range), and every element's gain falls off in
+azimuth (``cos^q``). Multipath ghosts (a mirror via the
 nearer guard rail, a double bounce off the ego car) and the loss behind each shadowing car
 come from ``propagation``; static clutter from ``clutter`` (road, rails, roadside objects).
 
@@ -33,7 +36,14 @@ from deeperradar.hwconfig.profile import Profile
 from .boxes import box_axes, half_extents, visible_faces
 from .clutter import ClutterConfig, StaticReturns, static_returns
 from .link_budget import LinkBudget, processing_gain_db
-from .propagation import GhostParams, ghosts, occlusion, radial_velocity, shadowing
+from .propagation import (
+    GhostParams,
+    ghosts,
+    ground_bounce,
+    occlusion,
+    radial_velocity,
+    shadowing,
+)
 from .scenes import Scene
 from .weather import Weather
 
@@ -49,7 +59,8 @@ _FACE_AXIS = np.array([0, 0, 1, 1])
 _FACE_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
 RCS_MODELS = ("aspect", "uniform")
 GHOST_MODELS = ("physical", "fixed")
-PRESETS = ("realistic", "clean")
+SCATTER_MODELS = ("dominant", "diffuse")
+PRESETS = ("realistic", "highway", "clean")
 
 
 @dataclass(frozen=True)
@@ -67,8 +78,15 @@ class RadarSceneConfig:
     ``position_error_m`` per Tx and per Rx chain. Static returns whose power after the
     range, Doppler and beam processing gain would lie more than ``-clutter_floor_db`` under
     the thermal noise are not drawn (they cannot show in the map; it keeps a frame cheap).
+    Scattering: ``scatter_model="dominant"`` gives each car ``n_dominant`` bright centres
+    holding ``dominant_share`` of its RCS, each Swerling 1, beside the Swerling 1 face
+    points; ``"diffuse"`` is the earlier model (many face points and a corner with 30 %).
+    ``ground_reflection``: the road's amplitude reflection coefficient of the two-ray
+    ground bounce on car returns (0: off). ``element_pattern_q``: every Tx and Rx element's
+    power pattern is ``cos(azimuth)^q`` (0: flat).
 
-    ``RadarSceneConfig.preset("realistic")`` is the default; ``"clean"`` is the earlier
+    ``RadarSceneConfig.preset("realistic")`` is the default; ``"highway"`` the same without
+    dominant centres, ground bounce and element pattern; ``"clean"`` is the earlier
     simulator's setting (noise 25 dB under the link budget, sparse clutter, fixed ghosts,
     -12 dB occlusion, uniform car RCS, a perfect array).
     """
@@ -96,6 +114,11 @@ class RadarSceneConfig:
     phase_error_deg: float = 15.0
     position_error_m: float = 0.0
     clutter_floor_db: float = -10.0
+    scatter_model: str = "dominant"
+    n_dominant: tuple[int, int] = (1, 3)
+    dominant_share: float = 0.8
+    ground_reflection: float = 0.6
+    element_pattern_q: float = 2.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -110,6 +133,8 @@ class RadarSceneConfig:
             "gain_error_db",
             "phase_error_deg",
             "position_error_m",
+            "ground_reflection",
+            "element_pattern_q",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -137,6 +162,18 @@ class RadarSceneConfig:
             raise ConfigError(
                 f"car_rcs_model must be one of {RCS_MODELS}, got {self.car_rcs_model!r}"
             )
+        if self.scatter_model not in SCATTER_MODELS:
+            raise ConfigError(
+                f"scatter_model must be one of {SCATTER_MODELS}, got {self.scatter_model!r}"
+            )
+        if not 1 <= self.n_dominant[0] <= self.n_dominant[1]:
+            raise ConfigError(
+                f"RadarSceneConfig.n_dominant must be 1 <= lo <= hi, got {self.n_dominant}"
+            )
+        if not 0.0 <= self.dominant_share <= 1.0 or not self.ground_reflection <= 1.0:
+            raise ConfigError(
+                "RadarSceneConfig needs dominant_share in [0, 1] and ground_reflection in [0, 1]"
+            )
         if self.ghost_model not in GHOST_MODELS:
             raise ConfigError(
                 f"ghost_model must be one of {GHOST_MODELS}, got {self.ghost_model!r}"
@@ -144,9 +181,15 @@ class RadarSceneConfig:
 
     @staticmethod
     def preset(name: str) -> RadarSceneConfig:
-        """``"realistic"`` (the default) or ``"clean"`` (the earlier simulator's setting)."""
+        """``"realistic"`` (the default), ``"highway"`` (the same without ground bounce,
+        dominant scatterers and element pattern: the simulator before them) or ``"clean"``
+        (the earlier simulator's setting)."""
         if name == "realistic":
             return RadarSceneConfig()
+        if name == "highway":
+            return RadarSceneConfig(
+                scatter_model="diffuse", ground_reflection=0.0, element_pattern_q=0.0
+            )
         if name == "clean":
             return RadarSceneConfig(
                 noise_std_fs=1.0e-4,
@@ -156,6 +199,9 @@ class RadarSceneConfig:
                 occlusion_loss_db=20.0 * math.log10(4.0),
                 gain_error_db=0.0,
                 phase_error_deg=0.0,
+                scatter_model="diffuse",
+                ground_reflection=0.0,
+                element_pattern_q=0.0,
             )
         raise ConfigError(f"unknown radar preset {name!r}; known: {PRESETS}")
 
@@ -225,9 +271,11 @@ def car_points(
     incidence = np.clip(-np.einsum("mfpi,mfi->mfp", los, normal), 0.0, 1.0)  # (M, 4, P)
     total_rcs = car_rcs(scene, rng, config)  # (M,)
     weight = incidence**2 * visible[:, :, None]  # specular-ish falloff off the normal
+    dominant = config.scatter_model == "dominant"
+    diffuse_share = 1.0 - config.dominant_share if dominant else 0.7
     rcs = (
         total_rcs[:, None, None]
-        * 0.7
+        * diffuse_share
         * weight
         / np.maximum(weight.sum(axis=(1, 2), keepdims=True), 1e-9)
     )
@@ -242,12 +290,53 @@ def car_points(
         axis=1,
     )  # (M, 3)
     corner = boxes[:, :3] + np.einsum("mj,mji->mi", corner_local, axes)  # (M, 3)
-    corner_rcs = total_rcs * 0.3 * rng.exponential(1.0, size=m)
     keep = weight.reshape(m, -1) > 0  # (M, 4P)
-    pts = np.concatenate([world.reshape(m, -1, 3)[keep], corner])  # (K, 3)
-    sig = np.concatenate([rcs.reshape(m, -1)[keep], corner_rcs])
-    owner = np.concatenate([np.nonzero(keep)[0], np.arange(m)])
+    if dominant:
+        bright, bright_rcs, bright_owner = _dominant_centres(
+            rng, boxes, corner, world, weight, total_rcs, config
+        )
+    else:
+        bright, bright_rcs = corner, total_rcs * 0.3 * rng.exponential(1.0, size=m)
+        bright_owner = np.arange(m)
+    pts = np.concatenate([world.reshape(m, -1, 3)[keep], bright])  # (K, 3)
+    sig = np.concatenate([rcs.reshape(m, -1)[keep], bright_rcs])
+    owner = np.concatenate([np.nonzero(keep)[0], bright_owner])
     return pts, sig, owner
+
+
+def _dominant_centres(
+    rng: np.random.Generator,
+    boxes: FloatArray,
+    corner: FloatArray,
+    world: FloatArray,
+    weight: FloatArray,
+    total_rcs: FloatArray,
+    config: RadarSceneConfig,
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
+    """A few bright scattering centres per car that hold ``dominant_share`` of its RCS.
+
+    The first is the vertical edge nearest the radar (a corner reflector); the others sit
+    on the visible faces (wheel houses, number plate, mirrors), drawn among the face points
+    by their incidence weight. The share is split at random between them (flat Dirichlet)
+    and each fluctuates from frame to frame as a Swerling 1 point (exponential power: each
+    bright spot is itself a few sub-reflectors whose phases change with the aspect), so a
+    car's return is dominated by 1-3 points and fluctuates more than an average of many.
+    """
+    m, hi = len(boxes), config.n_dominant[1]
+    n_dom = rng.integers(config.n_dominant[0], hi + 1, size=m)  # (M,)
+    active = np.arange(hi)[None, :] < n_dom[:, None]  # (M, hi)
+    flat_w = weight.reshape(m, -1)  # (M, 4P)
+    cdf = np.cumsum(flat_w, axis=1) / np.maximum(flat_w.sum(axis=1, keepdims=True), 1e-12)
+    pick = (cdf[:, None, :] < rng.random((m, hi - 1 if hi > 1 else 0))[..., None]).sum(axis=2)
+    pick = np.minimum(pick, flat_w.shape[1] - 1)  # (M, hi - 1)
+    face_pts = world.reshape(m, -1, 3)[np.arange(m)[:, None], pick]  # (M, hi - 1, 3)
+    pos = np.concatenate([corner[:, None, :], face_pts], axis=1)  # (M, hi, 3)
+    share = rng.exponential(1.0, size=(m, hi)) * active
+    share /= share.sum(axis=1, keepdims=True)
+    swerling = rng.exponential(1.0, size=(m, hi))
+    rcs = total_rcs[:, None] * config.dominant_share * share * swerling
+    owner = np.broadcast_to(np.arange(m)[:, None], (m, hi))
+    return pos[active], rcs[active], owner[active].astype(np.int64)
 
 
 def _drop_invisible(
@@ -306,6 +395,7 @@ def scene_returns(
     if len(pts):
         amp = _amplitude(rng, rcs, np.linalg.norm(pts, axis=1), scale, weather)
         amp *= occlusion(pts, owner, scene.boxes, config.occlusion_loss_db)
+        amp *= ground_bounce(scene, pts, profile.wavelength_m, config.ground_reflection)
         rel_v = scene.velocity[owner] - ego  # (K, 2)
         parts["cars"].append(_Part(pts, amp, radial_velocity(pts, rel_v)))
         car_total = np.bincount(owner, weights=rcs, minlength=len(scene.boxes))[owner]
@@ -343,7 +433,7 @@ def _to_scatterers(profile: Profile, parts: list[_Part], config: RadarSceneConfi
     el = np.concatenate([d[1] for d in dirs])
     rng_m = np.linalg.norm(pos, axis=1)
     keep = rng_m < profile.max_range_m
-    amp = np.concatenate([p.amp for p in parts]) * _front_end_gain(rng_m, el, config)
+    amp = np.concatenate([p.amp for p in parts]) * _front_end_gain(rng_m, el, config, az)
     return Scatterers(
         range_m=rng_m[keep],
         azimuth_rad=az[keep],
@@ -365,9 +455,14 @@ def scene_scatterers(
 
 
 def _front_end_gain(
-    range_m: FloatArray, elevation: FloatArray, config: RadarSceneConfig
+    range_m: FloatArray, elevation: FloatArray, config: RadarSceneConfig, azimuth: FloatArray
 ) -> FloatArray:
-    """Amplitude gain of the elevation beam (two-way Gaussian) and of the IF high-pass.
+    """Amplitude gain of the elevation beam (two-way Gaussian), the element pattern in
+    azimuth and the IF high-pass.
+
+    Every Tx and Rx element has the power pattern ``cos(az)^q`` (``element_pattern_q``; a
+    patch antenna's fall-off towards the array's end-fire, 0: flat), so the amplitude of
+    a return carries ``cos(az)^(q/2)`` once for the Tx and once for the Rx element.
 
     FMCW front-ends high-pass the beat signal; as beat frequency grows with range, a
     second-order filter with its corner at ``if_highpass_m`` flattens the R^-2 rise of the
@@ -375,6 +470,8 @@ def _front_end_gain(
     """
     el_3db = np.radians(config.elevation_beamwidth_deg)
     beam: FloatArray = np.exp(-np.log(2.0) * (elevation / el_3db) ** 2)  # two-way: (one-way)^2
+    if config.element_pattern_q > 0:
+        beam = beam * np.maximum(np.cos(azimuth), 0.0) ** config.element_pattern_q
     if config.if_highpass_m == 0:
         return beam
     hpf = 1.0 / np.sqrt(1.0 + (config.if_highpass_m / np.maximum(range_m, 1e-3)) ** 4)

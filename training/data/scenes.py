@@ -42,6 +42,7 @@ _SPLIT_BUCKETS = {"train": range(0, 8), "val": range(8, 9), "test": range(9, 10)
 
 # Kinds of static objects (Statics.kind).
 POLE, SIGN, BUILDING, RAIL = 0, 1, 2, 3
+LAYOUT_KINDS = ("varied", "highway")
 STATIC_KINDS = ("pole", "sign", "building", "rail")
 _RAIL_OFFSET_M = 0.75  # guard rail beyond the paved edge
 _RAIL_HEIGHT_M = (0.4, 0.75)  # bottom and top of the rail above the ground
@@ -84,6 +85,13 @@ class Scene:
     parking strip ``parking_width_m`` wide on the right (0: none), guard rails just outside
     the paved area, the ground ``sensor_height_m`` below the radar, the roadside ``statics``
     and the RADIal frame it came from (``source_frame``, -1 for a random scene).
+
+    The road need not run along +x: its centre line is offset ``road_offset(x)`` sideways
+    (the ego's heading against the road, ``road_heading_rad``, and the road's curvature,
+    ``road_curvature_per_m``, to second order), and the ground rises ``ground_slope`` per
+    metre ahead (a grade or the ego's pitch). ``road_left_y`` etc. are lateral positions
+    across the road, measured from that centre line (``lateral``). ``has_rails``: guard
+    rails beside the road (none in town).
     """
 
     boxes: FloatArray
@@ -97,11 +105,37 @@ class Scene:
     source_frame: int = -1
     parking_width_m: float = 0.0
     statics: Statics = field(default_factory=Statics.empty)
+    road_heading_rad: float = 0.0
+    road_curvature_per_m: float = 0.0
+    ground_slope: float = 0.0
+    has_rails: bool = True
 
     @property
     def ground_z(self) -> float:
-        """z of the ground plane in the radar frame."""
+        """z of the ground plane under the radar, in the radar frame."""
         return -self.sensor_height_m
+
+    def ground_at(self, x: npt.ArrayLike) -> FloatArray:
+        """z of the ground at forward distance ``x`` (the plane rises ``ground_slope``)."""
+        out: FloatArray = self.ground_z + self.ground_slope * np.asarray(x, dtype=np.float64)
+        return out
+
+    def road_offset(self, x: npt.ArrayLike) -> FloatArray:
+        """Sideways offset (y) of the road's frame at forward distance ``x``."""
+        xx = np.asarray(x, dtype=np.float64)
+        out: FloatArray = self.road_heading_rad * xx + 0.5 * self.road_curvature_per_m * xx**2
+        return out
+
+    def road_heading(self, x: npt.ArrayLike) -> FloatArray:
+        """Heading (rad, from +x) of the road's direction at forward distance ``x``."""
+        xx = np.asarray(x, dtype=np.float64)
+        out: FloatArray = np.arctan(self.road_heading_rad + self.road_curvature_per_m * xx)
+        return out
+
+    def lateral(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
+        """Lateral position across the road of the ground point (x, y)."""
+        out: FloatArray = np.asarray(y, dtype=np.float64) - self.road_offset(x)
+        return out
 
     @property
     def paved_right_y(self) -> float:
@@ -119,8 +153,13 @@ class LayoutConfig:
     """Knobs of the random layouts: how many cars, where, how fast, and what stands beside
     the road.
 
-    ``n_cars`` moving cars in lanes; with probability ``parking_probability`` the scene has
-    a parking strip on the right holding ``n_parked`` parked (labelled) cars. Roadside
+    ``kind="varied"`` (the default) draws each scene as a highway, a rural road or an urban
+    junction with probabilities ``scene_mix`` (``road_scenes``: lane widths, the ego's
+    offset in its lane, curvature, grade, crossing, turning and parked cars at angles);
+    ``kind="highway"`` is the earlier generator: straight 3.5 m lanes, the radar on a lane
+    centre, headings along the road. ``n_cars`` moving cars in lanes; with probability
+    ``parking_probability`` the scene has a parking strip on the right holding
+    ``n_parked`` parked (labelled) cars. Roadside
     clutter: poles every ``pole_spacing_m`` on each side (0: none), ``n_signs`` signs, and
     on each side a row of building fronts with probability ``building_probability``.
     """
@@ -138,8 +177,18 @@ class LayoutConfig:
     pole_spacing_m: float = 30.0
     n_signs: tuple[int, int] = (0, 2)
     building_probability: float = 0.5
+    kind: str = "varied"
+    scene_mix: tuple[float, float, float] = (0.35, 0.35, 0.3)
 
     def __post_init__(self) -> None:
+        if self.kind not in LAYOUT_KINDS:
+            raise ConfigError(f"LayoutConfig.kind must be one of {LAYOUT_KINDS}, got {self.kind!r}")
+        mix = np.asarray(self.scene_mix, dtype=np.float64)
+        if mix.shape != (3,) or not np.all(mix >= 0) or not mix.sum() > 0:
+            raise ConfigError(
+                "LayoutConfig.scene_mix must be 3 weights >= 0 (highway, rural, urban), "
+                f"not all 0; got {self.scene_mix}"
+            )
         for name in ("n_cars", "n_parked", "n_signs"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
@@ -166,9 +215,14 @@ class LayoutConfig:
 
     @staticmethod
     def bare() -> LayoutConfig:
-        """Cars on an empty road: no parking strip, no poles, signs or buildings."""
+        """Cars on an empty straight road (the earlier generator): no parking strip, no
+        poles, signs or buildings."""
         return LayoutConfig(
-            parking_probability=0.0, pole_spacing_m=0.0, n_signs=(0, 0), building_probability=0.0
+            parking_probability=0.0,
+            pole_spacing_m=0.0,
+            n_signs=(0, 0),
+            building_probability=0.0,
+            kind="highway",
         )
 
 
@@ -193,7 +247,12 @@ def random_scene(
     fov_half_rad: float,
     max_range_m: float,
 ) -> Scene:
-    """Random cars in lanes, every corner inside +-``fov_half_rad`` and within range."""
+    """Random cars, every corner inside +-``fov_half_rad`` and within range: the varied
+    scenes of ``road_scenes`` or, for ``config.kind == "highway"``, straight lanes."""
+    if config.kind != "highway":
+        from .road_scenes import varied_scene  # it builds on this module
+
+        return varied_scene(rng, config, fov_half_rad, max_range_m)
     lw, n_lanes = config.lane_width_m, config.n_lanes
     n_same = n_lanes // 2  # right-hand traffic: the right half drives our way
     ego_lane = int(rng.integers(0, n_same))
@@ -270,15 +329,29 @@ def _add_parking(
 
 
 def draw_statics(rng: np.random.Generator, scene: Scene, config: LayoutConfig) -> Statics:
-    """Roadside objects beyond the guard rails: the rails, poles, signs, building fronts."""
+    """Roadside objects beyond the guard rails: the rails, poles, signs, building fronts.
+
+    Lateral positions follow the road's centre line and heights the ground's grade, so on
+    a curved road the rails come as straight pieces along it."""
     g = scene.ground_z
     rails = scene.guardrail_y
     parts: list[tuple[FloatArray, int]] = []
     length = 160.0
     rail_h = _RAIL_HEIGHT_M[1] - _RAIL_HEIGHT_M[0]
-    for y in rails:
-        centre_z = g + (_RAIL_HEIGHT_M[0] + _RAIL_HEIGHT_M[1]) / 2
-        parts.append((np.array([[length / 2 + 1.0, y, centre_z, 0.12, length, rail_h, 0.0]]), RAIL))
+    rail_z = (_RAIL_HEIGHT_M[0] + _RAIL_HEIGHT_M[1]) / 2
+    for y in rails if scene.has_rails else ():
+        if scene.road_heading_rad == 0 and scene.road_curvature_per_m == 0:
+            centre = [length / 2 + 1.0, y, g + rail_z + scene.ground_slope * (length / 2 + 1.0)]
+            parts.append((np.array([centre + [0.12, length, rail_h, 0.0]]), RAIL))
+            continue
+        xs = np.arange(1.0, length, 8.0) + 4.0  # 8 m pieces along the bend
+        pieces = np.stack(
+            [xs, y + scene.road_offset(xs), scene.ground_at(xs) + rail_z]
+            + [np.full_like(xs, v) for v in (0.12, 8.0 * 1.02, rail_h)]
+            + [scene.road_heading(xs)],
+            axis=1,
+        )
+        parts.append((pieces, RAIL))
     for side, y_rail in ((-1.0, rails[0]), (1.0, rails[1])):
         if config.pole_spacing_m > 0:
             start = rng.uniform(2.0, config.pole_spacing_m)
@@ -287,7 +360,7 @@ def draw_statics(rng: np.random.Generator, scene: Scene, config: LayoutConfig) -
             height = rng.uniform(6.0, 10.0)
             y = y_rail + side * 1.0
             poles = np.stack(
-                [x, np.full_like(x, y), np.full_like(x, g + height / 2)]
+                [x, y + scene.road_offset(x), scene.ground_at(x) + height / 2]
                 + [np.full_like(x, v) for v in (0.2, 0.2, height, 0.0)],
                 axis=1,
             )
@@ -299,18 +372,23 @@ def draw_statics(rng: np.random.Generator, scene: Scene, config: LayoutConfig) -
                 lb, hb = rng.uniform(12.0, 40.0), rng.uniform(6.0, 20.0)
                 y_front = y_rail + side * setback
                 depth = 10.0
-                box = [x0 + lb / 2, y_front + side * depth / 2, g + hb / 2, depth, lb, hb, 0.0]
-                parts.append((np.array([box]), BUILDING))
+                xc = x0 + lb / 2
+                yc = y_front + side * depth / 2 + float(scene.road_offset(xc))
+                zc = float(scene.ground_at(xc)) + hb / 2
+                yaw = float(scene.road_heading(xc))
+                parts.append((np.array([[xc, yc, zc, depth, lb, hb, yaw]]), BUILDING))
                 x0 += lb + rng.uniform(0.0, 12.0)
     n_signs = int(rng.integers(config.n_signs[0], config.n_signs[1] + 1))
     for _ in range(n_signs):
         side = -1.0 if rng.random() < 0.7 else 1.0
         x_sign = float(rng.uniform(15.0, 100.0))
         y_sign = (rails[0] if side < 0 else rails[1]) + side * 1.5
+        y_sign += float(scene.road_offset(x_sign))
+        g_sign = float(scene.ground_at(x_sign))
         size = rng.uniform(0.7, 1.2)
         bottom = rng.uniform(1.8, 2.4)
-        plate = [x_sign, y_sign, g + bottom + size / 2, size, 0.06, size, 0.0]
-        post = [x_sign + 0.05, y_sign, g + bottom / 2, 0.08, 0.08, bottom, 0.0]
+        plate = [x_sign, y_sign, g_sign + bottom + size / 2, size, 0.06, size, 0.0]
+        post = [x_sign + 0.05, y_sign, g_sign + bottom / 2, 0.08, 0.08, bottom, 0.0]
         parts += [(np.array([plate]), SIGN), (np.array([post]), POLE)]
     if not parts:
         return Statics.empty()

@@ -56,9 +56,10 @@ class SceneConfig:
 
     ``modalities`` lists what to simulate; a modality left out yields zeros of the contract
     shape (empty LiDAR points), which saves time for single-modality training.
-    The default is the realistic setting (link-budget noise, dense clutter, roadside
-    objects, physical ghosts, imperfect calibration); ``SceneConfig.preset("clean")`` is
-    the earlier simulator's setting, for comparison.
+    The default is the realistic setting (varied roads, link-budget noise, dense clutter,
+    roadside objects, physical ghosts, ground bounce, dominant scatterers, imperfect
+    calibration); ``SceneConfig.preset("highway")`` and ``("clean")`` are the earlier
+    simulators' settings, for comparison.
     """
 
     n_cars: tuple[int, int] = (1, 6)
@@ -78,12 +79,20 @@ class SceneConfig:
 
     @staticmethod
     def preset(name: str, **overrides: object) -> SceneConfig:
-        """``"realistic"`` (the default) or ``"clean"`` (the earlier simulator: sparse clutter,
-        no roadside objects or parked cars, noise 25 dB under the link budget, fixed ghosts,
-        a perfect array); ``overrides`` set other fields (e.g. ``n_cars``, ``modalities``)."""
+        """``"realistic"`` (the default: varied highway, rural and urban scenes, ground bounce,
+        a few dominant scatterers per car, an element pattern), ``"highway"`` (the simulator
+        before those: straight 3.5 m lanes with the radar on a lane centre, the same clutter
+        and noise) or ``"clean"`` (the earlier simulator: sparse clutter, no roadside objects
+        or parked cars, noise 25 dB under the link budget, fixed ghosts, a perfect array);
+        ``overrides`` set other fields (e.g. ``n_cars``, ``modalities``)."""
         if name not in PRESETS:
             raise ConfigError(f"unknown scene preset {name!r}; known: {PRESETS}")
-        layout = LayoutConfig() if name == "realistic" else LayoutConfig.bare()
+        layouts = {
+            "realistic": LayoutConfig(),
+            "highway": LayoutConfig(kind="highway"),
+            "clean": LayoutConfig.bare(),
+        }
+        layout = layouts[name]
         base = SceneConfig(layout=layout, radar=RadarSceneConfig.preset(name))
         try:
             return replace(base, **overrides)  # type: ignore[arg-type]
