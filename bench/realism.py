@@ -1,4 +1,5 @@
-"""Realism report of the simulated radar: the clean (earlier) setting against the realistic one.
+"""Realism report of the simulated radar: the clean and highway (earlier) settings against the
+realistic one, and the measured consequence of each physical effect.
 
 Per profile and preset, on ``--frames-mini`` / ``--frames-radial`` test frames (seed 0,
 radar only), per range band of the box centre (0-20 ... 80-100 m), medians over cars of:
@@ -13,12 +14,15 @@ the noise (of the whole map, and per band without the cars) and the CFAR false a
 frame; and the time per mini sample (all modalities) for the code before this work
 (``--baseline``, run from ``git archive``), the clean preset and the realistic one,
 interleaved in one run, and how closely the clean preset reproduces the baseline's RA maps.
+The physics section (``realism_physics``): ground-bounce fading vs range, the fluctuation
+of a car's return with diffuse and with dominant scatterers, and power vs azimuth with the
+element pattern, each on a lone car.
 
 Writes bench/results/realism.{json,md}, docs/realism.png (one scene, clean vs realistic:
 camera and RA map) and docs/realism_range.png (SNR and detection rate vs range).
 
 Usage: python bench/realism.py [--frames-mini 40] [--frames-radial 8] [--timing-samples 20]
-       [--baseline COMMIT] [--out bench/results] [--docs docs]
+       [--physics-frames 200] [--baseline COMMIT] [--out bench/results] [--docs docs]
 """
 
 from __future__ import annotations
@@ -52,7 +56,11 @@ from deeperradar.training.data.realism import (
 )
 from deeperradar.training.experiments.provenance import provenance
 
-PRESETS = ("clean", "realistic")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from realism_physics import markdown as physics_markdown  # noqa: E402
+from realism_physics import measure as physics_measure  # noqa: E402
+
+PRESETS = ("clean", "highway", "realistic")
 REPO = Path(__file__).resolve().parents[1]
 NOMINAL_CAR_DBSM = 10.0
 
@@ -175,6 +183,7 @@ def timing(n: int, rounds: int, prelude: str | None, baseline: str | None) -> di
     baseline tree (None: no baseline)."""
     runs: dict[str, tuple[str, str]] = {
         "clean": ('SceneConfig.preset("clean")', ""),
+        "highway": ('SceneConfig.preset("highway")', ""),
         "realistic": ("SceneConfig.preset('realistic')", ""),
     }
     if prelude is not None:
@@ -264,41 +273,49 @@ def markdown(result: dict[str, Any]) -> str:
             f"{lb['point_target_map_gain_db']:.1f} dB (coherent gain "
             f"{lb['processing_gain_db']:.1f} dB).",
             "",
-            "| band | cars (clean / real) | link budget: per sample / map dB | SNR vs thermal "
-            "clean / real | vs floor w/o cars clean / real | margin over non-car ±5 m "
-            "clean / real | CFAR detection clean / real | occluded share clean / real | "
-            "CFAR detection, unoccluded clean / real | cells lit without cars clean / real |",
+            "Each cell: " + " / ".join(PRESETS) + ".",
+            "",
+            "| band | cars | link budget: per sample / map dB | SNR vs thermal "
+            "| vs floor w/o cars | margin over non-car ±5 m | CFAR detection "
+            "| occluded share | CFAR detection, unoccluded | cells lit without cars |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
+        runs = [result["runs"][prof][pr] for pr in PRESETS]
         clean, real = result["runs"][prof]["clean"], result["runs"][prof]["realistic"]
-        for k, (bc, br) in enumerate(zip(clean["bands"], real["bands"], strict=True)):
+
+        def cell(k: int, key: str, spec: str = ".1f", runs: list[Any] = runs) -> str:
+            return " / ".join(_fmt(r["bands"][k][key], spec) for r in runs)
+
+        for k, band in enumerate(clean["bands"]):
+            lit = " / ".join(f"{r['bands'][k]['clutter_cells_above_noise']:.0%}" for r in runs)
             lines.append(
-                f"| {_band_label(bc['band_m'])} | {bc['n_cars']} / {br['n_cars']} | "
+                f"| {_band_label(band['band_m'])} | {cell(k, 'n_cars', 'd')} | "
                 f"{lb['car_snr_per_sample_db'][k]:.1f} / {lb['car_snr_map_db'][k]:.1f} | "
-                f"{_fmt(bc['snr_thermal_db'])} / {_fmt(br['snr_thermal_db'])} | "
-                f"{_fmt(bc['snr_floor_db'])} / {_fmt(br['snr_floor_db'])} | "
-                f"{_fmt(bc['margin_db'])} / {_fmt(br['margin_db'])} | "
-                f"{_fmt(bc['detection_rate'], '.2f')} / {_fmt(br['detection_rate'], '.2f')} | "
-                f"{_fmt(bc['occluded_share'], '.2f')} / {_fmt(br['occluded_share'], '.2f')} | "
-                f"{_fmt(bc['detection_rate_unoccluded'], '.2f')} / "
-                f"{_fmt(br['detection_rate_unoccluded'], '.2f')} | "
-                f"{bc['clutter_cells_above_noise']:.0%} / {br['clutter_cells_above_noise']:.0%} |"
+                f"{cell(k, 'snr_thermal_db')} | {cell(k, 'snr_floor_db')} | "
+                f"{cell(k, 'margin_db')} | {cell(k, 'detection_rate', '.2f')} | "
+                f"{cell(k, 'occluded_share', '.2f')} | "
+                f"{cell(k, 'detection_rate_unoccluded', '.2f')} | {lit} |"
             )
+        hw = result["runs"][prof]["highway"]
         lines += [
             "",
             f"Car power per range doubling (cars > 15 m): clean "
-            f"{_fmt(clean['db_per_range_doubling'])} dB, realistic "
+            f"{_fmt(clean['db_per_range_doubling'])} dB, highway "
+            f"{_fmt(hw['db_per_range_doubling'])} dB, realistic "
             f"{_fmt(real['db_per_range_doubling'])} dB (unoccluded cars only: "
             f"{_fmt(clean['db_per_range_doubling_unoccluded'])} / "
+            f"{_fmt(hw['db_per_range_doubling_unoccluded'])} / "
             f"{_fmt(real['db_per_range_doubling_unoccluded'])} dB; R^-4 gives -12.0). "
             f"Map cells above noise: {clean['frac_cells_above_noise']:.0%} / "
+            f"{hw['frac_cells_above_noise']:.0%} / "
             f"{real['frac_cells_above_noise']:.0%}; CFAR false alarms per frame: "
             f"{clean['cfar_false_alarms_per_frame']:.0f} / "
+            f"{hw['cfar_false_alarms_per_frame']:.0f} / "
             f"{real['cfar_false_alarms_per_frame']:.0f}.",
             "",
         ]
     t = result["timing"]
-    rows = [k for k in ("baseline", "clean", "realistic") if k in t]
+    rows = [k for k in ("baseline", "clean", "highway", "realistic") if k in t]
     lines += [
         f"Time per `mini` sample (radar + camera + LiDAR, 1 thread, median of "
         f"{len(t[rows[0]]['rounds'])} interleaved rounds of {t['samples_per_round']} samples; "
@@ -320,6 +337,8 @@ def markdown(result: dict[str, Any]) -> str:
             f"{agree['min_corr']:.4f}; median |difference| per frame <= "
             f"{agree['max_median_abs_db']:.2f} dB.",
         ]
+    if "physics" in result:
+        lines += ["", *physics_markdown(result["physics"])]
     return "\n".join(lines) + "\n"
 
 
@@ -333,7 +352,7 @@ def plot_scene(path: Path, index: int) -> None:
     from deeperradar.runtime.dsp import range_azimuth
 
     p = load_profile("mini")
-    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    fig, axes = plt.subplots(2, len(PRESETS), figsize=(6 * len(PRESETS), 9))
     ext = [float(np.degrees(p.angles[-1])), float(np.degrees(p.angles[0])), 0.0, p.max_range_m]
     for col, preset in enumerate(PRESETS):
         ds = SyntheticDataset(p, "test", seed=0, size=index + 1, config=SceneConfig.preset(preset))
@@ -361,8 +380,8 @@ def plot_scene(path: Path, index: int) -> None:
         axes[1, col].legend(loc="upper right", fontsize=8)
         fig.colorbar(im, ax=axes[1, col], shrink=0.8)
     fig.suptitle(
-        f"mini test frame {index}, seed 0: the same moving traffic, clean vs realistic "
-        "(the realistic layout adds parked cars, rails, poles, signs, buildings)"
+        f"mini test frame {index}, seed 0: clean and highway share the moving traffic "
+        "(highway adds parked cars, rails, poles, signs, buildings); realistic is a varied scene"
     )
     fig.tight_layout()
     fig.savefig(path, dpi=90)
@@ -380,7 +399,7 @@ def plot_range(path: Path, result: dict[str, Any]) -> None:
     axes = np.asarray(axes).reshape(2, -1)
     for col, prof in enumerate(result["profiles"]):
         lb = result["link_budget"][prof]
-        for preset, colour in zip(PRESETS, ("tab:blue", "tab:orange"), strict=True):
+        for preset, colour in zip(PRESETS, ("tab:blue", "tab:green", "tab:orange"), strict=True):
             run = result["runs"][prof][preset]
             r = [c["range_m"] for c in run["cars"]]
             axes[0, col].scatter(
@@ -420,6 +439,7 @@ def main() -> None:
     ap.add_argument("--frames-radial", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timing-samples", type=int, default=20)
+    ap.add_argument("--physics-frames", type=int, default=200)
     ap.add_argument("--timing-rounds", type=int, default=3)
     ap.add_argument("--baseline", default="0ba74a0", help="a commit before the realism work")
     ap.add_argument("--scene-index", type=int, default=6)
@@ -431,6 +451,7 @@ def main() -> None:
     profiles = [k for k, v in frames.items() if v > 0]
     result: dict[str, Any] = {
         "provenance": provenance(REPO),
+        "load_average": [round(v, 2) for v in os.getloadavg()],
         "frames": frames,
         "profiles": profiles,
         "cfar": vars(CfarConfig()),
@@ -441,6 +462,7 @@ def main() -> None:
         p = load_profile(name)
         result["link_budget"][name] = link_budget(p)
         result["runs"][name] = {pr: measure(p, pr, frames[name], args.seed) for pr in PRESETS}
+    result["physics"] = physics_measure(load_profile("mini"), args.physics_frames)
     with tempfile.TemporaryDirectory() as tmp:
         prelude = extract_baseline(args.baseline, Path(tmp)) if args.baseline else None
         result["timing"] = timing(

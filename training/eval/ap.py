@@ -33,6 +33,16 @@ ground-truth box by the matching prediction's running id, so a box matched by th
 prediction with id 0 can be matched again.
 
 An AP is ``None`` where its band holds no ground truth (it is undefined, not 0).
+
+**Ignored ground truth** (KITTI's DontCare): ``ignore[i]`` (G_i,) flags boxes that no
+sensor could observe. Under ``ignored="dontcare"`` (the default) such a box is not counted
+in ``n_gt`` (missing it costs nothing), and a prediction that matches it is neither a true
+nor a false positive: it leaves the evaluation. The matching still prefers the boxes that
+count: in descending score each prediction takes the best free counted box at or above the
+threshold, and only where there is none the best free ignored one (one prediction per box,
+as for counted boxes; a second prediction on an ignored box is a false positive, as a
+duplicate is). ``ignored="miss"`` is the earlier protocol: every box counts. Without
+``ignore`` both give the same numbers.
 """
 
 from __future__ import annotations
@@ -53,6 +63,7 @@ IntArray = npt.NDArray[np.int64]
 
 PRED_DIM = 8  # score, x, y, z, w, l, h, yaw
 PROTOCOLS = ("coco", "echofusion")
+IGNORE_MODES = ("dontcare", "miss")
 N_RECALL_POINTS = 101
 _RECALL_STEPS = np.arange(N_RECALL_POINTS)  # (101,) k of the recall point k / 100
 RECALL_POINTS = _RECALL_STEPS / 100.0  # (101,) correctly rounded k / 100
@@ -156,6 +167,58 @@ def greedy_match(iou: npt.ArrayLike, threshold: float) -> BoolArray:
         tp[p] = True
         taken[g] = True
     return tp
+
+
+def match_ignoring(
+    iou: npt.ArrayLike, threshold: float, ignore: npt.ArrayLike
+) -> tuple[BoolArray, BoolArray]:
+    """True-positive and dropped flags (P,) of one frame's predictions (descending score)
+    from their IoU (P, G) with its ground truth, ``ignore`` (G,) marking the boxes that do
+    not count: each prediction takes the best free counted box >= threshold, else the best
+    free ignored one, which drops it (see the module doc)."""
+    m = np.asarray(iou, dtype=np.float64)
+    ign = np.asarray(ignore, dtype=bool).reshape(-1)
+    if m.ndim != 2 or ign.shape != (m.shape[1],):
+        raise DataError(f"ignore flags {ign.shape} do not match the IoU matrix {m.shape}")
+    tp = np.zeros(m.shape[0], dtype=bool)
+    dropped = np.zeros(m.shape[0], dtype=bool)
+    if not ign.any():
+        return greedy_match(m, threshold), dropped
+    ok = m >= threshold  # (P, G)
+    taken = np.zeros(m.shape[1], dtype=bool)
+    for p in np.flatnonzero(ok.any(axis=1)):
+        for want_ignored in (False, True):
+            free = ok[p] & ~taken & (ign == want_ignored)  # (G,)
+            if free.any():
+                row = np.where(free, m[p], -1.0)[::-1]  # equal IoUs go to the later box
+                g = len(row) - 1 - int(np.argmax(row))
+                taken[g] = True
+                tp[p], dropped[p] = not want_ignored, want_ignored
+                break
+    return tp, dropped
+
+
+def _check_ignore(
+    ignore: Sequence[npt.ArrayLike] | None, gts: list[FloatArray], ignored: str
+) -> list[BoolArray]:
+    """Per-frame ignore flags (G_i,) under mode ``ignored`` (all False for ``"miss"``)."""
+    if ignored not in IGNORE_MODES:
+        raise ConfigError(f"ignored must be one of {IGNORE_MODES}, got {ignored!r}")
+    if ignore is None or ignored == "miss":
+        return [np.zeros(len(g), dtype=bool) for g in gts]
+    if len(ignore) != len(gts):
+        raise DataError(f"need one ignore array per frame: {len(ignore)} for {len(gts)} frames")
+    out = []
+    for i, (flags, g) in enumerate(zip(ignore, gts, strict=True)):
+        arr = np.asarray(flags)
+        if arr.size == 0:
+            arr = arr.reshape(0)
+        if arr.shape != (len(g),) or arr.dtype.kind not in "bui":
+            raise DataError(
+                f"frame {i}: ignore flags must be ({len(g)},) booleans, got {arr.shape} {arr.dtype}"
+            )
+        out.append(arr.astype(bool))
+    return out
 
 
 def _check_frames(
@@ -284,10 +347,14 @@ def match_frames(
     iou: float = 0.5,
     protocol: str = "coco",
     min_score: float | None = None,
+    ignore: Sequence[npt.ArrayLike] | None = None,
+    ignored: str = "dontcare",
 ) -> dict[str, Matches]:
-    """The per-frame matching behind :func:`evaluate`, under its AP keys (``ap3d``, ...)."""
+    """The per-frame matching behind :func:`evaluate`, under its AP keys (``ap3d``, ...).
+    Predictions dropped on ignored boxes are left out of the matches."""
     threshold = _options(iou, protocol)
     p_list, g_list = _check_frames(preds, gts)
+    ign_list = _check_ignore(ignore, g_list, ignored)
     if min_score is not None:
         p_list = [p[p[:, 0] > min_score] for p in p_list]
     # Within a frame, predictions in descending score (stable): the order the matching takes.
@@ -306,18 +373,24 @@ def match_frames(
             ],
             dtype=bool,
         )  # (F,)
-        n_gt = np.array([gm.sum() for gm in g_masks], dtype=np.int64) * used  # (F,)
+        counted = [gm & ~ig for gm, ig in zip(g_masks, ign_list, strict=True)]
+        n_gt = np.array([c.sum() for c in counted], dtype=np.int64) * used  # (F,)
         frames = np.flatnonzero(used)
         frame_of = np.concatenate(
             [np.full(int(p_masks[f].sum()), f) for f in frames] + [np.zeros(0)]
         ).astype(np.int64)  # (D,)
         scores = np.concatenate([p_list[f][p_masks[f], 0] for f in frames] + [np.zeros(0)])
         for kind in KINDS:
-            hits = [
-                greedy_match(ious[kind][f][p_masks[f]][:, g_masks[f]], threshold) for f in frames
-            ]  # per frame (P_band,), from the IoU (P_band, G_band)
-            tp = np.concatenate(hits + [np.zeros(0, dtype=bool)])  # (D,)
-            out[f"ap{kind}{suffix}"] = Matches(frame_of, scores, tp, n_gt, used)
+            flags = [
+                match_ignoring(
+                    ious[kind][f][p_masks[f]][:, g_masks[f]], threshold, ign_list[f][g_masks[f]]
+                )
+                for f in frames
+            ]  # per frame (P_band,) tp and dropped, from the IoU (P_band, G_band)
+            tp = np.concatenate([t for t, _ in flags] + [np.zeros(0, dtype=bool)])  # (D,)
+            keep = ~np.concatenate([d for _, d in flags] + [np.zeros(0, dtype=bool)])
+            m = Matches(frame_of[keep], scores[keep], tp[keep], n_gt, used)
+            out[f"ap{kind}{suffix}"] = m
     return out
 
 
@@ -328,6 +401,8 @@ def evaluate(
     protocol: str = "coco",
     min_score: float | None = None,
     curves: bool = False,
+    ignore: Sequence[npt.ArrayLike] | None = None,
+    ignored: str = "dontcare",
 ) -> dict[str, Any]:
     """3D and BEV AP of per-frame predictions against ground truth, overall and by range band.
 
@@ -338,15 +413,26 @@ def evaluate(
     the counts ``n_frames`` and, overall and per band (``_0_50``, ``_50_100``), ``n_gt``,
     ``n_pred`` and ``frames_used`` (frames that entered the evaluation; fewer than all, and
     counts of only their boxes, under ``"echofusion"`` alone), and with
-    ``curves=True`` a ``curves`` dict of PR curves under the same AP keys.
+    ``curves=True`` a ``curves`` dict of PR curves under the same AP keys. ``ignore[i]``
+    (G_i,) bool flags frame i's unobservable boxes, honoured under ``ignored="dontcare"``
+    and not under ``"miss"`` (see the module doc); ``n_gt`` then counts the other boxes and
+    ``n_ignored`` (overall and per band) the flagged ones, ``n_pred`` the predictions left
+    after those dropped on them.
     """
     threshold = _options(iou, protocol)
-    matches = match_frames(preds, gts, threshold, protocol, min_score)
-    result: dict[str, Any] = {"protocol": protocol, "iou": threshold, "n_frames": len(gts)}
+    matches = match_frames(preds, gts, threshold, protocol, min_score, ignore, ignored)
+    result: dict[str, Any] = {
+        "protocol": protocol,
+        "iou": threshold,
+        "n_frames": len(gts),
+        "ignored": ignored,
+    }
+    flagged = _flagged_by_band(gts, ignore, ignored, protocol, matches)
     pr_curves: dict[str, Any] = {}
     for suffix in BANDS:
         m = matches[f"ap3d{suffix}"]  # the counts are those of either kind
         result[f"n_gt{suffix}"] = int(m.n_gt.sum())
+        result[f"n_ignored{suffix}"] = flagged[suffix]
         result[f"n_pred{suffix}"] = len(m.score)
         result[f"frames_used{suffix}"] = int(m.used.sum())
         for kind in KINDS:
@@ -358,3 +444,26 @@ def evaluate(
     if curves:
         result["curves"] = pr_curves
     return result
+
+
+def _flagged_by_band(
+    gts: Sequence[npt.ArrayLike],
+    ignore: Sequence[npt.ArrayLike] | None,
+    ignored: str,
+    protocol: str,
+    matches: dict[str, Matches],
+) -> dict[str, int]:
+    """How many flagged boxes each band holds in the frames that entered it (0 for "miss")."""
+    g_list = [check_boxes(g, f"frame {i}: ground-truth boxes") for i, g in enumerate(gts)]
+    flags = _check_ignore(ignore, g_list, ignored)
+    out = {}
+    for suffix, band in BANDS.items():
+        used = matches[f"ap3d{suffix}"].used
+        out[suffix] = int(
+            sum(
+                (fl & _in_band(np.linalg.norm(g[:, :3], axis=1), band, protocol)).sum()
+                for g, fl, u in zip(g_list, flags, used, strict=True)
+                if u
+            )
+        )
+    return out

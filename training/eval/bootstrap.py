@@ -53,9 +53,12 @@ def bootstrap_ap(
     seed: int = 0,
     baseline: Sequence[npt.ArrayLike] | None = None,
     min_score: float | None = None,
+    ignore: Sequence[npt.ArrayLike] | None = None,
+    ignored: str = "dontcare",
 ) -> dict[str, Any]:
     """Bootstrap spread of every AP of :func:`~deeperradar.training.eval.ap.evaluate`, and of
-    the paired difference to ``baseline`` (predictions of another detector, same frames)."""
+    the paired difference to ``baseline`` (predictions of another detector, same frames);
+    ``ignore`` / ``ignored`` as there."""
     if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 2:
         raise ConfigError(f"n_resamples must be an integer >= 2, got {n_resamples!r}")
     if len(gts) == 0:
@@ -64,9 +67,11 @@ def bootstrap_ap(
         raise DataError(
             f"baseline needs one prediction array per frame: {len(baseline)} for {len(gts)}"
         )
-    ours = _ranked(match_frames(preds, gts, iou, protocol, min_score))
+    ours = _ranked(match_frames(preds, gts, iou, protocol, min_score, ignore, ignored))
     theirs = (
-        None if baseline is None else _ranked(match_frames(baseline, gts, iou, protocol, min_score))
+        None
+        if baseline is None
+        else _ranked(match_frames(baseline, gts, iou, protocol, min_score, ignore, ignored))
     )
     counts = resample_counts(len(gts), n_resamples, seed)  # (B, F)
     result: dict[str, Any] = {

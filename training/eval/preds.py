@@ -2,8 +2,10 @@
 
 Each line is ``{"frame": id, "pred": [[score, x, y, z, w, l, h, yaw], ...],
 "gt": [[x, y, z, w, l, h, yaw], ...]}`` with boxes in the radar frame (DESIGN 4.1); ``id``
-is an int or a string, unique in the file. Floats are written by ``repr``, so a dump read
-back holds the very float64 values that were written.
+is an int or a string, unique in the file. A line may also carry ``"ignore": [bool, ...]``,
+one flag per ground-truth box (unobservable boxes, see ``ap``); a dump without it has none.
+Floats are written by ``repr``, so a dump read back holds the very float64 values that were
+written.
 """
 
 from __future__ import annotations
@@ -28,11 +30,13 @@ FloatArray = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class FramePredictions:
-    """One frame of the dump: its id, predictions (P, 8) and ground truth (G, 7)."""
+    """One frame of the dump: its id, predictions (P, 8), ground truth (G, 7) and, if any,
+    the ignore flags of the ground truth (G,)."""
 
     frame: int | str
     pred: FloatArray
     gt: FloatArray
+    ignore: npt.NDArray[np.bool_] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.frame, np.integer):  # e.g. an index taken from a numpy array
@@ -52,6 +56,16 @@ class FramePredictions:
         check_boxes(pred[:, 1:], f"frame {self.frame!r}: predicted boxes")
         object.__setattr__(self, "pred", pred)
         object.__setattr__(self, "gt", check_boxes(self.gt, f"frame {self.frame!r}: gt"))
+        if self.ignore is not None:
+            flags = np.asarray(self.ignore)
+            if flags.size == 0:
+                flags = flags.reshape(0)
+            if flags.shape != (len(self.gt),) or flags.dtype.kind not in "bui":
+                raise DataError(
+                    f"frame {self.frame!r}: ignore must be {len(self.gt)} booleans, "
+                    f"got {flags.shape} {flags.dtype}"
+                )
+            object.__setattr__(self, "ignore", flags.astype(bool))
 
 
 def write_predictions(path: str | Path, frames: Iterable[FramePredictions]) -> int:
@@ -64,7 +78,13 @@ def write_predictions(path: str | Path, frames: Iterable[FramePredictions]) -> i
         if fp.frame in seen:
             raise DataError(f"frame id {fp.frame!r} appears twice")
         seen.add(fp.frame)
-        record = {"frame": fp.frame, "pred": fp.pred.tolist(), "gt": fp.gt.tolist()}
+        record: dict[str, Any] = {
+            "frame": fp.frame,
+            "pred": fp.pred.tolist(),
+            "gt": fp.gt.tolist(),
+        }
+        if fp.ignore is not None:
+            record["ignore"] = fp.ignore.tolist()
         lines.append(json.dumps(record, allow_nan=False) + "\n")
     directory = target.parent if str(target.parent) else Path(".")
     try:
@@ -91,9 +111,18 @@ def _parse_line(text: str, where: str) -> FramePredictions:
         record: Any = json.loads(text)
     except json.JSONDecodeError as err:
         raise DataError(f"{where}: not JSON ({err.msg})") from err
-    if not isinstance(record, dict) or set(record) != {"frame", "pred", "gt"}:
+    keys = set(record) if isinstance(record, dict) else set()
+    if not isinstance(record, dict) or keys - {"ignore"} != {"frame", "pred", "gt"}:
         got = sorted(record) if isinstance(record, dict) else type(record).__name__
-        raise DataError(f'{where}: expected an object with keys "frame", "pred", "gt", got {got}')
+        raise DataError(
+            f'{where}: expected an object with keys "frame", "pred", "gt" (and maybe '
+            f'"ignore"), got {got}'
+        )
+    flags = record.get("ignore")
+    if flags is not None and not (
+        isinstance(flags, list) and all(isinstance(v, bool) for v in flags)
+    ):
+        raise DataError(f'{where}: "ignore" must be a list of booleans')
     pred, gt = record["pred"], record["gt"]
     for name, rows, width in (("pred", pred, PRED_DIM), ("gt", gt, BOX_DIM)):
         ok = isinstance(rows, list) and all(
@@ -109,6 +138,7 @@ def _parse_line(text: str, where: str) -> FramePredictions:
             record["frame"],
             np.array(pred, dtype=np.float64).reshape(-1, PRED_DIM),
             np.array(gt, dtype=np.float64).reshape(-1, BOX_DIM),
+            None if flags is None else np.array(flags, dtype=bool),
         )
     except DataError as err:
         raise DataError(f"{where}: {err}") from err
@@ -140,9 +170,13 @@ def ap_from_dump(
     protocol: str = "coco",
     min_score: float | None = None,
     curves: bool = False,
+    ignored: str = "dontcare",
 ) -> dict[str, Any]:
-    """Recompute the AP (see :func:`deeperradar.training.eval.ap.evaluate`) from a dump."""
+    """Recompute the AP (see :func:`deeperradar.training.eval.ap.evaluate`) from a dump,
+    honouring its ignore flags under ``ignored="dontcare"``."""
     frames = read_predictions(path)
+    has_flags = any(f.ignore is not None for f in frames)
+    ignore = [f.ignore if f.ignore is not None else np.zeros(len(f.gt), dtype=bool) for f in frames]
     return evaluate(
         [f.pred for f in frames],
         [f.gt for f in frames],
@@ -150,4 +184,6 @@ def ap_from_dump(
         protocol=protocol,
         min_score=min_score,
         curves=curves,
+        ignore=ignore if has_flags else None,
+        ignored=ignored,
     )
