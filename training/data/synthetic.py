@@ -27,6 +27,7 @@ from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .camera import CameraConfig, render_image
 from .lidar import LidarConfig, polar_pillars, scan_lidar
+from .observability import ignore_flags
 from .radar_scene import PRESETS, RadarSceneConfig, simulate_radar
 from .scenes import (
     SPLITS,
@@ -135,7 +136,9 @@ class Sample:
     frame; ``lidar_grid`` float32 (C, n_angle, n_range) polar pillars; ``boxes`` float32 (M, 7)
     (x, y, z, w, l, h, yaw); ``velocity`` float32 (M,) radial velocity of each box centre
     (m/s, positive = receding); ``source_frame`` the RADIal frame of the layout (-1 random);
-    ``saturated`` how many ADC I/Q values clipped.
+    ``saturated`` how many ADC I/Q values clipped; ``ignore`` bool (M,) flags the boxes no
+    sensor could observe (``observability``; the evaluation's DontCare), None where unknown
+    (RADIal's labels).
     """
 
     adc: npt.NDArray[np.complex64]
@@ -148,6 +151,7 @@ class Sample:
     velocity: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
     source_frame: int = -1
     saturated: int = 0
+    ignore: npt.NDArray[np.bool_] | None = None
 
 
 class SyntheticDataset:
@@ -257,10 +261,11 @@ class SyntheticDataset:
             image = render_image(scene, cfg.camera, weather, rng_camera)
         else:
             image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
-        if "lidar" in cfg.modalities:
-            points = scan_lidar(scene, cfg.lidar, weather, rng_lidar)
-        else:
-            points = np.zeros((0, 4), np.float32)
+        # The scan also decides which cars no sensor sees, so it runs (from its own stream,
+        # the very points the LiDAR modality gets) even when the modality is off.
+        scan = scan_lidar(scene, cfg.lidar, weather, rng_lidar)
+        ignore = ignore_flags(scene, scan, cfg.camera)
+        points = scan if "lidar" in cfg.modalities else np.zeros((0, 4), np.float32)
         grid = polar_pillars(points, p)
         centre = scene.boxes[:, :3]
         rel_v = scene.velocity - np.array([scene.ego_speed_mps, 0.0])  # (M, 2)
@@ -277,4 +282,5 @@ class SyntheticDataset:
             velocity=v_r.astype(np.float32),
             source_frame=scene.source_frame,
             saturated=saturated,
+            ignore=ignore,
         )
