@@ -12,8 +12,8 @@ per range doubling (fit over cars beyond 15 m, all and unoccluded only), the sha
 behind another car and the detection rate of the others, the fraction of map cells above
 the noise (of the whole map, and per band without the cars) and the CFAR false alarms per
 frame; and the time per mini sample (all modalities) for the code before this work
-(``--baseline``, run from ``git archive``), the clean preset and the realistic one,
-interleaved in one run, and how closely the clean preset reproduces the baseline's RA maps.
+(``--baseline``, run from ``git archive``), the default scenes before the varied scenes
+and the new physics (``--before``), and the three presets, interleaved in one run, and how closely the clean preset reproduces the baseline's RA maps.
 The physics section (``realism_physics``): ground-bounce fading vs range, the fluctuation
 of a car's return with diffuse and with dominant scatterers, and power vs azimuth with the
 element pattern, each on a lone car.
@@ -22,7 +22,8 @@ Writes bench/results/realism.{json,md}, docs/realism.png (one scene, clean vs re
 camera and RA map) and docs/realism_range.png (SNR and detection rate vs range).
 
 Usage: python bench/realism.py [--frames-mini 40] [--frames-radial 8] [--timing-samples 20]
-       [--physics-frames 200] [--baseline COMMIT] [--out bench/results] [--docs docs]
+       [--physics-frames 200] [--baseline COMMIT] [--before COMMIT] [--out bench/results]
+       [--docs docs]
 """
 
 from __future__ import annotations
@@ -177,15 +178,24 @@ def extract_baseline(commit: str, into: Path) -> str:
     return _BASELINE_PRELUDE.format(root=str(into))
 
 
-def timing(n: int, rounds: int, prelude: str | None, baseline: str | None) -> dict[str, Any]:
+def timing(
+    n: int,
+    rounds: int,
+    prelude: str | None,
+    baseline: str | None,
+    before: tuple[str, str] | None = None,
+) -> dict[str, Any]:
     """ms per mini sample (all modalities, 1 thread), each setting in its own process,
     interleaved over ``rounds``; the median round per setting. ``prelude`` imports the
-    baseline tree (None: no baseline)."""
+    baseline tree (None: no baseline); ``before`` (commit, prelude): the default scenes of
+    the code before the varied scenes and the new physics."""
     runs: dict[str, tuple[str, str]] = {
         "clean": ('SceneConfig.preset("clean")', ""),
         "highway": ('SceneConfig.preset("highway")', ""),
         "realistic": ("SceneConfig.preset('realistic')", ""),
     }
+    if before is not None:
+        runs = {"before": ("SceneConfig()", before[1]), **runs}
     if prelude is not None:
         runs = {"baseline": ("SceneConfig()", prelude), **runs}
     got: dict[str, list[tuple[float, float]]] = {k: [] for k in runs}
@@ -199,7 +209,11 @@ def timing(n: int, rounds: int, prelude: str | None, baseline: str | None) -> di
             "rounds": [list(x) for x in v],
         }
         for name, v in got.items()
-    } | {"samples_per_round": n, "baseline_commit": baseline}
+    } | {
+        "samples_per_round": n,
+        "baseline_commit": baseline,
+        "before_commit": None if before is None else before[0],
+    }
 
 
 # Writes the baseline code's RA maps and boxes of a few mini test frames to an npz.
@@ -315,11 +329,13 @@ def markdown(result: dict[str, Any]) -> str:
             "",
         ]
     t = result["timing"]
-    rows = [k for k in ("baseline", "clean", "highway", "realistic") if k in t]
+    rows = [k for k in ("baseline", "before", "clean", "highway", "realistic") if k in t]
     lines += [
         f"Time per `mini` sample (radar + camera + LiDAR, 1 thread, median of "
         f"{len(t[rows[0]]['rounds'])} interleaved rounds of {t['samples_per_round']} samples; "
-        f"baseline = commit {t['baseline_commit']}):",
+        f"baseline = commit {t['baseline_commit']}; before = the default scenes of commit "
+        f"{t.get('before_commit')}, before the varied scenes and the new physics; the three "
+        "presets also compute the ignore flags, which neither of those does):",
         "",
         "| code / preset | CPU ms | wall ms | vs baseline (CPU) |",
         "|---|---:|---:|---:|",
@@ -442,6 +458,9 @@ def main() -> None:
     ap.add_argument("--physics-frames", type=int, default=200)
     ap.add_argument("--timing-rounds", type=int, default=3)
     ap.add_argument("--baseline", default="0ba74a0", help="a commit before the realism work")
+    ap.add_argument(
+        "--before", default="300d7b6", help="a commit before the varied scenes and new physics"
+    )
     ap.add_argument("--scene-index", type=int, default=6)
     ap.add_argument("--out", type=Path, default=REPO / "bench" / "results")
     ap.add_argument("--docs", type=Path, default=REPO / "docs")
@@ -463,10 +482,11 @@ def main() -> None:
         result["link_budget"][name] = link_budget(p)
         result["runs"][name] = {pr: measure(p, pr, frames[name], args.seed) for pr in PRESETS}
     result["physics"] = physics_measure(load_profile("mini"), args.physics_frames)
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, tempfile.TemporaryDirectory() as tmp2:
         prelude = extract_baseline(args.baseline, Path(tmp)) if args.baseline else None
+        before = (args.before, extract_baseline(args.before, Path(tmp2))) if args.before else None
         result["timing"] = timing(
-            args.timing_samples, args.timing_rounds, prelude, args.baseline or None
+            args.timing_samples, args.timing_rounds, prelude, args.baseline or None, before
         )
         if prelude is not None:
             result["clean_vs_baseline"] = baseline_agreement(prelude, 8, Path(tmp))
