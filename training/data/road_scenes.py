@@ -19,6 +19,7 @@ result against RADIal's labels.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -28,6 +29,7 @@ from .boxes import box_corners, check_boxes, wrap_angle
 from .scenes import LayoutConfig, Scene, draw_statics
 
 FloatArray = npt.NDArray[np.float64]
+Drawer = Callable[[np.random.Generator], FloatArray]  # draws one candidate box (7,)
 
 KINDS = ("highway", "rural", "urban")
 _PARKED_ANGLES_RAD = np.radians([0.0, 45.0, 60.0, 90.0])  # parallel and echelon parking
@@ -109,7 +111,7 @@ def _fits(box: FloatArray, boxes: list[FloatArray], fov_half_rad: float, far: fl
 
 def _place(
     rng: np.random.Generator,
-    draw: object,
+    draw: Drawer,
     n_target: int,
     boxes: list[FloatArray],
     fov_half_rad: float,
@@ -120,14 +122,16 @@ def _place(
     for _ in range(40 * max(n_target, 1)):
         if len(placed) >= n_target:
             break
-        box = draw(rng)  # type: ignore[operator]
-        if box is not None and _fits(box, boxes, fov_half_rad, far):
+        box = draw(rng)
+        if _fits(box, boxes, fov_half_rad, far):
             boxes.append(box)
             placed.append(box)
     return placed
 
 
-def _lane_car(scene: Scene, road: dict[str, float | int], config: LayoutConfig, far: float):  # type: ignore[no-untyped-def]
+def _lane_car(
+    scene: Scene, road: dict[str, float | int], config: LayoutConfig, far: float
+) -> Drawer:
     """A drawer of cars in the lanes: along their lane's curve, some changing lanes."""
     lw, n_lanes, n_same = road["lane_width"], int(road["n_lanes"]), int(road["n_same"])
 
@@ -156,7 +160,7 @@ def _lane_car(scene: Scene, road: dict[str, float | int], config: LayoutConfig, 
     return draw
 
 
-def _junction_car(scene: Scene, x_j: float, cross_yaw: float, far: float):  # type: ignore[no-untyped-def]
+def _junction_car(scene: Scene, x_j: float, cross_yaw: float) -> Drawer:
     """A drawer of crossing and turning cars at a junction ``x_j`` ahead whose road runs at
     ``cross_yaw``."""
 
@@ -178,7 +182,9 @@ def _junction_car(scene: Scene, x_j: float, cross_yaw: float, far: float):  # ty
     return draw
 
 
-def _parked_car(scene: Scene, config: LayoutConfig, far: float, angle: float, width: float):  # type: ignore[no-untyped-def]
+def _parked_car(
+    scene: Scene, config: LayoutConfig, far: float, angle: float, width: float
+) -> Drawer:
     """A drawer of parked cars in the strip on the right, at ``angle`` to the kerb."""
 
     def draw(rng: np.random.Generator) -> FloatArray:
@@ -227,7 +233,7 @@ def varied_scene(
         x_j = rng.uniform(15.0, 70.0)
         cross_yaw = float(scene.road_heading(x_j)) + rng.normal(np.pi / 2, np.radians(15.0))
         n_cross = int(rng.integers(0, max(1, n_target // 3) + 1))
-        _place(rng, _junction_car(scene, x_j, cross_yaw, far), n_cross, boxes, fov_half_rad, far)
+        _place(rng, _junction_car(scene, x_j, cross_yaw), n_cross, boxes, fov_half_rad, far)
     _place(rng, _lane_car(scene, road, config, far), n_target - n_cross, boxes, fov_half_rad, far)
     parking = kind != "rural" and rng.random() < config.parking_probability
     parked: list[FloatArray] = []
