@@ -13,7 +13,8 @@ behind another car and the detection rate of the others, the fraction of map cel
 the noise (of the whole map, and per band without the cars) and the CFAR false alarms per
 frame; and the time per mini sample (all modalities) for the code before this work
 (``--baseline``, run from ``git archive``), the default scenes before the varied scenes
-and the new physics (``--before``), and the three presets, interleaved in one run, and how closely the clean preset reproduces the baseline's RA maps.
+and the new physics (``--before``), and the three presets, interleaved in one run, and
+how closely the clean preset reproduces the baseline's RA maps.
 The physics section (``realism_physics``): ground-bounce fading vs range, the fluctuation
 of a car's return with diffuse and with dominant scatterers, and power vs azimuth with the
 element pattern, each on a lone car.
