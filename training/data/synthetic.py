@@ -27,6 +27,7 @@ from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .camera import CameraConfig, render_image
 from .lidar import LidarConfig, polar_pillars, scan_lidar
+from .observability import ignore_flags
 from .radar_scene import PRESETS, RadarSceneConfig, simulate_radar
 from .scenes import (
     SPLITS,
@@ -56,9 +57,10 @@ class SceneConfig:
 
     ``modalities`` lists what to simulate; a modality left out yields zeros of the contract
     shape (empty LiDAR points), which saves time for single-modality training.
-    The default is the realistic setting (link-budget noise, dense clutter, roadside
-    objects, physical ghosts, imperfect calibration); ``SceneConfig.preset("clean")`` is
-    the earlier simulator's setting, for comparison.
+    The default is the realistic setting (varied roads, link-budget noise, dense clutter,
+    roadside objects, physical ghosts, ground bounce, dominant scatterers, imperfect
+    calibration); ``SceneConfig.preset("highway")`` and ``("clean")`` are the earlier
+    simulators' settings, for comparison.
     """
 
     n_cars: tuple[int, int] = (1, 6)
@@ -78,12 +80,20 @@ class SceneConfig:
 
     @staticmethod
     def preset(name: str, **overrides: object) -> SceneConfig:
-        """``"realistic"`` (the default) or ``"clean"`` (the earlier simulator: sparse clutter,
-        no roadside objects or parked cars, noise 25 dB under the link budget, fixed ghosts,
-        a perfect array); ``overrides`` set other fields (e.g. ``n_cars``, ``modalities``)."""
+        """``"realistic"`` (the default: varied highway, rural and urban scenes, ground bounce,
+        a few dominant scatterers per car, an element pattern), ``"highway"`` (the simulator
+        before those: straight 3.5 m lanes with the radar on a lane centre, the same clutter
+        and noise) or ``"clean"`` (the earlier simulator: sparse clutter, no roadside objects
+        or parked cars, noise 25 dB under the link budget, fixed ghosts, a perfect array);
+        ``overrides`` set other fields (e.g. ``n_cars``, ``modalities``)."""
         if name not in PRESETS:
             raise ConfigError(f"unknown scene preset {name!r}; known: {PRESETS}")
-        layout = LayoutConfig() if name == "realistic" else LayoutConfig.bare()
+        layouts = {
+            "realistic": LayoutConfig(),
+            "highway": LayoutConfig(kind="highway"),
+            "clean": LayoutConfig.bare(),
+        }
+        layout = layouts[name]
         base = SceneConfig(layout=layout, radar=RadarSceneConfig.preset(name))
         try:
             return replace(base, **overrides)  # type: ignore[arg-type]
@@ -126,7 +136,9 @@ class Sample:
     frame; ``lidar_grid`` float32 (C, n_angle, n_range) polar pillars; ``boxes`` float32 (M, 7)
     (x, y, z, w, l, h, yaw); ``velocity`` float32 (M,) radial velocity of each box centre
     (m/s, positive = receding); ``source_frame`` the RADIal frame of the layout (-1 random);
-    ``saturated`` how many ADC I/Q values clipped.
+    ``saturated`` how many ADC I/Q values clipped; ``ignore`` bool (M,) flags the boxes no
+    sensor could observe (``observability``; the evaluation's DontCare), None where unknown
+    (RADIal's labels).
     """
 
     adc: npt.NDArray[np.complex64]
@@ -139,6 +151,7 @@ class Sample:
     velocity: npt.NDArray[np.float32] = field(default_factory=lambda: np.zeros(0, np.float32))
     source_frame: int = -1
     saturated: int = 0
+    ignore: npt.NDArray[np.bool_] | None = None
 
 
 class SyntheticDataset:
@@ -248,10 +261,11 @@ class SyntheticDataset:
             image = render_image(scene, cfg.camera, weather, rng_camera)
         else:
             image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
-        if "lidar" in cfg.modalities:
-            points = scan_lidar(scene, cfg.lidar, weather, rng_lidar)
-        else:
-            points = np.zeros((0, 4), np.float32)
+        # The scan also decides which cars no sensor sees, so it runs (from its own stream,
+        # the very points the LiDAR modality gets) even when the modality is off.
+        scan = scan_lidar(scene, cfg.lidar, weather, rng_lidar)
+        ignore = ignore_flags(scene, scan, cfg.camera)
+        points = scan if "lidar" in cfg.modalities else np.zeros((0, 4), np.float32)
         grid = polar_pillars(points, p)
         centre = scene.boxes[:, :3]
         rel_v = scene.velocity - np.array([scene.ego_speed_mps, 0.0])  # (M, 2)
@@ -268,4 +282,5 @@ class SyntheticDataset:
             velocity=v_r.astype(np.float32),
             source_frame=scene.source_frame,
             saturated=saturated,
+            ignore=ignore,
         )
