@@ -4,8 +4,9 @@
 receivers, builds the deploy model (design module stripped, mask folded into the steering),
 exports it with the dynamo exporter, checks the graph (``onnx.checker`` full check, no
 design-module operators, the radar input has n_R receivers), runs it in ONNX Runtime against
-the PyTorch source model on held-out simulated frames (scores within 1e-4, centres within
-1 cm, AP within 0.1 points), optionally quantises it to INT8, and only then writes
+the PyTorch source model on held-out simulated frames (every box field within tolerance,
+paired one to one: ``export.verify``; AP within 0.1 points), optionally quantises it to INT8,
+and only then writes
 ``DIR/model.onnx``, ``DIR/manifest.json`` and ``DIR/channels.json`` in one atomic rename.
 """
 
@@ -55,7 +56,7 @@ from .onnx_io import (
 )
 from .quantize import quantize_int8
 from .select import RxChoice, choose_rx
-from .verify import AP_TOL, CENTRE_TOL_M, SCORE_TOL, ap_gap, ap_summary, compare_boxes, session
+from .verify import AP_TOL, ap_gap, ap_summary, compare_boxes, session
 
 log = logging.getLogger(__name__)
 
@@ -210,9 +211,8 @@ def run_export(config: ExportConfig) -> ExportResult:
     agreement = compare_boxes(onnx_boxes[:nv], torch_boxes[:nv])
     if not agreement.ok():
         raise ExportError(
-            f"ONNX Runtime disagrees with PyTorch on {nv} held-out frames: max score diff "
-            f"{agreement.max_score_diff:.2e} (allowed {SCORE_TOL:g}), max centre diff "
-            f"{agreement.max_centre_diff_m:.4f} m (allowed {CENTRE_TOL_M:g} m)"
+            f"ONNX Runtime disagrees with PyTorch on {nv} held-out frames: "
+            + "; ".join(agreement.failures())
         )
     gts = [f.boxes for f in frames]
     ap_torch = ap_summary(evaluate(torch_boxes, gts))

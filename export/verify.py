@@ -1,8 +1,17 @@
 """Verification of an export: ONNX Runtime against PyTorch, box by box, and AP against AP.
 
-Boxes are compared per frame in descending score. Row i of one side is compared with row i
-of the other; where two boxes of nearly equal score (within the score tolerance) swap places,
-the row is matched with the box of the other side that has its score, and the swap is counted.
+Each frame's boxes (score, x, y, z, w, l, h, yaw) are paired one to one (a minimum-cost
+assignment, ``scipy.optimize.linear_sum_assignment``), so two copies of one box cannot both
+stand for it and a box the other side lost is found. A pair agrees when every field is within
+its tolerance: score, centre distance (x, y, z), each size (w, l, h) and yaw as an angle. The
+decoder's yaw is a heading (``atan2`` of the regressed sin/cos, wrapped to (-pi, pi]): a box
+turned by pi is another heading, so yaw is compared modulo 2 pi and no finer.
+
+One disagreement is legitimate: the decoder keeps the top K peaks, and where boxes near the
+cut score within the score tolerance of it, a rounding difference decides which of them is
+kept. A pair of two different boxes (centres apart) that both score within the tolerance of
+the frame's lowest kept score is counted as ``at_cut`` and not as a failure; anywhere else an
+unpaired or disagreeing box fails, and so does a box at the cut with a wrong size or yaw.
 """
 
 from __future__ import annotations
@@ -13,12 +22,17 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+from scipy.optimize import linear_sum_assignment
 
 from deeperradar.hwconfig.errors import ExportError
 
 SCORE_TOL = 1e-4  # |score_onnx - score_torch|
 CENTRE_TOL_M = 0.01  # box centre distance (x, y, z), metres
+SIZE_TOL_M = 0.01  # each of w, l, h, metres
+YAW_TOL_RAD = 1e-3  # heading, as an angle (modulo 2 pi)
 AP_TOL = 0.1  # AP points (percent), exported vs PyTorch
+BOX_FIELDS = 8  # score, x, y, z, w, l, h, yaw
+_NO_PAIR = 1e9  # cost of leaving a box unpaired (any real pair costs less)
 
 
 def session(model: bytes, threads: int = 1) -> ort.InferenceSession:
@@ -35,55 +49,118 @@ def session(model: bytes, threads: int = 1) -> ort.InferenceSession:
 
 
 @dataclass(frozen=True)
+class BoxTolerance:
+    """How far a box may be from its reference and still be the same box."""
+
+    score: float = SCORE_TOL
+    centre_m: float = CENTRE_TOL_M
+    size_m: float = SIZE_TOL_M
+    yaw_rad: float = YAW_TOL_RAD
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.score, self.centre_m, self.size_m, self.yaw_rad])  # (4,)
+
+
+@dataclass(frozen=True)
 class Agreement:
-    """How closely two sets of per-frame boxes agree (see the module docstring)."""
+    """How closely two sets of per-frame boxes agree, pair by pair (see the module docstring)."""
 
     frames: int
-    boxes: int
+    boxes: int  # reference boxes
     max_score_diff: float
     max_centre_diff_m: float
-    max_abs_diff: float  # every column, row against row in score order
-    swapped: int  # rows matched out of order (near-equal scores)
+    max_size_diff_m: float
+    max_yaw_diff_rad: float
+    unmatched: int  # boxes of either side with no partner within tolerance (not at the cut)
+    at_cut: int  # pairs excused as near-ties at the top-K cut
+    swapped: int  # pairs matched out of score order (near-equal scores)
+    tol: BoxTolerance = BoxTolerance()  # what the pairs were held to
 
-    def ok(self, score_tol: float = SCORE_TOL, centre_tol_m: float = CENTRE_TOL_M) -> bool:
-        return self.max_score_diff <= score_tol and self.max_centre_diff_m <= centre_tol_m
+    def failures(self) -> list[str]:
+        """What exceeds the tolerance, one phrase each; empty when the two sides agree."""
+        t = self.tol
+        out = []
+        checks = (
+            ("score", self.max_score_diff, t.score, ""),
+            ("centre", self.max_centre_diff_m, t.centre_m, " m"),
+            ("size", self.max_size_diff_m, t.size_m, " m"),
+            ("yaw", self.max_yaw_diff_rad, t.yaw_rad, " rad"),
+        )
+        for name, value, allowed, unit in checks:
+            if not value <= allowed:  # NaN fails too
+                out.append(f"max {name} diff {value:.3g}{unit} (allowed {allowed:g}{unit})")
+        if self.unmatched:
+            out.append(f"{self.unmatched} box(es) without a partner (lost, added or duplicated)")
+        return out
+
+    def ok(self) -> bool:
+        return not self.failures()
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-def _by_score(boxes: np.ndarray) -> np.ndarray:
-    return boxes[np.argsort(-boxes[:, 0], kind="stable")]
+def yaw_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|a - b| as an angle in [0, pi] (headings: -pi + e and pi - e are 2 e apart)."""
+    out: np.ndarray = np.abs(np.remainder(a - b + np.pi, 2.0 * np.pi) - np.pi)
+    return out
+
+
+def field_diffs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Boxes a (N, 8) and b (M, 8) -> (N, M, 4): |score|, centre distance, max |size|, |yaw|."""
+    score = np.abs(a[:, None, 0] - b[None, :, 0])  # (N, M)
+    centre = np.linalg.norm(a[:, None, 1:4] - b[None, :, 1:4], axis=-1)  # (N, M)
+    size = np.abs(a[:, None, 4:7] - b[None, :, 4:7]).max(axis=-1)  # (N, M)
+    yaw = yaw_diff(a[:, None, 7], b[None, :, 7])  # (N, M)
+    return np.stack([score, centre, size, yaw], axis=-1)
+
+
+def pair_boxes(a: np.ndarray, b: np.ndarray, tol: BoxTolerance) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one pairs (rows of a, rows of b) of least total cost, cost = worst diff / tol."""
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    cost = (field_diffs(a, b) / tol.as_array()).max(axis=-1)  # (N, M)
+    cost = np.where(np.isfinite(cost), np.minimum(cost, _NO_PAIR), _NO_PAIR)
+    rows, cols = linear_sum_assignment(cost)
+    return rows, cols
+
+
+def _check_frames(ours: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> None:
+    if len(ours) != len(ref) or not ours:
+        raise ExportError(f"need the same, non-zero number of frames, got {len(ours)}, {len(ref)}")
+    for a, b in zip(ours, ref, strict=True):
+        if a.ndim != 2 or b.ndim != 2 or a.shape[1] != BOX_FIELDS or b.shape[1] != BOX_FIELDS:
+            raise ExportError(f"boxes must be (K, 8) on both sides, got {a.shape}, {b.shape}")
 
 
 def compare_boxes(
-    ours: Sequence[np.ndarray], ref: Sequence[np.ndarray], score_tol: float = SCORE_TOL
+    ours: Sequence[np.ndarray], ref: Sequence[np.ndarray], tol: BoxTolerance | None = None
 ) -> Agreement:
     """Compare per-frame (K, 8) boxes ``ours`` with ``ref`` (score, x, y, z, w, l, h, yaw)."""
-    if len(ours) != len(ref) or not ours:
-        raise ExportError(f"need the same, non-zero number of frames, got {len(ours)}, {len(ref)}")
-    score = centre = absdiff = 0.0
-    swapped = n_boxes = 0
+    t = tol or BoxTolerance()
+    _check_frames(ours, ref)
+    worst = np.zeros(4)  # score, centre, size, yaw over the pairs that count
+    unmatched = at_cut = swapped = n_ref = 0
     for a_raw, b_raw in zip(ours, ref, strict=True):
-        if a_raw.shape != b_raw.shape or a_raw.ndim != 2 or a_raw.shape[1] != 8:
-            raise ExportError(
-                f"boxes must be (K, 8) on both sides, got {a_raw.shape}, {b_raw.shape}"
-            )
-        a, b = _by_score(a_raw.astype(np.float64)), _by_score(b_raw.astype(np.float64))
-        n_boxes += len(a)
-        score = max(score, float(np.abs(a[:, 0] - b[:, 0]).max()))
-        absdiff = max(absdiff, float(np.abs(a - b).max()))
-        for i in range(len(a)):
-            d = float(np.linalg.norm(a[i, 1:4] - b[i, 1:4]))
-            if d > CENTRE_TOL_M:
-                near = np.flatnonzero(np.abs(b[:, 0] - a[i, 0]) <= score_tol)
-                if near.size:
-                    alt = float(np.linalg.norm(b[near, 1:4] - a[i, 1:4], axis=1).min())
-                    if alt < d:
-                        d = alt
-                        swapped += 1
-            centre = max(centre, d)
-    return Agreement(len(ours), n_boxes, score, centre, absdiff, swapped)
+        a = a_raw[np.argsort(-a_raw[:, 0], kind="stable")].astype(np.float64)
+        b = b_raw[np.argsort(-b_raw[:, 0], kind="stable")].astype(np.float64)
+        n_ref += len(b)
+        rows, cols = pair_boxes(a, b, t)
+        unmatched += len(a) + len(b) - 2 * len(rows)
+        cut = max(a[:, 0].min(), b[:, 0].min()) + t.score if len(a) and len(b) else -np.inf
+        for i, j in zip(rows, cols, strict=True):
+            d = field_diffs(a[i : i + 1], b[j : j + 1])[0, 0]  # (4,)
+            d = np.where(np.isfinite(d), d, np.inf)  # a NaN field fails, never passes
+            if np.all(d <= t.as_array()):
+                swapped += int(i != j)
+            elif len(a) == len(b) and d[1] > t.centre_m and a[i, 0] <= cut and b[j, 0] <= cut:
+                at_cut += 1  # two different boxes at the cut: a near-tie chose
+                continue
+            else:
+                unmatched += 2
+            worst = np.maximum(worst, d)
+    s, c, z, y = (float(v) for v in worst)
+    return Agreement(len(ours), n_ref, s, c, z, y, unmatched, at_cut, swapped, t)
 
 
 def ap_summary(metrics: dict[str, Any]) -> dict[str, float | None]:
@@ -96,9 +173,9 @@ def ap_summary(metrics: dict[str, Any]) -> dict[str, float | None]:
     return out
 
 
-def ap_gap(ours: dict[str, Any], ref: dict[str, Any]) -> float:
-    """|AP3D exported - AP3D PyTorch| in AP points (0 when both are undefined)."""
-    a, b = ours.get("ap3d"), ref.get("ap3d")
+def ap_gap(ours: dict[str, Any], ref: dict[str, Any], key: str = "ap3d") -> float:
+    """|AP exported - AP reference| of ``key`` in AP points (0 when both are undefined)."""
+    a, b = ours.get(key), ref.get(key)
     if a is None and b is None:
         return 0.0
     if a is None or b is None:

@@ -164,7 +164,7 @@ def test_failed_verification_writes_nothing(
     (out / "old.txt").write_text("previous export")
 
     def disagree(ours: object, ref: object) -> Agreement:
-        return Agreement(2, 32, 0.5, 3.0, 3.0, 0)
+        return Agreement(2, 32, 0.5, 3.0, 0.0, 0.0, 2, 0, 0)
 
     monkeypatch.setattr(exporter_mod, "compare_boxes", disagree)
     config = ExportConfig(ckpt_r, out, force=True, verify_frames=1, ap_frames=1)
