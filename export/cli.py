@@ -16,6 +16,7 @@ from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.runtime.manifest import STACKS
 
 from .exporter import ExportConfig, run_export
+from .int8_gate import Int8Gate
 from .select import parse_rx_list
 
 PROG = "deeperradar-export"
@@ -37,6 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--verify-frames", type=int, default=8, help="ORT vs PyTorch frames")
     ap.add_argument("--ap-frames", type=int, default=32, help="held-out frames for the AP check")
     ap.add_argument("--calib-frames", type=int, default=16, help="INT8 calibration frames")
+    ap.add_argument(
+        "--int8-min-score",
+        type=float,
+        default=Int8Gate.min_score,
+        help="the INT8 gate compares boxes scoring at least this (the deployment's threshold)",
+    )
     ap.add_argument("--threads", type=int, default=1, help="ONNX Runtime threads")
     ap.add_argument("--quiet", action="store_true", help="only errors and the summary")
     return ap
@@ -64,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             ap_frames=args.ap_frames,
             calib_frames=args.calib_frames,
             threads=args.threads,
+            int8_gate=Int8Gate(min_score=args.int8_min_score),
         )
         result = run_export(config)
     except DeeperRadarError as err:
@@ -81,12 +89,12 @@ def main(argv: list[str] | None = None) -> int:
         "rx": list(man.active_rx),
         "precision": man.precision,
         "sha256": man.onnx.sha256,
-        "agreement": m["agreement"],
+        "agreement": m["agreement"],  # the shipped graph's: fp32 vs PyTorch, INT8 vs fp32
         "ap3d_torch": m["ap_torch"]["ap3d"],
-        "ap3d_onnx": m["ap_onnx_fp32"]["ap3d"],
+        "ap3d_onnx": m["ap_onnx"]["ap3d"],  # the shipped graph's, at its precision
     }
-    if "ap_onnx_int8" in m:
-        summary["ap3d_int8"] = m["ap_onnx_int8"]["ap3d"]
+    if man.precision == "int8":
+        summary["ap_gap_int8"] = m["ap_gap_int8"]
     print(json.dumps(summary))
     return 0
 

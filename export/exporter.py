@@ -5,8 +5,8 @@ receivers, builds the deploy model (design module stripped, mask folded into the
 exports it with the dynamo exporter, checks the graph (``onnx.checker`` full check, no
 design-module operators, the radar input has n_R receivers), runs it in ONNX Runtime against
 the PyTorch source model on held-out simulated frames (every box field within tolerance,
-paired one to one: ``export.verify``; AP within 0.1 points), optionally quantises it to INT8,
-and only then writes
+paired one to one: ``export.verify``; AP within 0.1 points), optionally quantises it to INT8
+and gates that against the fp32 graph (``export.int8_gate``), and only then writes
 ``DIR/model.onnx``, ``DIR/manifest.json`` and ``DIR/channels.json`` in one atomic rename.
 """
 
@@ -44,6 +44,7 @@ from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.loop import dataset_for
 
 from .graph import DeployModel, deploy_feeds, source_boxes
+from .int8_gate import Int8Gate, int8_agreement
 from .onnx_io import (
     check_deploy_graph,
     check_model,
@@ -80,6 +81,7 @@ class ExportConfig:
     ap_frames: int = 32
     calib_frames: int = 16
     threads: int = 1
+    int8_gate: Int8Gate = field(default_factory=Int8Gate)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "checkpoint", Path(self.checkpoint))
@@ -182,6 +184,51 @@ def build_manifest(
     )
 
 
+def _quantize_and_gate(
+    config: ExportConfig,
+    ckpt: Checkpoint,
+    deploy: DeployModel,
+    fp32: onnx.ModelProto,
+    feeds: list[dict[str, np.ndarray]],
+    fp32_boxes: list[np.ndarray],
+    gts: list[np.ndarray],
+    fp32_metrics: dict[str, Any],
+) -> tuple[onnx.ModelProto, dict[str, Any]]:
+    """INT8 of the verified fp32 graph, refused unless it passes the INT8 gate; its metrics.
+
+    The metrics returned describe the INT8 graph; the fp32 graph's own figures, which the
+    gate compares against, move under ``fp32_reference``.
+    """
+    calib = held_out_frames(ckpt, CALIBRATION_SPLIT, config.calib_frames)
+    calib_feeds = [deploy_feeds(deploy, f.iq, f.image, f.lidar) for f in calib]
+    final = onnx.load_from_string(quantize_int8(fp32, calib_feeds))
+    check_model(final)
+    check_deploy_graph(final, deploy)
+    q_sess = session(to_bytes(final), config.threads)
+    q_boxes = _run(q_sess, feeds)
+    ap_q = ap_summary(evaluate(q_boxes, gts))
+    gate = int8_agreement(q_boxes, fp32_boxes, ap_q, fp32_metrics["ap_onnx_fp32"], config.int8_gate)
+    if not gate.ok():
+        raise ExportError(
+            f"the INT8 graph is refused on {len(feeds)} held-out frames: "
+            + "; ".join(gate.failures())
+        )
+    nv = fp32_metrics["verify_frames"]
+    reference = ("agreement", "ap_onnx_fp32", "ap_gap_fp32", "ms_per_frame_fp32")
+    metrics = {k: v for k, v in fp32_metrics.items() if k not in reference}
+    metrics.update(
+        {
+            "agreement": gate.to_dict(),  # INT8 against the verified fp32 graph
+            "ap_onnx": ap_q,
+            "ap_gap_int8": gate.ap["gap"],
+            "ms_per_frame_int8": _ms_per_frame(q_sess, feeds[:nv]),
+            "calibration": {"split": CALIBRATION_SPLIT, "frames": len(calib)},
+            "fp32_reference": {k: fp32_metrics[k] for k in reference},
+        }
+    )
+    return final, metrics
+
+
 def run_export(config: ExportConfig) -> ExportResult:
     """Export, verify and write one checkpoint (see the module docstring)."""
     check_out_dir(config.out, config.force)  # refuse before any work
@@ -236,20 +283,11 @@ def run_export(config: ExportConfig) -> ExportResult:
         "rx_choice": {"how": choice.how, "scores": choice.scores},
     }
     final, precision = fp32, "fp32"
+    metrics["ap_onnx"] = ap_onnx  # the shipped graph's AP, whatever its precision
     if config.int8:
-        calib = held_out_frames(ckpt, CALIBRATION_SPLIT, config.calib_frames)
-        calib_feeds = [deploy_feeds(deploy, f.iq, f.image, f.lidar) for f in calib]
-        final = onnx.load_from_string(quantize_int8(fp32, calib_feeds))
-        check_model(final)
-        check_deploy_graph(final, deploy)
-        q_sess = session(to_bytes(final), config.threads)
-        q_boxes = _run(q_sess, feeds)
-        ap_q = ap_summary(evaluate(q_boxes, gts))
-        metrics["ap_onnx_int8"] = ap_q
-        metrics["ap_gap_int8"] = ap_gap(ap_q, ap_torch)
-        metrics["agreement_int8"] = compare_boxes(q_boxes[:nv], torch_boxes[:nv]).to_dict()
-        metrics["ms_per_frame_int8"] = _ms_per_frame(q_sess, feeds[:nv])
-        metrics["calibration"] = {"split": CALIBRATION_SPLIT, "frames": len(calib)}
+        final, metrics = _quantize_and_gate(
+            config, ckpt, deploy, fp32, feeds, onnx_boxes, gts, metrics
+        )
         precision = "int8"
 
     opset = opset_of(final)

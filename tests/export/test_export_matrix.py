@@ -23,6 +23,7 @@ def _check(out: Path, n_rx: int, stack: str) -> Manifest:
     manifest.check_profile(p)
     assert manifest.stack == stack and manifest.n_rx == n_rx
     m = manifest.exported_metrics
+    m = m.get("fp32_reference", m)  # an INT8 export keeps the fp32 graph's figures apart
     assert m["agreement"]["max_score_diff"] <= 1e-4
     assert m["agreement"]["max_centre_diff_m"] <= 0.01
     assert m["ap_gap_fp32"] <= 0.1
@@ -57,6 +58,7 @@ def test_int8(ckpt_r: Path, tmp_path: Path) -> None:
     manifest = _check(out, 7, "R")
     assert manifest.precision == "int8"
     ops = {n.op_type for n in onnx.load(str(out / "model.onnx")).graph.node}
-    assert {"QuantizeLinear", "DequantizeLinear"} <= ops
+    assert {"QLinearConv", "QuantizeLinear", "DequantizeLinear"} <= ops
     m = manifest.exported_metrics
-    assert {"ap_onnx_int8", "ms_per_frame_int8", "agreement_int8"} <= set(m)
+    assert {"ap_onnx", "ap_gap_int8", "ms_per_frame_int8", "fp32_reference"} <= set(m)
+    assert m["agreement"]["recall"] >= 0.95 and m["ap_gap_int8"] <= 1.0
