@@ -28,11 +28,13 @@ import argparse
 import json
 import os
 import statistics
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import onnxruntime as ort
 import torch
 
 from deeperradar.export.exporter import CALIBRATION_SPLIT, VERIFY_SPLIT, held_out_frames
@@ -111,6 +113,31 @@ def interleaved(
         }
         for name, t in times.items()
     }
+
+
+def conv_share(model: bytes, feeds: list[dict[str, np.ndarray]], threads: int) -> dict[str, float]:
+    """Time of the fp32 graph's Conv kernels over all its kernels (ONNX Runtime's profiler).
+
+    The ceiling on what int8 convolutions can save (Amdahl): the front-end's matmuls and the
+    rest of the graph stay float32 in every configuration that passes the gate.
+    """
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads, opts.inter_op_num_threads = threads, 1
+    opts.enable_profiling = True
+    with tempfile.TemporaryDirectory(prefix="int8-prof-") as tmp:
+        opts.profile_file_prefix = str(Path(tmp) / "fp32")
+        sess = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+        for f in feeds * 3:
+            sess.run(None, f)
+        events = json.loads(Path(sess.end_profiling()).read_text())
+    by_op: dict[str, float] = {}
+    for e in events:
+        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
+            op = e["args"]["op_name"]
+            by_op[op] = by_op.get(op, 0.0) + float(e["dur"])
+    total = sum(by_op.values())
+    top = sorted(by_op.items(), key=lambda kv: -kv[1])[:6]
+    return {"conv": by_op.get("Conv", 0.0) / total, **{f"top_{k}": v / total for k, v in top}}
 
 
 def _int8_sessions(
@@ -197,7 +224,15 @@ def speed_case(profile: str, width: int, n_rx: int, args: Any) -> dict[str, Any]
         }
         for name in CONFIGS
     ]
-    return {"profile": profile, "width": width, "n_rx": n_rx, "frames": args.frames, "rows": rows}
+    share = conv_share(to_bytes(fp32), feeds, args.threads)
+    return {
+        "profile": profile,
+        "width": width,
+        "n_rx": n_rx,
+        "frames": args.frames,
+        "fp32_kernel_share": share,
+        "rows": rows,
+    }
 
 
 def _gate_cell(row: dict[str, Any]) -> str:
@@ -240,7 +275,8 @@ def markdown(res: dict[str, Any]) -> str:
     for case in res["speed"]:
         lines += [
             f"**speed: {case['profile']}, random weights, width {case['width']}, "
-            f"n_R {case['n_rx']}**",
+            f"n_R {case['n_rx']}**: Conv kernels are "
+            f"{100 * case['fp32_kernel_share']['conv']:.0f} % of the fp32 graph's kernel time",
             "",
             "| config | fp32 ms | int8 ms | int8 / fp32, paired | min / min |",
             "|---|---:|---:|---:|---:|",
