@@ -73,3 +73,13 @@ def test_an_int8_export_reports_int8_figures(
     assert m["agreement"]["gate"]["min_score"] == 0.3 and m["ap_gap_int8"] <= 1.0
     ops = {n.op_type for n in onnx.load(str(out / "model.onnx")).graph.node}
     assert "QLinearConv" in ops or "QuantizeLinear" in ops
+
+
+def test_a_bad_gate_threshold_is_one_line(
+    ckpt_r: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "exp"
+    assert main([str(ckpt_r), "--out", str(out), "--int8", "--int8-min-score", "1.5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "deeperradar-export: error: the INT8 gate's min_score must be in [0, 1], got 1.5"
+    assert not out.exists()
