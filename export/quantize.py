@@ -36,8 +36,9 @@ FORMATS = {"qdq": QuantFormat.QDQ, "qoperator": QuantFormat.QOperator}
 ACTIVATIONS = {"s8": QuantType.QInt8, "u8": QuantType.QUInt8}
 # Quantise only the sensor backbones' convs: the front-end, each grid backbone's first conv
 # (it reads the log-compressed RA map or the raw LiDAR grid, whose range 8 bits flatten) and
-# the head (its 1x1 convs are the scores and boxes themselves) stay float32. The only
-# configuration that passes the INT8 gate on a trained model (bench/results/int8.md).
+# the head (its 1x1 convs are the scores and boxes themselves) stay float32. Quantising every
+# detector op, or every conv, fails the INT8 gate on a trained default-width model; this
+# passes it with room (bench/results/int8.md, docs/int8.md).
 BACKBONE_FP32 = (
     FRONTEND_PREFIX,
     "detector.radar.stage1.0.",
