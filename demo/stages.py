@@ -325,7 +325,7 @@ def summarise(
     return {
         "n_rx": manifest.n_rx,
         "rx": list(manifest.active_rx),
-        "ap_onnx": exported.get("ap_onnx_fp32"),
+        "ap_onnx": exported.get("ap_onnx"),  # the shipped graph's, at its precision
         "ap_torch": exported.get("ap_torch"),
         "ap_frames": exported.get("ap_frames"),
         "frames_streamed": len(boxes),

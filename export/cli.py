@@ -35,6 +35,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--verify-frames", type=int, default=8, help="ORT vs PyTorch frames")
     ap.add_argument("--ap-frames", type=int, default=32, help="held-out frames for the AP check")
     ap.add_argument("--calib-frames", type=int, default=16, help="INT8 calibration frames")
+    ap.add_argument(
+        "--int8-min-score",
+        type=float,
+        default=None,
+        help="the INT8 gate compares boxes scoring at least this (the deployment's threshold; "
+        "default: the gate's own, export.int8_gate.Int8Gate.min_score)",
+    )
     ap.add_argument("--threads", type=int, default=1, help="ONNX Runtime threads")
     ap.add_argument(
         "--sign-key",
@@ -60,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from .exporter import ExportConfig, run_export  # torch and onnx: the [train] extra
+    from .int8_gate import Int8Gate
     from .select import parse_rx_list
 
     config = ExportConfig(
@@ -75,6 +83,9 @@ def _export(args: argparse.Namespace) -> int:
         calib_frames=args.calib_frames,
         threads=args.threads,
         sign_key=args.sign_key,
+        int8_gate=Int8Gate()
+        if args.int8_min_score is None
+        else Int8Gate(min_score=args.int8_min_score),
     )
     result = run_export(config)
     m, man = result.metrics, result.manifest
@@ -85,12 +96,12 @@ def _export(args: argparse.Namespace) -> int:
         "precision": man.precision,
         "sha256": man.onnx.sha256,
         "signed": args.sign_key is not None,
-        "agreement": m["agreement"],
+        "agreement": m["agreement"],  # the shipped graph's: fp32 vs PyTorch, INT8 vs fp32
         "ap3d_torch": m["ap_torch"]["ap3d"],
-        "ap3d_onnx": m["ap_onnx_fp32"]["ap3d"],
+        "ap3d_onnx": m["ap_onnx"]["ap3d"],  # the shipped graph's, at its precision
     }
-    if "ap_onnx_int8" in m:
-        summary["ap3d_int8"] = m["ap_onnx_int8"]["ap3d"]
+    if man.precision == "int8":
+        summary["ap_gap_int8"] = m["ap_gap_int8"]
     print(json.dumps(summary))
     return 0
 

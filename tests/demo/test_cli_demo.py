@@ -258,7 +258,7 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
     summary = json.loads((stream / "summary.json").read_text())
     boxes = read_boxes(stream / "boxes.jsonl")
     assert summary["frames_streamed"] == len(boxes) >= 6
-    assert summary["ap_onnx"] == manifest["exported_metrics"]["ap_onnx_fp32"]
+    assert summary["ap_onnx"] == manifest["exported_metrics"]["ap_onnx"]
     assert summary["ap_frames"] == 8
     for line in boxes:
         assert all(b[0] >= 0.3 for b in line["boxes"]) and line["latency_ms"] > 0
