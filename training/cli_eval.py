@@ -1,8 +1,11 @@
 """``deeperradar-eval``: 3D AP@0.5 (and BEV AP) of a checkpoint on a split, as JSON.
 
 Evaluates the deploy-time model (the design module's hard mask) on the frames the checkpoint's
-own data config describes; ``--dump-preds`` writes one JSON line per frame with predictions and
-ground truth in the radar frame, so anyone can recompute the AP (``training.eval.preds``).
+own data config describes; ``--dump-preds`` writes one JSON line per frame with predictions,
+ground truth in the radar frame and its ignore flags, so anyone can recompute the AP under
+either protocol (``training.eval.preds.ap_from_dump``). Cars that no sensor could observe
+(``Sample.ignore``) are scored as KITTI's DontCare by default; ``--ignored miss`` is the
+earlier protocol, where every car counts. RADIal's recordings carry no flags (all False).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from pathlib import Path
 from deeperradar.hwconfig.cli_common import add_version_flag, fail, guarded
 from deeperradar.hwconfig.errors import DeeperRadarError
 
-from .eval.ap import PROTOCOLS
+from .eval.ap import IGNORE_MODES, PROTOCOLS
 from .eval.preds import FramePredictions, write_predictions
 
 PROG = "deeperradar-eval"
@@ -29,6 +32,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--split", default="test", choices=("train", "val", "test"))
     ap.add_argument("--n-frames", type=int, default=None, help="default: the run's split size")
     ap.add_argument("--protocol", default="coco", choices=PROTOCOLS)
+    ap.add_argument(
+        "--ignored",
+        default="dontcare",
+        choices=IGNORE_MODES,
+        help="unobservable cars: dontcare (neither hit nor miss; default) or miss (old protocol)",
+    )
     ap.add_argument("--out", type=Path, required=True, help="metrics JSON")
     ap.add_argument("--dump-preds", type=Path, default=None, help="predictions JSONL")
     ap.add_argument("--cache-dir", type=Path, default=None, help="frame cache directory")
@@ -44,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from .checkpoint import load_checkpoint  # torch: after the flags, so --help is instant
+    from .eval.rescore import dataset_spec
     from .predict import evaluate_model
     from .selection import frames_for
 
@@ -57,21 +67,32 @@ def _evaluate(args: argparse.Namespace) -> int:
             cfg = replace(cfg, data=replace(cfg.data, **{key: args.n_frames}))
         cache = args.cache_dir or args.checkpoint.parent / "cache"
         frames = frames_for(cfg, ck.profile, args.split, cache)
-        metrics, preds = evaluate_model(ck.model, frames, protocol=args.protocol)
-        metrics.update(checkpoint=str(args.checkpoint), split=args.split, step=ck.step)
+        metrics, preds = evaluate_model(
+            ck.model, frames, protocol=args.protocol, ignored=args.ignored
+        )
+        spec = dataset_spec(cfg, args.split)
+        metrics.update(
+            checkpoint=str(args.checkpoint),
+            split=args.split,
+            step=ck.step,
+            dataset=None if spec is None else spec.to_json(),  # what rescoring regenerates
+        )
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(metrics, indent=1))
         if args.dump_preds is not None:
             write_predictions(
                 args.dump_preds,
                 (
-                    FramePredictions(i, p, g)
-                    for i, (p, g) in enumerate(zip(preds, frames.boxes, strict=True))
+                    FramePredictions(i, p, g, ig)
+                    for i, (p, g, ig) in enumerate(
+                        zip(preds, frames.boxes, frames.ignore, strict=True)
+                    )
                 ),
             )
     except OSError as err:
         return fail(PROG, err)
-    print(json.dumps({k: metrics[k] for k in ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev")}))
+    keys = ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev", "ignored", "n_ignored")
+    print(json.dumps({k: metrics[k] for k in keys}))
     return 0
 
 

@@ -3,11 +3,14 @@
 A ``FrameSet`` holds, per frame, what the model consumes and what the loss compares with:
 range-Doppler cubes (the deterministic part of the radar front-end: DC removal, windows, both
 FFTs; the mask acts after it, so cubes serve every layout and n_R), camera images, LiDAR pillar
-grids, boxes and the head's targets. Building one costs the simulator's time per frame; training
+grids, boxes, each box's ignore flag (``Sample.ignore``: no sensor could observe the car; all
+False for data without flags, such as RADIal's recordings, and ``meta["ignore_flags"]`` then
+False) and the head's targets. Building one costs the simulator's time per frame; training
 then reads the cache (memory-mapped ``.npy``), so a sweep over n_R and layouts pays it once.
 
-On disk: ``DIR/{rd,image,lidar,heat,reg,regmask}.npy``, ``DIR/boxes.npz`` (concatenated boxes and
-per-frame offsets) and ``DIR/meta.json`` (what made it, so a stale cache is never reused).
+On disk: ``DIR/{rd,image,lidar,heat,reg,regmask}.npy``, ``DIR/boxes.npz`` (concatenated boxes,
+their ignore flags and per-frame offsets) and ``DIR/meta.json`` (what made it, so a stale
+cache is never reused).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -36,7 +39,7 @@ from .frontend import RadarFrontend
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: boxes.npz holds the ignore flags
 
 
 class FrameSample(Protocol):
@@ -46,6 +49,7 @@ class FrameSample(Protocol):
     image: npt.NDArray[np.uint8]
     lidar_grid: npt.NDArray[np.float32]
     boxes: npt.NDArray[np.float32]
+    # optional: (M,) bool, the boxes no sensor could observe; absent or None: none flagged
 
 
 class FrameDataset(Protocol):
@@ -65,6 +69,12 @@ class FrameSet:
     regmask: np.ndarray  # (F, A', N') float32
     boxes: list[np.ndarray]  # F x (M, 7) float32
     meta: dict[str, Any]
+    ignore: list[np.ndarray] = field(default_factory=list)  # F x (M,) bool; [] = none flagged
+
+    def __post_init__(self) -> None:
+        if not self.ignore and self.boxes:
+            flags = [np.zeros(len(b), dtype=bool) for b in self.boxes]
+            object.__setattr__(self, "ignore", flags)
 
     def __len__(self) -> int:
         return len(self.boxes)
@@ -76,11 +86,24 @@ def cache_key(description: dict[str, Any]) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def ignore_of(sample: FrameSample) -> np.ndarray | None:
+    """The sample's ignore flags (M,) bool, or None where the dataset has none (RADIal)."""
+    flags = getattr(sample, "ignore", None)
+    if flags is None:
+        return None
+    out = np.asarray(flags, dtype=bool).reshape(-1)
+    if len(out) != len(np.asarray(sample.boxes).reshape(-1, 7)):
+        raise DataError(f"{len(out)} ignore flags for {len(sample.boxes)} boxes")
+    return out
+
+
 def fingerprint(sample: FrameSample) -> str:
-    """A short hash of one frame's content (ADC, image, LiDAR grid, boxes)."""
+    """A short hash of one frame's content (ADC, image, LiDAR grid, boxes, ignore flags)."""
     h = hashlib.sha256()
+    flags = ignore_of(sample)
     for a in (sample.adc, sample.image, sample.lidar_grid, sample.boxes):
         h.update(np.ascontiguousarray(a).tobytes())
+    h.update(b"no flags" if flags is None else flags.tobytes())
     return h.hexdigest()[:16]
 
 
@@ -90,6 +113,8 @@ def _compute(
     frontend = RadarFrontend(profile)
     out: dict[str, list[Any]] = {k: [] for k in ("rd", "image", "lidar", "heat", "reg", "regmask")}
     boxes: list[np.ndarray] = []
+    ignore: list[np.ndarray] = []
+    n_flagged = 0  # samples that carried flags
     with torch.no_grad():
         for i in indices:
             s = dataset[int(i)]
@@ -102,8 +127,13 @@ def _compute(
             out["reg"].append(reg)
             out["regmask"].append(regmask)
             boxes.append(np.asarray(s.boxes, np.float32).reshape(-1, 7))
+            flags = ignore_of(s)
+            n_flagged += flags is not None
+            ignore.append(np.zeros(len(boxes[-1]), bool) if flags is None else flags)
     stacked: dict[str, Any] = {k: np.stack(v) for k, v in out.items()}
     stacked["boxes"] = boxes
+    stacked["ignore"] = ignore
+    stacked["n_flagged"] = n_flagged
     return stacked
 
 
@@ -117,7 +147,8 @@ def _write(directory: Path, arrays: dict[str, Any], meta: dict[str, Any]) -> Non
         boxes = arrays["boxes"]
         offsets = np.cumsum([0] + [len(b) for b in boxes])
         flat = np.concatenate(boxes) if boxes else np.zeros((0, 7), np.float32)
-        np.savez(tmp / "boxes.npz", boxes=flat.reshape(-1, 7), offsets=offsets)
+        flags = np.concatenate(arrays["ignore"]) if boxes else np.zeros(0, bool)
+        np.savez(tmp / "boxes.npz", boxes=flat.reshape(-1, 7), offsets=offsets, ignore=flags)
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1, default=str))
         if directory.exists():
             shutil.rmtree(directory)
@@ -136,11 +167,15 @@ def load_frames(directory: Path) -> FrameSet:
             for k in ("rd", "image", "lidar", "heat", "reg", "regmask")
         }
         with np.load(directory / "boxes.npz") as z:
-            flat, offsets = z["boxes"], z["offsets"]
-    except (OSError, ValueError, json.JSONDecodeError) as err:
+            flat, offsets, flags = z["boxes"], z["offsets"], z["ignore"]
+    except (OSError, ValueError, KeyError, json.JSONDecodeError) as err:
         raise DataError(f"frame cache {directory} is unreadable: {err}") from err
-    boxes = [flat[offsets[i] : offsets[i + 1]] for i in range(len(offsets) - 1)]
-    return FrameSet(boxes=boxes, meta=meta, **arrays)
+    if flags.shape != (len(flat),) or flags.dtype != np.bool_:
+        raise DataError(f"frame cache {directory}: {flags.shape} ignore flags, {len(flat)} boxes")
+    spans = [slice(offsets[i], offsets[i + 1]) for i in range(len(offsets) - 1)]
+    return FrameSet(
+        boxes=[flat[s] for s in spans], meta=meta, ignore=[flags[s] for s in spans], **arrays
+    )
 
 
 def build_frames(
@@ -160,7 +195,12 @@ def build_frames(
     """
     if len(dataset) == 0:
         raise DataError("the dataset has no frames")
-    description = {**description, "fingerprint": fingerprint(dataset[0])}
+    first = dataset[0]
+    description = {
+        **description,
+        "fingerprint": fingerprint(first),
+        "ignore_flags": ignore_of(first) is not None,  # False: the data has none (RADIal)
+    }
     key = cache_key(description)
     meta = {"key": key, "n_frames": len(dataset), **description}
     if cache_dir is not None:
@@ -185,6 +225,9 @@ def build_frames(
         for k in ("rd", "image", "lidar", "heat", "reg", "regmask")
     }
     arrays["boxes"] = [b for p in parts for b in p["boxes"]]
+    arrays["ignore"] = [f for p in parts for f in p["ignore"]]
+    if sum(p["n_flagged"] for p in parts) not in (0, n):
+        raise DataError("some frames carry ignore flags and others do not")
     if cache_dir is None:
         return FrameSet(meta=meta, **arrays)
     directory = cache_dir / f"frames-{key}"

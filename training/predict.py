@@ -32,7 +32,23 @@ def predict(
 
 
 def evaluate_model(
-    model: DeeperRadarModel, frames: FrameSet, protocol: str = "coco", device: str = "cpu"
+    model: DeeperRadarModel,
+    frames: FrameSet,
+    protocol: str = "coco",
+    device: str = "cpu",
+    ignored: str = "dontcare",
 ) -> tuple[dict[str, Any], list[np.ndarray]]:
+    """AP of the deploy-time predictions on ``frames`` and the predictions themselves.
+
+    The frames' ignore flags (cars no sensor could observe) are honoured as KITTI's DontCare
+    under ``ignored="dontcare"``; ``"miss"`` is the earlier protocol (every car counts). The
+    metrics name the protocol (``ignored``), the flagged cars per band (``n_ignored``,
+    ``n_ignored_0_50``, ``n_ignored_50_100``) and whether the data had flags at all
+    (``ignore_flags``: False for RADIal's recordings, whose flags are all False).
+    """
     preds = predict(model, frames, device=device)
-    return evaluate(preds, frames.boxes, protocol=protocol), preds
+    metrics = evaluate(
+        preds, frames.boxes, protocol=protocol, ignore=frames.ignore, ignored=ignored
+    )
+    metrics["ignore_flags"] = bool(frames.meta.get("ignore_flags", False))
+    return metrics, preds

@@ -9,6 +9,7 @@ import pytest
 
 from deeperradar.training.cli_eval import main as eval_main
 from deeperradar.training.config import DataConfig, TrainConfig
+from deeperradar.training.data import SyntheticDataset
 from deeperradar.training.detector import DetectorConfig
 from deeperradar.training.eval.preds import ap_from_dump, read_predictions
 from deeperradar.training.loop import train
@@ -47,6 +48,37 @@ def test_eval_writes_metrics_and_a_dump_that_recomputes_them(run: Path, tmp_path
     # the metrics the training run recorded are the same evaluation
     trained = json.loads((run / "metrics.json").read_text())["test"]
     assert trained["ap3d"] == pytest.approx(metrics["ap3d"], abs=1e-9)
+
+
+def test_eval_scores_dontcare_by_default_and_the_old_protocol_on_ask(
+    run: Path, tmp_path: Path
+) -> None:
+    ck = str(run / "checkpoint.pt")
+    scored = {}
+    for mode in ("dontcare", "miss"):
+        out, dump = tmp_path / f"{mode}.json", tmp_path / f"{mode}.jsonl"
+        flag = [] if mode == "dontcare" else ["--ignored", "miss"]
+        assert eval_main([ck, "--out", str(out), "--dump-preds", str(dump), *flag]) == 0
+        scored[mode] = json.loads(out.read_text()), dump
+    dontcare, dump = scored["dontcare"]
+    miss, _ = scored["miss"]
+    assert dontcare["ignored"] == "dontcare" and miss["ignored"] == "miss"
+    assert dontcare["ignore_flags"] is True
+    spec = {"profile": "mini", "split": "test", "seed": 0, "preset": "realistic"}
+    assert dontcare["dataset"] == {**spec, "radial_layouts": False, "start": 0}
+    # the dump carries the simulator's flags, and reproduces either protocol's AP
+    ds = SyntheticDataset("mini", "test", seed=0, size=5)
+    flags = [f.ignore for f in read_predictions(dump)]
+    for i, f in enumerate(flags):
+        assert f is not None and f.tolist() == ds.labels(i)[1].tolist()
+    hidden = sum(int(f.sum()) for f in flags if f is not None)
+    assert hidden > 0 and dontcare["n_ignored"] == hidden and miss["n_ignored"] == 0
+    assert dontcare["n_ignored_0_50"] + dontcare["n_ignored_50_100"] <= hidden
+    assert miss["n_gt"] == dontcare["n_gt"] + hidden
+    for mode, metrics in (("dontcare", dontcare), ("miss", miss)):
+        again = ap_from_dump(dump, ignored=mode)
+        for key in ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev", "n_gt_50_100"):
+            assert again[key] == pytest.approx(metrics[key], abs=1e-9)
 
 
 def test_eval_refuses_bad_checkpoints(

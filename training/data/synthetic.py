@@ -243,6 +243,26 @@ class SyntheticDataset:
         fov = min(self._fov, self.config.camera.half_fov_rad)
         return random_scene(rng, layout, fov, self.profile.max_range_m)
 
+    def _scan(
+        self, scene: Scene, rng_lidar: np.random.Generator
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+        """The LiDAR scan (P, 4) and the ignore flags (M,) it decides."""
+        # The scan also decides which cars no sensor sees, so it runs (from its own stream,
+        # the very points the LiDAR modality gets) even when the modality is off.
+        cfg = self.config
+        scan = scan_lidar(scene, cfg.lidar, cfg.weather, rng_lidar)
+        return scan, ignore_flags(scene, scan, cfg.camera)
+
+    def labels(self, index: int) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
+        """The boxes (M, 7) and ignore flags (M,) of sample ``index`` (``ds[index].boxes``
+        and ``.ignore``) without simulating the radar or rendering the camera."""
+        index = int(index)
+        if index < 0:
+            index += self.size
+        rng_layout, _, _, rng_lidar = self._streams(index)
+        scene = self._scene(rng_layout, index)
+        return scene.boxes.astype(np.float32), self._scan(scene, rng_lidar)[1]
+
     def __getitem__(self, index: int) -> Sample:
         index = int(index)
         if index < 0:
@@ -261,10 +281,7 @@ class SyntheticDataset:
             image = render_image(scene, cfg.camera, weather, rng_camera)
         else:
             image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
-        # The scan also decides which cars no sensor sees, so it runs (from its own stream,
-        # the very points the LiDAR modality gets) even when the modality is off.
-        scan = scan_lidar(scene, cfg.lidar, weather, rng_lidar)
-        ignore = ignore_flags(scene, scan, cfg.camera)
+        scan, ignore = self._scan(scene, rng_lidar)
         points = scan if "lidar" in cfg.modalities else np.zeros((0, 4), np.float32)
         grid = polar_pillars(points, p)
         centre = scene.boxes[:, :3]
