@@ -5,11 +5,12 @@ Each line is ``{"frame": id, "pred": [[score, x, y, z, w, l, h, yaw], ...],
 is an int or a string, unique in the file. A line may also carry ``"ignore": [bool, ...]``,
 one flag per ground-truth box (unobservable boxes, see ``ap``); a dump without it has none.
 Floats are written by ``repr``, so a dump read back holds the very float64 values that were
-written.
+written. A path ending in ``.gz`` is written and read gzip-compressed (the same lines).
 """
 
 from __future__ import annotations
 
+import gzip
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -86,7 +87,10 @@ def write_predictions(path: str | Path, frames: Iterable[FramePredictions]) -> i
             record["ignore"] = fp.ignore.tolist()
         lines.append(json.dumps(record, allow_nan=False) + "\n")
     try:
-        write_atomic(target, "".join(lines), fsync=True, unique=True)
+        data = "".join(lines).encode("utf-8")
+        # mtime 0: the same predictions give the same bytes
+        blob = gzip.compress(data, mtime=0) if target.suffix == ".gz" else data
+        write_atomic(target, blob, fsync=True, unique=True)
     except OSError as err:
         raise DataError(f"cannot write predictions to {target}: {err}") from err
     return len(lines)
@@ -134,8 +138,9 @@ def read_predictions(path: str | Path) -> list[FramePredictions]:
     """Read a dump written by :func:`write_predictions` (blank lines are skipped)."""
     source = Path(path)
     try:
-        text = source.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
+        raw = source.read_bytes()
+        text = (gzip.decompress(raw) if source.suffix == ".gz" else raw).decode("utf-8")
+    except (OSError, UnicodeDecodeError, EOFError) as err:
         raise DataError(f"cannot read predictions from {source}: {err}") from err
     frames: list[FramePredictions] = []
     seen: set[int | str] = set()
