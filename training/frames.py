@@ -36,7 +36,7 @@ from .frontend import RadarFrontend
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: RD cubes in the (Doppler, range, Rx) layout of docs/frontend.md
 
 
 class FrameSample(Protocol):
@@ -57,7 +57,7 @@ class FrameDataset(Protocol):
 class FrameSet:
     """Cached frames of one split: arrays indexed by frame along axis 0."""
 
-    rd: np.ndarray  # (F, N, C, R) complex64
+    rd: np.ndarray  # (F, C, N, R) complex64
     image: np.ndarray  # (F, H, W, 3) uint8
     lidar: np.ndarray  # (F, 4, A, N) float32
     heat: np.ndarray  # (F, A', N') float32
@@ -94,7 +94,7 @@ def _compute(
         for i in indices:
             s = dataset[int(i)]
             adc = torch.from_numpy(np.ascontiguousarray(s.adc))[None]
-            out["rd"].append(frontend.range_doppler(adc)[0].numpy())  # (N, C, R)
+            out["rd"].append(frontend.range_doppler(adc)[0].numpy())  # (C, N, R)
             out["image"].append(np.asarray(s.image, np.uint8))
             out["lidar"].append(np.asarray(s.lidar_grid, np.float32))
             heat, reg, regmask = encode_targets(s.boxes, grid)

@@ -27,10 +27,9 @@ from torch import Tensor, nn
 
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import steering_matrix
-from deeperradar.hwconfig.profile import WINDOWS, Profile
-from deeperradar.runtime.dsp.spectra import fft_window
-
-METHODS = ("gap", "full")
+from deeperradar.hwconfig.profile import Profile
+from deeperradar.runtime.dsp import METHODS, fft_window
+from deeperradar.runtime.dsp.spectra import check_window
 
 
 @dataclass(frozen=True)
@@ -45,10 +44,8 @@ class FrontendConfig:
             raise ConfigError(
                 f"FrontendConfig.method must be one of {METHODS}, got {self.method!r}"
             )
-        if self.window is not None and self.window not in WINDOWS:
-            raise ConfigError(
-                f"FrontendConfig.window must be one of {WINDOWS}, got {self.window!r}"
-            )
+        if self.window is not None:
+            check_window(self.window)
 
 
 # --------------------------------------------------------------------------- stages
@@ -60,26 +57,25 @@ def remove_dc(adc: Tensor) -> Tensor:
 def range_doppler(adc: Tensor, win_range: Tensor, win_doppler: Tensor) -> Tensor:
     """Windowed range FFT over samples, then Doppler FFT over chirps.
 
-    adc (..., C, N, R) complex -> range-Doppler cube (..., N, C, R) complex.
+    adc (..., C, N, R) complex -> range-Doppler cube (..., C, N, R) complex: (Doppler, range,
+    Rx), the one RD layout of the project (docs/frontend.md).
     """
-    x = adc * win_range[:, None]  # (..., C, N, R)
+    x = adc * (win_doppler[:, None] * win_range[None, :])[:, :, None]  # both windows at once
     x = torch.fft.fft(x, dim=-2)  # range bins
-    x = x * win_doppler[:, None, None]
-    x = torch.fft.fft(x, dim=-3)  # (..., C, N, R) Doppler bins
-    rd: Tensor = x.transpose(-3, -2)  # (..., N, C, R)
+    rd: Tensor = torch.fft.fft(x, dim=-3)  # (..., C, N, R) Doppler bins
     return rd
 
 
 def ddm_full(rd: Tensor, tx_offsets: Tensor) -> Tensor:
-    """Every Doppler bin k as a Tx0 candidate: x[..., k, t*R + r] = rd[..., (k + o_t) % C, r].
+    """Every Doppler bin k as a Tx0 candidate: x[..., n, k, t*R + r] = rd[..., (k + o_t) % C, n, r].
 
-    rd (..., N, C, R) -> virtual snapshots (..., N, C, T*R).
+    rd (..., C, N, R) -> virtual snapshots (..., N, C, T*R).
     """
-    n_chirp = rd.shape[-2]
+    n_chirp = rd.shape[-3]
     k = torch.arange(n_chirp, device=rd.device)
     idx = (k[:, None] + tx_offsets[None, :]) % n_chirp  # (C, T)
-    x = rd[..., idx, :]  # (..., N, C, T, R)
-    return x.flatten(-2)  # (..., N, C, T*R)
+    x = rd[..., idx, :, :]  # (..., C, T, N, R)
+    return x.movedim(-2, -4).flatten(-2)  # (..., N, C, T*R)
 
 
 def gap_candidates(
@@ -87,36 +83,36 @@ def gap_candidates(
 ) -> Tensor:
     """Tx0 Doppler bin per (range, reduced bin j): the slot with the least empty-slot energy.
 
-    rd (..., N, C, R); ``rx_weight`` (..., R) weighs each Rx energy by w^2 (the mask; None = all
+    rd (..., C, N, R); ``rx_weight`` (..., R) weighs each Rx energy by w^2 (the mask; None = all
     ones). Returns the chosen bins ``k0 = j + s * slot_width``, int64 (..., N, slot_width).
     """
-    n_chirp, n_rx = rd.shape[-2], rd.shape[-1]
+    n_chirp, n_range = rd.shape[-3], rd.shape[-2]
     n_slots = n_chirp // slot_width
-    power = rd.real.square() + rd.imag.square()  # (..., N, C, R)
+    power = rd.real.square() + rd.imag.square()  # (..., C, N, R)
     if rx_weight is not None:
         power = power * rx_weight.detach().square()[..., None, None, :]  # as runtime.dsp: w^2
-    power = power.sum(dim=-1)  # (..., N, C)
-    power = power.reshape(*power.shape[:-1], n_slots, slot_width)  # (..., N, S, W): s*W + j
+    power = power.sum(dim=-1)  # (..., C, N)
+    power = power.reshape(*power.shape[:-2], n_slots, slot_width, n_range)  # (..., S, W, N)
     energy = torch.zeros_like(power)
     for e in empty_slots:  # energy in slot s + e, for each candidate slot s
-        energy = energy + torch.roll(power, shifts=-e, dims=-2)
-    slot = energy.argmin(dim=-2)  # (..., N, W)
+        energy = energy + torch.roll(power, shifts=-e, dims=-3)
+    slot = energy.argmin(dim=-3).transpose(-1, -2)  # (..., N, W)
     j = torch.arange(slot_width, device=rd.device)
-    del n_rx
     return slot * slot_width + j  # (..., N, W)
 
 
 def ddm_gap(rd: Tensor, k0: Tensor, tx_offsets: Tensor) -> Tensor:
     """Virtual snapshots at the chosen Tx0 bins.
 
-    rd (..., N, C, R), k0 (..., N, W) -> (..., N, W, T*R).
+    rd (..., C, N, R), k0 (..., N, W) -> (..., N, W, T*R).
     """
-    n_chirp = rd.shape[-2]
+    n_chirp, n_rx = rd.shape[-3], rd.shape[-1]
+    n_w, n_t = k0.shape[-1], tx_offsets.shape[0]
     idx = (k0[..., None] + tx_offsets) % n_chirp  # (..., N, W, T)
-    flat = idx.flatten(-2)  # (..., N, W*T)
-    x = torch.gather(rd, -2, flat[..., None].expand(*flat.shape, rd.shape[-1]))  # (..., N, W*T, R)
-    out: Tensor = x.reshape(*x.shape[:-2], k0.shape[-1], -1)  # (..., N, W, T*R): v = t*R + r
-    return out
+    idx = idx.flatten(-2).transpose(-1, -2)  # (..., W*T, N)
+    x = torch.gather(rd, -3, idx[..., None].expand(*idx.shape, n_rx))  # (..., W*T, N, R)
+    x = x.reshape(*x.shape[:-3], n_w, n_t, x.shape[-2], n_rx).movedim(-2, -4)  # (..., N, W, T, R)
+    return x.flatten(-2)  # (..., N, W, T*R): v = t*R + r
 
 
 def beamform_ra(x: Tensor, steering: Tensor, mask: Tensor) -> Tensor:
@@ -141,7 +137,7 @@ def log_compress(ra: Tensor, floor_db: float, ceil_db: float) -> Tensor:
 
 # --------------------------------------------------------------------------- module
 class RadarFrontend(nn.Module):
-    """ADC (B, C, N, R) or range-Doppler (B, N, C, R) + Rx mask (B, R) -> RA map (B, A, N)."""
+    """ADC (B, C, N, R) or range-Doppler (B, C, N, R) + Rx mask (B, R) -> RA map (B, A, N)."""
 
     win_range: Tensor  # (N,) buffers, registered in __init__
     win_doppler: Tensor  # (C,)
@@ -175,7 +171,7 @@ class RadarFrontend(nn.Module):
         self.register_buffer("tx_offsets", torch.from_numpy(profile.tx_offsets.copy()))  # (T,)
 
     def range_doppler(self, adc: Tensor) -> Tensor:
-        """DC removal, windows and both FFTs: (B, C, N, R) complex -> (B, N, C, R) complex64."""
+        """DC removal, windows and both FFTs: (B, C, N, R) complex -> (B, C, N, R) complex64."""
         p = self.profile
         if adc.shape[-3:] != (p.n_chirp, p.n_sample, p.n_rx):
             raise FrameError(
@@ -186,14 +182,21 @@ class RadarFrontend(nn.Module):
         return range_doppler(remove_dc(adc), self.win_range, self.win_doppler)
 
     def virtual_snapshots(self, rd: Tensor, mask: Tensor) -> Tensor:
-        """DDM decoding: rd (B, N, C, R), mask (B, R) -> (B, N, K, D), K = C or slot width."""
+        """DDM decoding: rd (B, C, N, R), mask (B, R) -> (B, N, K, D), K = C or slot width."""
         if self.config.method == "full":
             return ddm_full(rd, self.tx_offsets)
         k0 = gap_candidates(rd, self.profile.slot_width, self.profile.empty_slots, mask)
         return ddm_gap(rd, k0, self.tx_offsets)
 
     def ra_from_rd(self, rd: Tensor, mask: Tensor) -> Tensor:
-        """Masked, normalised RA map from range-Doppler: (B, N, C, R), (B, R) -> (B, A, N)."""
+        """Masked, normalised RA map from range-Doppler: (B, C, N, R), (B, R) -> (B, A, N)."""
+        p = self.profile
+        if rd.dim() != 4 or tuple(rd.shape[1:]) != (p.n_chirp, p.n_sample, p.n_rx):
+            raise FrameError(
+                f"RD must be (B, n_chirp, n_range, n_rx) = (B, {p.n_chirp}, {p.n_sample}, "
+                f"{p.n_rx}), got {tuple(rd.shape)} (a cache from before the (Doppler, range, Rx) "
+                "layout must be rebuilt)"
+            )
         mask = self._check_mask(mask, rd.shape[0])
         x = self.virtual_snapshots(rd, mask)  # (B, N, K, D)
         mask_v = mask.repeat(1, self.profile.n_tx)  # (B, D) Tx-major: v = t*R + r

@@ -22,6 +22,7 @@ from torch import Tensor, nn
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
+from deeperradar.runtime.dsp import ceiling_db
 
 from .data import SceneConfig, SyntheticDataset
 from .frontend import FrontendConfig, RadarFrontend, log_compress
@@ -115,7 +116,7 @@ def data_range(profile: Profile, floor_db: float) -> DataRange:
     tone on all virtual channels (windows are sum-normalised, so 1 ADC count = 0 dB).
     ``floor_db`` is a task constant. Nothing here looks at a map.
     """
-    ceil_db = 20.0 * float(np.log10(float(profile.full_scale) * profile.n_virtual))
+    ceil_db = ceiling_db(profile)
     if not floor_db < ceil_db:
         raise ConfigError(f"floor_db must be below {ceil_db:.1f} dB, got {floor_db}")
     return DataRange(floor_db=float(floor_db), ceil_db=ceil_db)
@@ -141,7 +142,7 @@ def psnr(pred: Tensor, target: Tensor, data_range: float = 1.0) -> Tensor:
 class FrameCache:
     """Range-Doppler cubes and full-array RA targets of one split, as stored in the .npz.
 
-    ``rd`` (F, N, C, R) complex64 (after DC removal, windows and FFTs, all Rx) and
+    ``rd`` (F, C, N, R) complex64 (after DC removal, windows and FFTs, all Rx) and
     ``target`` (F, A, N) float32 (linear full-array RA map, the DDM method of the run).
     """
 
@@ -215,7 +216,7 @@ def build_cache(
     rds, targets = [], []
     with torch.no_grad():
         for adc in frame_source(profile, split, n_frames, seed, source):
-            rd = frontend.range_doppler(torch.from_numpy(np.asarray(adc))[None])  # (1, N, C, R)
+            rd = frontend.range_doppler(torch.from_numpy(np.asarray(adc))[None])  # (1, C, N, R)
             ones = torch.ones(1, profile.n_rx)
             targets.append(frontend.ra_from_rd(rd, ones)[0].numpy())  # (A, N)
             rds.append(rd[0].numpy())

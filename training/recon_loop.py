@@ -174,7 +174,7 @@ def train(
     if design_params:
         groups.append({"params": design_params, "lr": cfg.lr_design})
     opt = torch.optim.Adam(groups)
-    rd = torch.from_numpy(train_cache.rd)  # (F, N, C, R)
+    rd = torch.from_numpy(train_cache.rd)  # (F, C, N, R)
     target = dr.compress(torch.from_numpy(train_cache.target))[:, None]  # (F, 1, A, N)
     fixed_x = None if design.learned else dr.compress(_maps(frontend, rd, design.hard_mask()))
     n_soft = int(round(cfg.steps * (1.0 - cfg.hard_finetune))) if design.learned else 0

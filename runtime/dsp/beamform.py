@@ -1,11 +1,9 @@
 """Beamforming of DDM virtual snapshots, and the per-(profile, Rx) constants it needs.
 
-The beamformer is one complex64 matrix product ``y = S' @ X`` with S' the steering matrix
-of the selected Rx (``hwconfig.geometry.steering_matrix``) with its columns reordered to
-the Rx-major order that ``ddm_decode`` produces, and X the snapshots flattened to
-(n_rx * n_tx, n_range * n_cand). numpy hands that to BLAS ``cgemm``, which runs at the
-same FLOP rate as a real ``sgemm`` of the stacked form ``[Re S, -Im S; Im S, Re S]`` on
-this stack (measured in bench/dsp.py), without building the 2x-sized real operands.
+The beamformer is one complex64 matrix product ``y = X @ S^T``: X the snapshots of
+``ddm_decode`` flattened to (n_range * n_cand, n_tx * n_rx) in hwconfig's Tx-major order, S the
+steering matrix of the selected Rx (``hwconfig.geometry.steering_matrix``). numpy hands it to
+BLAS ``cgemm`` with the long axis as rows, the shape it runs fastest (bench/profile_frontend.py).
 """
 
 from __future__ import annotations
@@ -27,49 +25,52 @@ Float32Array = npt.NDArray[np.float32]
 IntArray = npt.NDArray[np.int64]
 
 
-def tx_major_to_rx_major(steering: Complex64Array, n_tx: int) -> Complex64Array:
-    """Reorder steering columns v = t*n_rx + r (hwconfig) to v' = r*n_tx + t, (n_angle, D)."""
-    n_angle, d = steering.shape
-    if d % n_tx:
-        raise ConfigError(f"steering has {d} columns, not a multiple of n_tx={n_tx}")
-    n_rx = d // n_tx
-    out: Complex64Array = np.ascontiguousarray(
-        steering.reshape(n_angle, n_tx, n_rx).transpose(0, 2, 1).reshape(n_angle, d)
-    )
-    return out
-
-
 @dataclass(frozen=True)
 class ChainConstants:
     """Everything the chain precomputes for one (profile, Rx subset, window); read-only.
 
-    range_window (n_sample,) and doppler_window (n_chirp,) float32 are sum-normalised;
-    steering_rx_major (n_angle, n_rx_sel * n_tx) complex64 is S' (see module docstring);
-    tx_offsets (n_tx,) int64 Doppler bins.
+    window (n_chirp, n_sample, 1) float32 is the Doppler x range window (each sum-normalised);
+    dc_bins (B,) the range bins DC removal changes and dc_spectrum (B,) complex64 the window's
+    spectrum there (the chain removes DC after the range FFT, at those bins only);
+    steering_t (n_tx * n_rx_sel, n_angle) complex64 is S^T; tx_offsets (n_tx,) Doppler bins.
     """
 
     rx: tuple[int, ...]
     window: str
-    range_window: Float32Array
+    window_2d: Float32Array
     doppler_window: Float32Array
-    steering_rx_major: Complex64Array
+    dc_bins: IntArray
+    dc_spectrum: Complex64Array
+    steering_t: Complex64Array
     tx_offsets: IntArray
+
+
+def _dc_terms(range_window: Float32Array) -> tuple[IntArray, Complex64Array]:
+    spectrum = np.fft.fft(range_window.astype(np.float64))
+    # the float32 window's rounding leaves ~1e-8 elsewhere; a real side lobe is far above 1e-5
+    bins = np.flatnonzero(np.abs(spectrum) > 1e-5 * np.abs(spectrum).max()).astype(np.int64)
+    return bins, spectrum[bins].astype(np.complex64)
 
 
 @lru_cache(maxsize=64)
 def chain_constants(profile: Profile, rx: tuple[int, ...], window: str) -> ChainConstants:
     """Build (once per key, LRU-cached) the constants for ``rx`` (ascending profile indices)."""
-    s = steering_matrix(profile, rx=list(rx))  # (n_angle, T*R) Tx-major
-    s_rx = tx_major_to_rx_major(s, profile.n_tx)
+    s_t = np.ascontiguousarray(steering_matrix(profile, rx=list(rx)).T)  # (T*R, A)
     offs = np.asarray(profile.tx_offsets, dtype=np.int64).copy()
-    for arr in (s_rx, offs):
+    w_r = fft_window(window, profile.n_sample)
+    w_d = fft_window(window, profile.n_chirp)
+    w2 = (w_d[:, None] * w_r[None, :])[:, :, None].astype(np.float32)
+    bins, spec = _dc_terms(w_r)
+    for arr in (s_t, offs, w2, bins, spec):
         arr.flags.writeable = False
     return ChainConstants(
         rx=rx,
         window=window,
-        range_window=fft_window(window, profile.n_sample),
-        doppler_window=fft_window(window, profile.n_chirp),
-        steering_rx_major=s_rx,
+        window_2d=w2,
+        doppler_window=w_d,
+        dc_bins=bins,
+        dc_spectrum=spec,
+        steering_t=s_t,
         tx_offsets=offs,
     )
 
@@ -86,42 +87,36 @@ def with_steering(
             f"steering must be complex (n_angle, n_tx * n_rx_sel) = {expected}, "
             f"got {s.dtype} {s.shape}"
         )
-    s_rx = tx_major_to_rx_major(s.astype(np.complex64), profile.n_tx)
-    s_rx.flags.writeable = False
-    return replace(consts, steering_rx_major=s_rx)
-
-
-def beamform_rx_major(
-    snapshots: Complex64Array, steering_rx_major: Complex64Array
-) -> Complex64Array:
-    """y = S' @ x for snapshots (n_rx, n_tx, n_range, n_cand) -> (n_angle, n_range, n_cand)."""
-    n_rx, n_tx, n_range, n_cand = snapshots.shape
-    if steering_rx_major.shape[1] != n_rx * n_tx:
-        raise ConfigError(
-            f"steering has {steering_rx_major.shape[1]} columns, snapshots give "
-            f"{n_rx}*{n_tx}={n_rx * n_tx} virtual channels"
-        )
-    x = snapshots.reshape(n_rx * n_tx, n_range * n_cand)  # (D, M), contiguous from the gather
-    y: Complex64Array = np.matmul(steering_rx_major, x)  # (n_angle, M) via BLAS cgemm
-    return y.reshape(-1, n_range, n_cand)
+    s_t = np.ascontiguousarray(s.astype(np.complex64).T)
+    s_t.flags.writeable = False
+    return replace(consts, steering_t=s_t)
 
 
 def beamform(snapshots: Complex64Array, steering: Complex64Array) -> Complex64Array:
     """Beamform DDM snapshots with a Tx-major steering matrix (as hwconfig builds it).
 
-    ``snapshots`` (n_rx, n_tx, n_range, n_cand) complex64 from ``ddm_decode``;
-    ``steering`` (n_angle, n_tx * n_rx) complex64, column v = t * n_rx + r, row
-    conj(a(theta)). Returns y (n_angle, n_range, n_cand) complex64 with
-    ``y[a, i, c] = sum_{t, r} steering[a, t*n_rx + r] * snapshots[r, t, i, c]``.
+    ``snapshots`` (n_range, n_cand, n_tx, n_rx) complex64 from ``ddm_decode``; ``steering``
+    (n_angle, n_tx * n_rx) complex64, column v = t * n_rx + r, row conj(a(theta)). Returns y
+    (n_range, n_cand, n_angle) complex64 with
+    ``y[i, c, a] = sum_{t, r} steering[a, t*n_rx + r] * snapshots[i, c, t, r]``.
     """
-    return beamform_rx_major(snapshots, tx_major_to_rx_major(steering, snapshots.shape[1]))
+    return beamform_t(snapshots, np.ascontiguousarray(steering.T))
+
+
+def beamform_t(snapshots: Complex64Array, steering_t: Complex64Array) -> Complex64Array:
+    """``beamform`` with S^T (n_tx * n_rx, n_angle) given: one cgemm, (n_range, n_cand, A)."""
+    n_range, n_cand, n_tx, n_rx = snapshots.shape
+    if steering_t.shape[0] != n_rx * n_tx:
+        raise ConfigError(
+            f"steering has {steering_t.shape[0]} columns, snapshots give "
+            f"{n_tx}*{n_rx}={n_rx * n_tx} virtual channels"
+        )
+    x = snapshots.reshape(n_range * n_cand, n_tx * n_rx)  # contiguous from the gather
+    y: Complex64Array = np.matmul(x, steering_t)  # (M, A) via BLAS cgemm
+    return y.reshape(n_range, n_cand, -1)
 
 
 def mean_magnitude(y: Complex64Array) -> Float32Array:
-    """RA magnitude, mean |y| over candidates: (n_angle, n_range, n_cand) -> (n_angle, n_range)."""
-    n_cand = y.shape[-1]
-    mag = np.abs(y).reshape(-1, n_cand)  # (n_angle * n_range, n_cand) float32
-    # a mat-vec with 1/n_cand: numpy's reduction over a short last axis is ~10x slower
-    avg = np.full(n_cand, 1.0 / n_cand, dtype=np.float32)
-    out: Float32Array = (mag @ avg).reshape(y.shape[:-1])
+    """RA magnitude, mean |y| over candidates: (n_range, n_cand, A) -> (A, n_range)."""
+    out: Float32Array = np.abs(y).mean(axis=1, dtype=np.float32).T  # middle-axis mean: fast
     return out

@@ -41,20 +41,19 @@ IntArray = npt.NDArray[np.int64]
 
 
 def doppler_power(rd: Complex64Array, weights: Float32Array | None = None) -> Float32Array:
-    """Rx-summed power ``sum_r w_r^2 |rd[r]|^2`` for the gap test, (n_range, n_doppler).
+    """Rx-summed power ``sum_r w_r^2 |rd[..., r]|^2`` for the gap test, (n_doppler, n_range).
 
-    ``rd`` is (n_rx, n_range, n_doppler) complex64.
-
-    ``weights`` (n_rx,) are the mask values of the Rx (all 1 when None), so the gap test
-    sees exactly the masked signal that is beamformed.
+    ``rd`` is the RD cube (n_doppler, n_range, n_rx) complex64; ``weights`` (n_rx,) are the
+    mask values of the Rx (all 1 when None), so the gap test sees exactly the masked signal
+    that is beamformed.
     """
-    mag = np.abs(rd)  # (R, n_range, n_doppler) float32; one pass, faster than re^2 + im^2
-    mag *= mag
+    n_d, n_r, n_rx = rd.shape
+    v = np.ascontiguousarray(rd).view(np.float32).reshape(n_d, n_r, n_rx, 2)  # re/im pairs
     if weights is None:
-        out: Float32Array = mag.sum(axis=0, dtype=np.float32)
+        out: Float32Array = np.einsum("dnri,dnri->dn", v, v)  # one pass, no |x| temporary
     else:
-        w2 = (weights.astype(np.float32) ** 2).reshape(-1)
-        out = np.tensordot(w2, mag, axes=(0, 0)).astype(np.float32, copy=False)
+        w2 = weights.astype(np.float32) ** 2
+        out = np.einsum("dnri,dnri,r->dn", v, v, w2)
     return out
 
 
@@ -66,42 +65,48 @@ def full_tx0_bins(n_range: int, n_chirp: int) -> IntArray:
 def gap_tx0_bins(power: Float32Array, profile: Profile) -> IntArray:
     """Tx0 Doppler bin per (range bin, reduced bin q) by the empty-slot test, (n_range, W).
 
-    ``power`` is (n_range, n_chirp) from ``doppler_power``; W = profile.slot_width. Entry
+    ``power`` is (n_chirp, n_range) from ``doppler_power``; W = profile.slot_width. Entry
     [i, q] is s * W + q for the slot s in 0..n_slots-1 minimising
-    ``sum_{e in profile.empty_slots} power[i, ((s + e) mod n_slots) * W + q]``.
+    ``sum_{e in profile.empty_slots} power[((s + e) mod n_slots) * W + q, i]``.
     Ties (e.g. an all-zero range bin) go to the lowest slot.
     """
-    n_range, n_chirp = power.shape
+    n_chirp, n_range = power.shape
     if n_chirp != profile.n_chirp:
         raise FrameError(f"power must have {profile.n_chirp} Doppler bins, got {n_chirp}")
     n_slots, w = profile.n_slots, profile.slot_width
-    p3 = power.reshape(n_range, n_slots, w)  # (n_range, slot, q)
+    p3 = power.reshape(n_slots, w, n_range)  # (slot, q, range)
     gap = np.zeros_like(p3)
     for e in profile.empty_slots:
-        # gap[:, s] += p3[:, (s + e) % n_slots]: the energy e slots after candidate slot s
-        gap += np.roll(p3, -e, axis=1)
-    slot = np.argmin(gap, axis=1)  # (n_range, W)
-    bins: IntArray = slot.astype(np.int64) * w + np.arange(w, dtype=np.int64)
-    return bins
+        # gap[s] += p3[(s + e) % n_slots]: the energy e slots after candidate slot s
+        gap += np.roll(p3, -e, axis=0)
+    slot = np.argmin(gap, axis=0)  # (W, n_range)
+    bins: IntArray = (slot.astype(np.int64) * w + np.arange(w, dtype=np.int64)[:, None]).T
+    return np.ascontiguousarray(bins)
 
 
-def ddm_decode(rd: Complex64Array, tx_offsets: IntArray, tx0_bins: IntArray) -> Complex64Array:
+def ddm_decode(
+    rd: Complex64Array, tx_offsets: IntArray, tx0_bins: IntArray, range_start: int = 0
+) -> Complex64Array:
     """Gather the virtual-channel snapshots of the Tx0 candidates.
 
-    ``x[r, t, i, c] = rd[r, i, (tx0_bins[i, c] + o_t) mod n_doppler]``.
+    ``x[i, c, t, r] = rd[(tx0_bins[i, c] + o_t) mod n_doppler, range_start + i, r]``.
 
-    Shapes: ``rd`` (n_rx, n_range, n_doppler) complex64; ``tx_offsets`` (n_tx,) Doppler
-    bins; ``tx0_bins`` (n_range, n_cand) Tx0 bins (``full_tx0_bins`` or
-    ``gap_tx0_bins``). Returns (n_rx, n_tx, n_range, n_cand) complex64: virtual channel
-    (t, r) is ``x[r, t]``. The Rx-major leading axes let one gather produce the
-    beamformer's operand without a transpose; ``beamform`` takes care of the order.
+    Shapes: ``rd`` (n_doppler, n_range, n_rx) complex64; ``tx_offsets`` (n_tx,) Doppler
+    bins; ``tx0_bins`` (n_i, n_cand) Tx0 bins of range bins ``range_start ..
+    range_start + n_i - 1`` (``full_tx0_bins`` or ``gap_tx0_bins``; all of them by default).
+    Returns (n_range, n_cand, n_tx, n_rx) complex64: virtual channel v = t * n_rx + r
+    (hwconfig's Tx-major order) is ``x[..., t, r]``. Each (t) picks a whole Rx row, so the
+    gather copies contiguous rows and its output is the beamformer's operand as it is.
     """
-    n_rx, n_range, n_dop = rd.shape
-    if tx0_bins.ndim != 2 or tx0_bins.shape[0] != n_range:
-        raise ConfigError(f"tx0_bins must be (n_range={n_range}, n_cand), got {tx0_bins.shape}")
+    n_dop, n_range, n_rx = rd.shape
+    if tx0_bins.ndim != 2 or not 0 <= range_start <= n_range - tx0_bins.shape[0]:
+        raise ConfigError(
+            f"tx0_bins must be (n_i, n_cand) for range bins {range_start}.. of {n_range}, "
+            f"got {tx0_bins.shape}"
+        )
     offs = np.asarray(tx_offsets, dtype=np.int64)
-    row = np.arange(n_range, dtype=np.int64)[:, None] * n_dop  # (n_range, 1)
-    lin = row[None] + (tx0_bins[None] + offs[:, None, None]) % n_dop  # (T, n_range, n_cand)
-    flat = np.ascontiguousarray(rd).reshape(n_rx, n_range * n_dop)
-    out: Complex64Array = np.take(flat, lin, axis=1)  # (R, T, n_range, n_cand)
+    dop = (tx0_bins[:, :, None] + offs[None, None, :]) % n_dop  # (n_i, n_cand, T)
+    rng = np.arange(range_start, range_start + tx0_bins.shape[0], dtype=np.int64)
+    rows = dop * n_range + rng[:, None, None]
+    out: Complex64Array = np.take(rd.reshape(n_dop * n_range, n_rx), rows, axis=0)
     return out

@@ -1,14 +1,16 @@
 """ADC frame -> normalised range-azimuth (RA) map: the numpy reference chain (DESIGN 3.3).
 
-Chain, for the complex ADC ``(n_chirp, n_sample, n_rx_sel)`` of the selected Rx:
+Chain, for the complex ADC ``(n_chirp, n_sample, n_rx_sel)`` of the selected Rx, which stays in
+that axis order throughout (docs/frontend.md: the RD cube is (Doppler, range, Rx)):
 
-1. move to the channel-first cube (n_rx_sel, n_chirp, n_sample) and remove each
-   (Rx, chirp)'s mean over samples (``remove_dc``);
-2. range FFT over samples with the profile's window (sum-normalised);
-3. Doppler FFT over chirps, same window kind -> RD cube (n_rx_sel, n_range, n_chirp);
+1. both windows (sum-normalised, the profile's kind) in one product;
+2. range FFT over samples, in place; DC removal (each (Rx, chirp)'s mean over samples) as
+   the exact correction it is in the spectrum: only the range bins where the window's spectrum
+   is non-zero change (0, 1 and N-1 for Hann);
+3. Doppler FFT over chirps, in place -> RD cube (n_chirp, n_range, n_rx_sel);
 4. DDM decoding: Tx0 candidates by the gap test (``method="gap"``, default; slot_width
    candidates per range bin) or every Doppler bin (``method="full"``, the RADIal
-   reference), then the virtual-channel gather (see ``ddm``);
+   reference), then the virtual-channel gather of whole Rx rows (see ``ddm``);
 5. beamforming ``y = S (m ⊙ x)`` with the (sub)steering matrix of the selected Rx, one
    complex64 matmul;
 6. ``RA[theta, range] = (D / sum(m ⊙ 1)) * mean_c |y|`` over the method's candidates c,
@@ -34,17 +36,17 @@ import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import validate_rx
-from deeperradar.hwconfig.profile import WINDOWS, Profile
+from deeperradar.hwconfig.profile import Profile
 
 from .beamform import (
     ChainConstants,
-    beamform_rx_major,
+    beamform_t,
     chain_constants,
     mean_magnitude,
     with_steering,
 )
 from .ddm import ddm_decode, doppler_power, full_tx0_bins, gap_tx0_bins
-from .spectra import fft_last
+from .spectra import fft_inplace, window_name
 
 Complex64Array = npt.NDArray[np.complex64]
 Float32Array = npt.NDArray[np.float32]
@@ -75,21 +77,18 @@ def _check_adc(adc: object, profile: Profile, n_rx_sel: int) -> Complex64Array:
 def _check_options(profile: Profile, method: str, window: str | None) -> str:
     if method not in METHODS:
         raise ConfigError(f"method must be one of {METHODS}, got {method!r}")
-    win = profile.window if window is None else window
-    if win not in WINDOWS:
-        raise ConfigError(f"window must be one of {WINDOWS}, got {win!r}")
-    return win
+    return window_name(profile, window)
 
 
 def range_doppler(
     adc: Complex64Array, profile: Profile, rx: RxList = None, window: str | None = None
 ) -> Complex64Array:
-    """Range-Doppler cube of the listed Rx, complex64 (n_rx_sel, n_range, n_chirp).
+    """Range-Doppler cube of the listed Rx, complex64 (n_chirp, n_range, n_rx_sel).
 
     ``adc`` is complex64 (n_chirp, n_sample, n_rx_sel), validated as in ``range_azimuth``.
 
-    Steps 1-3 of the chain; complex64; Doppler bins unshifted (bin k = k / n_chirp cycles
-    per chirp), so Tx t of a target with Doppler bin f_D sits at (f_D + o_t) mod n_chirp.
+    Steps 1-3 of the chain; Doppler bins unshifted (bin k = k / n_chirp cycles per chirp),
+    so Tx t of a target with Doppler bin f_D sits at (f_D + o_t) mod n_chirp.
     """
     rx_idx = validate_rx(profile, rx)
     win = _check_options(profile, "gap", window)
@@ -101,24 +100,19 @@ def range_doppler(
 def _range_doppler(
     adc: Complex64Array, consts: ChainConstants, times: dict[str, float] | None
 ) -> Complex64Array:
-    # Fused form of remove_dc -> range_fft -> doppler_fft on the channel-first cube (same
-    # numbers, tested): each pass writes straight into the layout the next FFT wants, so
-    # the frame is transposed twice in total instead of copied five times.
     t0 = time.perf_counter()
-    n_c, n_s, n_r = adc.shape
-    dc = adc.mean(axis=1, dtype=np.complex64)  # (C, R)
-    cube = np.empty((n_r, n_c, n_s), dtype=np.complex64)
-    np.subtract(adc.transpose(2, 0, 1), dc.T[:, :, None], out=cube)  # (R, C, N)
-    cube *= consts.range_window
-    rc = fft_last(cube)  # (R, C, n_range)
+    cube = np.multiply(adc, consts.window_2d, dtype=np.complex64)  # (C, N, R) windowed
+    fft_inplace(cube, axis=1)  # range bins
+    # DC removal, exact: sum_n w_d w_r (x - m) = (the windowed FFT) - w_d m * W_r(k)
+    mean = np.einsum("cnr->cr", adc) * np.float32(1.0 / adc.shape[1])  # (C, R)
+    dc = (consts.doppler_window[:, None] * mean)[:, None, :]  # (C, 1, R)
+    cube[:, consts.dc_bins, :] -= dc * consts.dc_spectrum[None, :, None]
     t1 = time.perf_counter()
-    cube_t = np.empty((n_r, n_s, n_c), dtype=np.complex64)
-    np.multiply(rc.transpose(0, 2, 1), consts.doppler_window, out=cube_t)  # (R, n_range, C)
-    rd = fft_last(cube_t)  # (R, n_range, n_chirp)
+    fft_inplace(cube, axis=0)  # Doppler bins: (C, n_range, R)
     if times is not None:
         times["range_fft"] = t1 - t0
         times["doppler_fft"] = time.perf_counter() - t1
-    return rd
+    return cube
 
 
 def _ra_core(
@@ -129,31 +123,31 @@ def _ra_core(
     method: str,
     times: dict[str, float] | None,
 ) -> Float32Array:
-    rd = _range_doppler(adc, consts, times)  # (R, n_range, C)
-    s = consts.steering_rx_major  # (A, R*T), column r*T + t
+    rd = _range_doppler(adc, consts, times)  # (C, n_range, R)
+    s_t = consts.steering_t  # (T*R, A), row t*R + r
     if weights is not None:
-        # m ⊙ x folded into the steering columns: cheaper than scaling the RD cube
-        s = s * np.repeat(weights, profile.n_tx)[None, :].astype(np.complex64)
-    n_rx_sel, n_range, n_chirp = rd.shape
+        # m ⊙ x folded into the steering: the smallest operand of the largest product
+        s_t = s_t * np.tile(weights, profile.n_tx)[:, None].astype(np.complex64)
+    n_chirp, n_range, n_rx_sel = rd.shape
     sum_m = float(n_rx_sel if weights is None else weights.sum())
     norm = np.float32(profile.n_rx / sum_m)  # D / sum(m ⊙ 1); the n_tx factor cancels
     t_ddm = t_bf = 0.0
     if method == "gap":
         t0 = time.perf_counter()
         bins = gap_tx0_bins(doppler_power(rd, weights), profile)  # (n_range, W)
-        x = ddm_decode(rd, consts.tx_offsets, bins)  # (R, T, n_range, W)
+        x = ddm_decode(rd, consts.tx_offsets, bins)  # (n_range, W, T, R)
         t1 = time.perf_counter()
-        ra = mean_magnitude(beamform_rx_major(x, s))  # (A, n_range)
+        ra = mean_magnitude(beamform_t(x, s_t))  # (A, n_range)
         t_ddm, t_bf = t1 - t0, time.perf_counter() - t1
     else:
-        ra = np.empty((s.shape[0], n_range), dtype=np.float32)
+        ra = np.empty((s_t.shape[1], n_range), dtype=np.float32)
         block = max(1, _FULL_ROWS_PER_BLOCK // n_chirp)
         for i0 in range(0, n_range, block):
             i1 = min(n_range, i0 + block)
             t0 = time.perf_counter()
-            x = ddm_decode(rd[:, i0:i1], consts.tx_offsets, full_tx0_bins(i1 - i0, n_chirp))
+            x = ddm_decode(rd, consts.tx_offsets, full_tx0_bins(i1 - i0, n_chirp), i0)
             t1 = time.perf_counter()
-            ra[:, i0:i1] = mean_magnitude(beamform_rx_major(x, s))
+            ra[:, i0:i1] = mean_magnitude(beamform_t(x, s_t))
             t_ddm += t1 - t0
             t_bf += time.perf_counter() - t1
     ra *= norm
@@ -224,6 +218,33 @@ def range_azimuth_masked(
     return _ra_core(adc[:, :, active], profile, consts, weights, method, None)
 
 
+def ceiling_db(profile: Profile) -> float:
+    """Top of the RA map's dB window: a full-scale tone beamformed on all virtual channels.
+
+    The one home of that number: ``log_compress``, the exported graph (``log_affine``) and the
+    torch twin all take it from here.
+    """
+    return 20.0 * float(np.log10(float(profile.full_scale) * profile.n_virtual))
+
+
+def _check_floor(profile: Profile, floor_db: float) -> float:
+    ceil_db = ceiling_db(profile)
+    if not floor_db < ceil_db:
+        raise ConfigError(f"floor_db must be below {ceil_db:.1f} dB, got {floor_db}")
+    return ceil_db
+
+
+def log_affine(profile: Profile, floor_db: float) -> tuple[float, float, float]:
+    """``log_compress`` as ``clip(a * ln(max(ra, tiny)) + b, 0, 1)``: returns (tiny, a, b).
+
+    Same fixed dB window as ``log_compress``, written with a natural log so a graph needs one
+    Log, one Mul and one Add.
+    """
+    span = _check_floor(profile, floor_db) - floor_db
+    a = 20.0 / (float(np.log(10.0)) * span)
+    return float(10.0 ** (floor_db / 20.0)), a, -floor_db / span
+
+
 def log_compress(ra: Float32Array, profile: Profile, floor_db: float = -40.0) -> Float32Array:
     """Map an RA map to [0, 1] on a fixed dB scale (for the network), float32, same shape.
 
@@ -234,9 +255,7 @@ def log_compress(ra: Float32Array, profile: Profile, floor_db: float = -40.0) ->
     magnitude of a full-scale tone on all virtual channels. Uses no statistic of the
     frame, so maps of different frames and n_R stay comparable.
     """
-    ceil_db = 20.0 * np.log10(float(profile.full_scale) * profile.n_virtual)
-    if not floor_db < ceil_db:
-        raise ConfigError(f"floor_db must be below {ceil_db:.1f} dB, got {floor_db}")
+    ceil_db = _check_floor(profile, floor_db)
     tiny = np.float32(10.0 ** (floor_db / 20.0))
     db = 20.0 * np.log10(np.maximum(ra, tiny, dtype=np.float32))
     out: Float32Array = np.clip((db - floor_db) / (ceil_db - floor_db), 0.0, 1.0).astype(np.float32)

@@ -1,65 +1,66 @@
-"""Range and Doppler spectra: DC removal, FFT windows, and windowed FFTs along one axis.
+"""FFT windows and the in-place FFTs of the numpy chain, with an explicit backend and thread count.
 
-Every function here is pure and works along an explicit ``axis``; the chain in
-``ra_map`` calls them on the channel-first cube ``(n_rx, n_chirp, n_sample)``, where both
-FFTs run along the last (contiguous) axis.
+The chain keeps one cube layout from the ADC to the beamformer, ``(n_chirp, n_sample, n_rx)``
+= (Doppler, range, Rx) once transformed (docs/frontend.md), so both FFTs run in place along an
+axis that is not the last: scipy's pocketfft does that at the speed of a contiguous transform
+(bench/profile_frontend.py) and saves the two whole-cube transposes a last-axis FFT would need.
+
+Backend: ``scipy.fft`` (a runtime dependency; numpy's own FFT has no in-place form and is
+several times slower on complex64), with ``workers`` threads, 1 unless ``set_fft_workers``
+says otherwise -- the runtime's ``--fft-threads``.
 
 Scale: the FFT windows are divided by their sum (coherent gain), so a complex tone of
-amplitude ``a`` ADC counts that sits exactly on a bin comes out of ``windowed_fft`` with
-magnitude ``a``. The RA map's scale (and ``log_compress``) rests on that.
+amplitude ``a`` ADC counts that sits exactly on a bin comes out with magnitude ``a``. The RA
+map's scale (and ``log_compress``) rests on that.
 """
 
 from __future__ import annotations
 
-import importlib
-import os
 from functools import lru_cache
-from types import ModuleType
 
 import numpy as np
 import numpy.typing as npt
+import scipy.fft
 
 from deeperradar.hwconfig.errors import ConfigError
-from deeperradar.hwconfig.profile import WINDOWS
+from deeperradar.hwconfig.profile import WINDOWS, Profile
 
 Complex64Array = npt.NDArray[np.complex64]
 Float32Array = npt.NDArray[np.float32]
 
-
-def _scipy_fft() -> ModuleType | None:
-    # scipy's pocketfft runs single precision natively and is ~4x faster than numpy's
-    # complex64 path here; it ships with the [train] extra but is not a runtime dependency.
-    try:
-        sfft: ModuleType = importlib.import_module("scipy.fft")
-    except ImportError:
-        return None
-    return sfft
-
-
-_SFFT = _scipy_fft()
-_WORKERS = os.cpu_count() or 1
-FFT_BACKEND = "scipy.fft" if _SFFT is not None else "numpy.fft (complex128 internally)"
+FFT_BACKEND = f"scipy.fft {scipy.__version__} (pocketfft, complex64 in place)"
+_WORKERS = 1
 
 
 def set_fft_workers(n: int) -> None:
-    """Threads scipy's FFT may use (the runtime's ``--fft-threads``; default: every core)."""
+    """Threads the chain's FFTs may use (the runtime's ``--fft-threads``; default 1)."""
     global _WORKERS
     if n < 1:
         raise ConfigError(f"FFT workers must be >= 1, got {n}")
     _WORKERS = n
 
 
-def fft_last(x: Complex64Array) -> Complex64Array:
-    """Forward DFT (numpy sign convention) along the last axis, complex64 in and out."""
-    if _SFFT is not None:
-        # independent lines: threading over them changes no number, only the wall time
-        out: Complex64Array = _SFFT.fft(x, axis=-1, workers=_WORKERS)
-        return out
-    # numpy's single-precision FFT is about 2x slower than its double path on x86 builds
-    # we measured, so the fallback computes in double and rounds back once.
-    wide = np.fft.fft(x.astype(np.complex128), axis=-1)
-    res: Complex64Array = wide.astype(np.complex64)
-    return res
+def fft_workers() -> int:
+    """The FFT thread count in force (recorded by the benches)."""
+    return _WORKERS
+
+
+def fft_inplace(x: Complex64Array, axis: int) -> Complex64Array:
+    """Forward DFT (numpy sign convention) of complex64 ``x`` along ``axis``, overwriting ``x``."""
+    out: Complex64Array = scipy.fft.fft(x, axis=axis, overwrite_x=True, workers=_WORKERS)
+    return out
+
+
+def check_window(name: str) -> str:
+    """``name`` if it is a window kind the chains know (``WINDOWS``), else a ConfigError."""
+    if name not in WINDOWS:
+        raise ConfigError(f"window must be one of {WINDOWS}, got {name!r}")
+    return name
+
+
+def window_name(profile: Profile, window: str | None) -> str:
+    """The window kind a chain uses: ``window``, or the profile's when None."""
+    return check_window(profile.window if window is None else window)
 
 
 @lru_cache(maxsize=16)
@@ -83,46 +84,7 @@ def fft_window(name: str, n: int) -> Float32Array:
     Periodic windows match ``torch.hann_window(n)`` / ``torch.hamming_window(n)`` up to
     the 1/sum scale. The returned array is read-only (it is cached).
     """
-    if name not in WINDOWS:
-        raise ConfigError(f"window must be one of {WINDOWS}, got {name!r}")
+    check_window(name)
     if n < 1:
         raise ConfigError(f"window length must be >= 1, got {n}")
     return _window_cached(name, n)
-
-
-def remove_dc(x: Complex64Array, axis: int = -1) -> Complex64Array:
-    """Subtract each channel's mean along ``axis`` (the receiver's DC offset), any shape.
-
-    Applied along fast time (samples) per chirp and Rx, this removes the I/Q offset and
-    its chirp-to-chirp drift; for a target on an integer range bin other than 0 the mean
-    is exactly zero, so targets are untouched.
-    """
-    mean = x.mean(axis=axis, keepdims=True, dtype=np.complex64)
-    out: Complex64Array = (x - mean).astype(np.complex64, copy=False)
-    return out
-
-
-def windowed_fft(x: Complex64Array, window: Float32Array, axis: int = -1) -> Complex64Array:
-    """Window along ``axis`` then FFT along it; complex64, shape unchanged.
-
-    ``window`` has shape (x.shape[axis],) (use ``fft_window``). Bin k of the output holds
-    the frequency k / n cycles per sample (numpy sign, no fftshift).
-    """
-    moved = np.moveaxis(x, axis, -1)
-    if window.shape != (moved.shape[-1],):
-        raise ConfigError(f"window must have shape ({moved.shape[-1]},), got {window.shape}")
-    spec = fft_last(np.multiply(moved, window, dtype=np.complex64))
-    return np.moveaxis(spec, -1, axis)
-
-
-def range_fft(cube: Complex64Array, window: Float32Array, axis: int = -1) -> Complex64Array:
-    """Range spectrum: windowed FFT over samples (``axis``); bin b = range b * dR."""
-    return windowed_fft(cube, window, axis)
-
-
-def doppler_fft(cube: Complex64Array, window: Float32Array, axis: int = -1) -> Complex64Array:
-    """Doppler spectrum: windowed FFT over chirps (``axis``); bin k = k / n_chirp cyc/chirp.
-
-    Under DDM, Tx t of a target with Doppler f_D bins lands on bin (f_D + o_t) mod n_chirp.
-    """
-    return windowed_fft(cube, window, axis)

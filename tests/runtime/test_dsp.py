@@ -13,7 +13,6 @@ from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import (
     beamform,
     ddm_decode,
-    doppler_fft,
     doppler_power,
     fft_window,
     gap_tx0_bins,
@@ -21,8 +20,7 @@ from deeperradar.runtime.dsp import (
     range_azimuth,
     range_azimuth_masked,
     range_doppler,
-    range_fft,
-    remove_dc,
+    set_fft_workers,
 )
 
 # Rx subsets spread over the array (chips 0..3), so even 3 Rx keep a wide aperture.
@@ -96,7 +94,7 @@ def test_ddm_separates_the_twelve_tx(mini: Profile) -> None:
     """Each Tx lands on (f_D + o_t) mod n_chirp at the tone amplitude; empty slots stay dark."""
     f_d, rbin, amp = 7, 25, 50.0
     adc = simulate_adc(mini, target(mini, rbin, 0.0, f_d, amp), rx=[3])
-    spec = np.abs(range_doppler(adc, mini, rx=[3])[0, rbin])  # (n_chirp,)
+    spec = np.abs(range_doppler(adc, mini, rx=[3])[:, rbin, 0])  # (n_chirp,)
     expected = (f_d + mini.tx_offsets) % mini.n_chirp
     # Tx at broadside add in phase on one Rx; each Tx alone is a unit-gain tone.
     np.testing.assert_allclose(spec[expected], amp, rtol=1e-3)
@@ -105,7 +103,7 @@ def test_ddm_separates_the_twelve_tx(mini: Profile) -> None:
     assert np.all(spec[empty] < 1e-3 * amp)
     for t in (0, 4, 11):  # one Tx at a time
         one = simulate_adc(mini, target(mini, rbin, 0.3, f_d, amp), rx=[3], tx=[t])
-        s1 = np.abs(range_doppler(one, mini, rx=[3])[0, rbin])
+        s1 = np.abs(range_doppler(one, mini, rx=[3])[:, rbin, 0])
         assert int(np.argmax(s1)) == expected[t]
 
 
@@ -115,11 +113,11 @@ def test_decoded_snapshot_beamforms_to_full_coherent_gain(mini: Profile) -> None
     adc = simulate_adc(mini, target(mini, rbin, mini.angles[a_idx], f_d, amp))
     rd = range_doppler(adc, mini)
     bins = gap_tx0_bins(doppler_power(rd), mini)
-    x = ddm_decode(rd, mini.tx_offsets, bins)  # (R, T, n_range, W)
-    y = beamform(x, steering_matrix(mini))  # (A, n_range, W)
+    x = ddm_decode(rd, mini.tx_offsets, bins)  # (n_range, W, T, R)
+    y = beamform(x, steering_matrix(mini))  # (n_range, W, A)
     q = f_d % mini.slot_width
-    assert abs(y[a_idx, rbin, q]) == pytest.approx(amp * mini.n_virtual, rel=1e-3)
-    assert int(np.argmax(np.abs(y[:, rbin, q]))) == a_idx
+    assert abs(y[rbin, q, a_idx]) == pytest.approx(amp * mini.n_virtual, rel=1e-3)
+    assert int(np.argmax(np.abs(y[rbin, q]))) == a_idx
 
 
 @pytest.mark.parametrize("f_d", [0, 3, 4, 17, 30, 63, -1, -6])
@@ -169,7 +167,7 @@ def test_documented_normalisation(mini: Profile) -> None:
     adc = simulate_adc(mini, target(mini, 10, 0.1, 1), noise_std=1.0, rng=np.random.default_rng(4))
     rd = range_doppler(adc[:, :, rx], mini, rx=rx)
     x = ddm_decode(rd, mini.tx_offsets, gap_tx0_bins(doppler_power(rd), mini))
-    raw = np.abs(beamform(x, steering_matrix(mini, rx=rx))).mean(axis=-1)
+    raw = np.abs(beamform(x, steering_matrix(mini, rx=rx))).mean(axis=1).T  # (A, n_range)
     ra = range_azimuth(adc[:, :, rx], mini, rx=rx)
     np.testing.assert_allclose(ra, raw * mini.n_rx / len(rx), rtol=1e-5)
     full = range_azimuth(adc, mini)
@@ -177,16 +175,34 @@ def test_documented_normalisation(mini: Profile) -> None:
     np.testing.assert_allclose(half, full, rtol=1e-5, atol=1e-6 * float(full.max()))
 
 
-def test_fused_front_end_equals_the_stage_functions(mini: Profile) -> None:
+@pytest.mark.parametrize("window", ["hann", "hamming", "rect"])
+def test_range_doppler_is_the_windowed_2d_dft_after_dc_removal(mini: Profile, window: str) -> None:
+    """Known answer, written out plainly: DC removal per (chirp, Rx), both windows, both DFTs."""
     rng = np.random.default_rng(5)
     shape = (mini.n_chirp, mini.n_sample, 2)
     adc = (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)).astype(np.complex64)
-    adc += np.complex64(3 - 2j)  # a DC offset to remove
-    cube = remove_dc(adc.transpose(2, 0, 1), axis=-1)  # (R, C, N)
-    rc = range_fft(cube, fft_window("hann", mini.n_sample), axis=-1)
-    rd = doppler_fft(rc, fft_window("hann", mini.n_chirp), axis=1)  # (R, C, n_range)
-    fused = range_doppler(adc, mini, rx=[0, 1])  # (R, n_range, C)
-    np.testing.assert_allclose(fused, rd.transpose(0, 2, 1), rtol=1e-4, atol=1e-5)
+    adc += np.complex64(3 - 2j) + np.linspace(0, 1, mini.n_chirp)[:, None, None]  # drifting DC
+    x = adc.astype(np.complex128)
+    x = x - x.mean(axis=1, keepdims=True)
+    x = x * fft_window(window, mini.n_chirp)[:, None, None]
+    x = x * fft_window(window, mini.n_sample)[None, :, None]
+    ref = np.fft.fft(np.fft.fft(x, axis=1), axis=0)  # (Doppler, range, Rx)
+    got = range_doppler(adc, mini, rx=[0, 1], window=window)
+    assert got.shape == (mini.n_chirp, mini.n_range, 2) and got.dtype == np.complex64
+    np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5 * float(np.abs(ref).max()))
+
+
+def test_fft_threads_change_no_number(mini: Profile) -> None:
+    adc = simulate_adc(mini, target(mini, 21, 0.15, 4), noise_std=1.0, rng=np.random.default_rng(6))
+    one = range_azimuth(adc, mini)
+    set_fft_workers(2)
+    try:
+        two = range_azimuth(adc, mini)
+    finally:
+        set_fft_workers(1)
+    np.testing.assert_array_equal(one, two)
+    with pytest.raises(ConfigError, match="workers"):
+        set_fft_workers(0)
 
 
 def test_windows_and_rect_override(mini: Profile) -> None:
@@ -234,18 +250,6 @@ def test_bad_inputs_are_rejected_with_what_was_expected(mini: Profile) -> None:
         range_azimuth_masked(full, mini, np.zeros(mini.n_rx))
     with pytest.raises(FrameError):
         range_azimuth_masked(good, mini, np.ones(mini.n_rx))
-
-
-def test_numpy_fft_fallback_matches(mini: Profile, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The lean runtime (no scipy) computes the same map through numpy.fft."""
-    from deeperradar.runtime.dsp import spectra
-
-    adc = simulate_adc(mini, target(mini, 21, 0.15, 4), noise_std=1.0, rng=np.random.default_rng(6))
-    ref = range_azimuth(adc, mini)
-    monkeypatch.setattr(spectra, "_SFFT", None)
-    np.testing.assert_allclose(
-        range_azimuth(adc, mini), ref, rtol=1e-4, atol=1e-4 * float(ref.max())
-    )
 
 
 def test_gap_method_keeps_the_stronger_of_two_targets_sharing_q(mini: Profile) -> None:

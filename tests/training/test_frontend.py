@@ -87,8 +87,8 @@ def test_range_doppler_matches_numpy() -> None:
     p, adc = _frame("mini", seed=4)
     fe = RadarFrontend(p)
     with torch.no_grad():
-        ours = fe.range_doppler(torch.from_numpy(adc)[None])[0].numpy()  # (N, C, R)
-    ref = np_range_doppler(adc, p).transpose(1, 2, 0)  # (R, N, C) -> (N, C, R)
+        ours = fe.range_doppler(torch.from_numpy(adc)[None])[0].numpy()  # (C, N, R)
+    ref = np_range_doppler(adc, p)  # the same (Doppler, range, Rx) layout
     np.testing.assert_allclose(ours, ref, atol=1e-4 * float(np.abs(ref).max()))
 
 
