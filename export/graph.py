@@ -18,11 +18,10 @@ from torch import Tensor, nn
 
 from deeperradar.hwconfig.adc import to_complex
 from deeperradar.hwconfig.errors import ExportError
-from deeperradar.runtime.dsp.factored import can_factor
 from deeperradar.runtime.manifest import IMAGE_INPUT, LIDAR_INPUT, RADAR_INPUT
 from deeperradar.training.model import DeeperRadarModel
 
-from .frontend_graph import FactoredRadarFrontend, RadarFrontendGraph
+from .frontend_graph import RadarFrontendGraph
 
 
 class DeployModel(nn.Module):
@@ -43,10 +42,9 @@ class DeployModel(nn.Module):
                     f"the model was trained with the {cfg.frontend.method!r} DDM decoding; the "
                     "deploy front-end implements the 'gap' method only"
                 )
-            # long transforms (radial) as two small matmuls each, short ones (mini) as one
-            # dense matrix: the faster form at each size in bench/results/export.md
-            kind = FactoredRadarFrontend if can_factor(model.profile) else RadarFrontendGraph
-            self.frontend = kind(model.profile, self.rx, cfg.detector.floor_db, cfg.frontend.window)
+            self.frontend = RadarFrontendGraph(
+                model.profile, self.rx, cfg.detector.floor_db, cfg.frontend.window
+            )
         self.detector = model.detector
         self.profile = model.profile
         self.image_size = cfg.detector.image_size

@@ -1,23 +1,29 @@
-"""Range and Doppler DFTs as two small matmuls each (four-step factorisation), for large frames.
+"""Constants of the exported front-end graph: factored DFTs, gap matrix, stacked steering.
 
-The dense form of ``matrices`` multiplies by an (2N, 2N) matrix: O(N^2) per line, which on
-``radial`` (N = 512, C = 256) is most of the exported graph's cost. Splitting a length
-``N = Na * Nb`` transform with ``n = na * Nb + nb`` and ``k = ka + Na * kb``::
+The graph (``export.frontend_graph``) computes the RA map with real float32 matrix products
+only, laid out so that ONNX Runtime never moves a large axis across the cube (see
+docs/frontend.md, "The factored DFT"). Every complex linear stage is a real block matrix
+acting on a re/im pair ``x`` that sits next to the digit it contracts; each stage writes its
+output digit where the input digit was and moves ``x`` one digit inwards, so the next stage
+finds ``x`` beside its own digit.
 
-    X[ka + Na kb] = sum_nb W_Nb^(nb kb) * W_N^(nb ka) * sum_na W_Na^(na ka) * w[n] x[n]
+Cooley-Tukey with the slot structure of DDM: the Doppler length ``C = W * S`` is split as
+chirp ``c = S * ch + cl`` (``ch`` < W, ``cl`` < S) and bin ``k = q + W * s``, so stage 1 (over
+``ch``) yields the reduced bin ``q`` and stage 2 (over ``cl``, with the twiddle
+``exp(-2 pi i cl q / C)`` folded in for each ``q``) yields the slot ``s`` -- the two digits the
+gap test and the DDM gather index. The range length ``N = Na * Nb`` is split the same way:
+sample ``n = Nb * na + nb``, bin ``k = ka + Na * kb``; stage 2 folds ``exp(-2 pi i nb ka / N)``.
+The windows of both axes are one elementwise product on the input; DC removal (which only
+changes the range bins where the window's spectrum is non-zero) is computed exactly for those
+bins by a dense side product (``dc_bins``, ``dc_range``) whose map columns replace the main
+path's.
 
-gives a first stage of Nb matrices (Na x Na), one per ``nb``, with the window and the twiddle
-``W_N^(nb ka)`` folded in, run as one batched matmul, and a second stage of one plain length-Nb
-DFT: (Na + Nb) / N of the dense FLOPs. The data are regrouped by two transposes; bins come
-out in natural order. DC removal is a mean subtraction on the input (a rank-one term that
-does not factor). Complex numbers are kept real: interleaved (value, I/Q) pairs along the
-last axis for the range transform (as the wire has them), ``[Re; Im]`` planes for Doppler.
-
-Shapes: C chirps, R Rx, N samples; L = C * R lines; M = R * N Doppler columns.
+Shapes: C chirps, N samples, R active Rx, T Tx, A angles, W slot width, S slots.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -25,141 +31,162 @@ import numpy as np
 import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import ConfigError
-from deeperradar.hwconfig.profile import WINDOWS, Profile
+from deeperradar.hwconfig.geometry import steering_matrix, validate_rx
+from deeperradar.hwconfig.profile import Profile
 
-from .spectra import fft_window
+from .spectra import fft_window, window_name
 
 Float32Array = npt.NDArray[np.float32]
 Float64Array = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex128]
-
-# Below this length the dense matrix is as fast (bench/export.py) and one matmul is simpler.
-MIN_FACTORED = 256
+IntArray = npt.NDArray[np.int64]
 
 
-def split(n: int) -> tuple[int, int] | None:
-    """(Na, Nb) with Na * Nb = n, Na >= Nb, as square as possible; None for n < 4 or prime."""
-    best = None
+def split(n: int) -> tuple[int, int]:
+    """(Na, Nb) with Na * Nb = n and Na >= Nb as square as possible; (n, 1) for a prime n."""
+    best = (n, 1)
     for nb in range(2, int(np.sqrt(n)) + 1):
         if n % nb == 0:
             best = (n // nb, nb)
     return best
 
 
-def _interleaved(m: ComplexArray, out_blocks: bool) -> Float64Array:
-    """Real (2 n_in, 2 n_out) form of y = m x for x interleaved (n, I/Q) in the rows.
-
-    The output is interleaved (k, I/Q) or, with ``out_blocks``, ``[Re k... | Im k...]``.
-    """
-    n_out, n_in = m.shape
-    out = np.empty((2 * n_in, 2 * n_out), dtype=np.float64)
-    re, im = m.real.T, m.imag.T  # (n_in, n_out)
-    if out_blocks:
-        out[0::2, :n_out], out[1::2, :n_out] = re, -im
-        out[0::2, n_out:], out[1::2, n_out:] = im, re
-    else:
-        out[0::2, 0::2], out[1::2, 0::2] = re, -im
-        out[0::2, 1::2], out[1::2, 1::2] = im, re
-    return out
-
-
-def _block(m: ComplexArray) -> Float64Array:
-    """``[[Re m, -Im m], [Im m, Re m]]`` acting on ``[Re; Im]`` planes."""
-    out: Float64Array = np.block([[m.real, -m.imag], [m.imag, m.real]])
-    return out
-
-
-def _first_stage(window: Float64Array, na: int, nb: int) -> ComplexArray:
-    """(Nb, Na, Na) complex: for each nb, ``W_N^(nb ka) W_Na^(na ka) w[na Nb + nb]``."""
-    n = na * nb
-    ka = np.arange(na)[:, None]  # (Ka, 1)
-    nn = np.arange(na)[None, :]  # (1, Na)
-    f_a = np.exp(-2j * np.pi * ka * nn / na)  # (Ka, Na)
-    out = np.empty((nb, na, na), dtype=np.complex128)
-    for b in range(nb):
-        twiddle = np.exp(-2j * np.pi * b * np.arange(na) / n)[:, None]  # (Ka, 1)
-        out[b] = twiddle * f_a * window[np.arange(na) * nb + b][None, :]
-    return out
-
-
 def _dft(n: int) -> ComplexArray:
     k = np.arange(n)
-    out: ComplexArray = np.exp(-2j * np.pi * np.outer(k, k) / n)
+    out: ComplexArray = np.exp(-2j * np.pi * np.outer(k, k) / n)  # (k, n)
     return out
+
+
+def _pair_block(m: ComplexArray) -> Float64Array:
+    """Real form of ``y = m x`` with (digit, re/im) rows in and (digit', re/im) rows out.
+
+    ``m`` is (K, n) complex; the result (2K, 2n) acts on a column ``x[(n, iq)]`` stacked with the
+    digit outer and re/im inner, and writes ``y[(k, iq)]`` the same way.
+    """
+    k_out, n_in = m.shape
+    out = np.empty((k_out, 2, n_in, 2), dtype=np.float64)
+    out[:, 0, :, 0], out[:, 0, :, 1] = m.real, -m.imag
+    out[:, 1, :, 0], out[:, 1, :, 1] = m.imag, m.real
+    return out.reshape(2 * k_out, 2 * n_in)
+
+
+def _iq_first_block(m: ComplexArray) -> Float64Array:
+    """As ``_pair_block`` but the input rows are (re/im, digit): x is outer in the input."""
+    k_out, n_in = m.shape
+    return _pair_block(m).reshape(2 * k_out, n_in, 2).transpose(0, 2, 1).reshape(2 * k_out, -1)
+
+
+def _stage_pair(n_outer: int, n_inner: int) -> tuple[ComplexArray, ComplexArray]:
+    """Stage 1 (K1, n1) and stage 2 per k1 (K1, K2, n2) of an n1 * n2 DFT, twiddle in stage 2."""
+    n = n_outer * n_inner
+    first = _dft(n_outer)  # (k1, n1)
+    k1 = np.arange(n_outer)[:, None, None]
+    n2 = np.arange(n_inner)[None, None, :]
+    twiddle = np.exp(-2j * np.pi * k1 * n2 / n)  # (k1, 1, n2)
+    second = _dft(n_inner)[None] * twiddle  # (k1, k2, n2)
+    return first, second
 
 
 @dataclass(frozen=True)
-class FactoredDft:
-    """Stage matrices of the factored range and Doppler transforms (read-only float32).
+class GraphConstants:
+    """The graph's constant tensors for one (profile, active Rx, window); float32, read-only.
 
-    range_first (Nb, 2Na, 2Na), range_second (2Nb, 2Nb) for N = Na*Nb samples;
-    doppler_first (Cb, 2Ca, 2Ca), doppler_second (2Cb, 2Cb) for C = Ca*Cb chirps.
+    window (C, 1, N, 2): Doppler x range window on the wire frame (C, R, N, re/im);
+    doppler_first (2W, 2W): over (re/im, ch) -> (q, re/im);
+    doppler_second (W, 2S, 2S): per q, over (re/im, cl) -> (s, re/im), twiddle folded;
+    range_first (2Na, 2Na): over (re/im, na) -> (ka, re/im);
+    range_second (Na, 2Nb, 2Nb): per ka, over (re/im, nb) -> (kb, re/im), twiddle folded;
+    dc_bins (B,) int64 and dc_range (2N, 2B): the range bins DC removal changes and their exact
+    spectrum (DC removal, range window, DFT) from one interleaved (n, re/im) wire line;
+    doppler_dense (2C, 2C): window and DFT for the side path, rows (k, re/im) with k in
+    (q, s) order, columns (chirp, re/im);
+    gap (S, S) 0/1: row s sums the empty slots of candidate slot s;
+    steering (T * 2R, 2A): rows (t, re/im, r), columns (re/im, angle), with the normalisation
+    n_rx / R and the 1/W of the mean over candidates folded in; tx_slots (T,) int64.
     """
 
+    rx: tuple[int, ...]
     range_split: tuple[int, int]
-    doppler_split: tuple[int, int]
-    range_first: Float32Array
-    range_second: Float32Array
+    window: Float32Array
     doppler_first: Float32Array
     doppler_second: Float32Array
+    range_first: Float32Array
+    range_second: Float32Array
+    dc_bins: IntArray
+    dc_range: Float32Array
+    doppler_dense: Float32Array
+    gap: Float32Array
+    steering: Float32Array
+    tx_slots: IntArray
 
 
-def can_factor(profile: Profile) -> bool:
-    """Whether both transforms are long enough (>= MIN_FACTORED) and composite."""
-    return all(
-        n >= MIN_FACTORED and split(n) is not None for n in (profile.n_sample, profile.n_chirp)
-    )
+def _dc_side(profile: Profile, w_range: Float64Array) -> tuple[IntArray, Float64Array]:
+    n = profile.n_sample
+    spectrum = np.fft.fft(w_range)  # DC removal subtracts mean * spectrum: non-zero bins only
+    # the float32 window's rounding leaves ~1e-8 elsewhere; a real side lobe is far above 1e-5
+    bins = np.flatnonzero(np.abs(spectrum) > 1e-5 * np.abs(spectrum).max()).astype(np.int64)
+    m = _dft(n)[bins] * w_range[None, :]  # (B, n)
+    m = m - m.sum(axis=1, keepdims=True) / n  # @ (I - 1/N): DC removal folded in
+    block = _pair_block(m)  # (2B, 2n) rows (bin, iq), columns (n, iq)
+    return bins, block.T  # (2n, 2B): a wire line (n, iq) @ it
 
 
-@lru_cache(maxsize=8)
-def factored_dft(profile: Profile, window: str | None = None) -> FactoredDft:
-    """Build (cached) the stage matrices for ``profile``; ConfigError if a length is prime."""
-    name = profile.window if window is None else window
-    if name not in WINDOWS:
-        raise ConfigError(f"window must be one of {WINDOWS}, got {name!r}")
-    rs, ds = split(profile.n_sample), split(profile.n_chirp)
-    if rs is None or ds is None:
-        raise ConfigError(
-            f"profile {profile.name!r}: n_sample={profile.n_sample} and n_chirp="
-            f"{profile.n_chirp} must both be composite to factor the DFTs"
-        )
-    w_r = fft_window(name, profile.n_sample).astype(np.float64)
-    w_d = fft_window(name, profile.n_chirp).astype(np.float64)
-    r1 = _first_stage(w_r, *rs)  # (Nb, Ka, Na)
-    d1 = _first_stage(w_d, *ds)  # (Cb, Ka, Ca)
-    arrays = (
-        np.stack([_interleaved(m, out_blocks=False) for m in r1]),
-        _interleaved(_dft(rs[1]), out_blocks=True),
-        np.stack([_block(m) for m in d1]),
-        _block(_dft(ds[1])),
-    )
-    out = [a.astype(np.float32) for a in arrays]
-    for a in out:
-        a.flags.writeable = False
-    return FactoredDft(rs, ds, *out)
+def stacked_steering(profile: Profile, rx: Sequence[int]) -> Float64Array:
+    """Steering of the active Rx as a real (T * 2R, 2A) matrix: rows (t, re/im, r)."""
+    rx_idx = validate_rx(profile, rx)
+    n_r, n_t, n_a = len(rx_idx), profile.n_tx, profile.n_angle
+    s = steering_matrix(profile, rx=rx_idx).astype(np.complex128)  # (A, T*R) Tx-major
+    s = s.reshape(n_a, n_t, n_r) * (profile.n_rx / (n_r * profile.slot_width))
+    out = np.empty((n_t, 2, n_r, 2, n_a), dtype=np.float64)
+    re, im = s.real.transpose(1, 2, 0), s.imag.transpose(1, 2, 0)  # (T, R, A)
+    out[:, 0, :, 0], out[:, 1, :, 0] = re, -im  # y_re = Re s x_re - Im s x_im
+    out[:, 0, :, 1], out[:, 1, :, 1] = im, re  # y_im = Im s x_re + Re s x_im
+    return out.reshape(n_t * 2 * n_r, 2 * n_a)
 
 
-def factored_range_doppler(wire: npt.NDArray[np.int16], f: FactoredDft) -> Float32Array:
-    """int16 wire frame (C, R, N, 2) -> RD ``(2, C, R, N)`` float32, bins in natural order.
-
-    The same numbers as ``matrices.wire_range_doppler`` (DC removal, windows, both DFTs).
-    """
-    n_c, n_r, n_s, _ = wire.shape
-    (na, nb), (ca, cb) = f.range_split, f.doppler_split
-    lines = n_c * n_r
-    x = wire.astype(np.float32)
-    x -= x.mean(axis=2, keepdims=True)  # DC removal per (chirp, Rx)
-    v = x.reshape(lines, na, nb, 2).transpose(2, 0, 1, 3).reshape(nb, lines, 2 * na)
-    y = np.matmul(v, f.range_first)  # (Nb, L, 2Ka) interleaved (ka, iq)
-    y = y.reshape(nb, lines, na, 2).transpose(1, 2, 0, 3).reshape(lines * na, 2 * nb)
-    z = y @ f.range_second  # (L*Ka, 2Kb) [Re kb | Im kb]
-    z = z.reshape(n_c, n_r, na, 2, nb).transpose(3, 0, 1, 4, 2)  # (2, C, R, Kb, Ka): k natural
-    m = n_r * n_s
-    u = z.reshape(2, ca, cb, m).transpose(2, 0, 1, 3).reshape(cb, 2 * ca, m)
-    d = np.matmul(f.doppler_first, u)  # (Cb, 2Ka, M) [Re; Im] planes over ka
-    d = d.reshape(cb, 2, ca, m).transpose(2, 1, 0, 3).reshape(ca, 2 * cb, m)
-    e = np.matmul(f.doppler_second, d)  # (Ka, 2Kb, M)
-    out: Float32Array = np.ascontiguousarray(
-        e.reshape(ca, 2, cb, n_r, n_s).transpose(1, 2, 0, 3, 4)  # (2, Kb, Ka, R, N)
-    ).reshape(2, n_c, n_r, n_s)
+def gap_matrix(profile: Profile) -> Float64Array:
+    """(S, S) 0/1: row s sums the empty slots ``(s + e) mod S`` of candidate Tx0 slot s."""
+    s = profile.n_slots
+    out = np.zeros((s, s), dtype=np.float64)
+    for cand in range(s):
+        for e in profile.empty_slots:
+            out[cand, (cand + e) % s] += 1.0
     return out
+
+
+@lru_cache(maxsize=32)
+def graph_constants(
+    profile: Profile, rx: tuple[int, ...], window: str | None = None
+) -> GraphConstants:
+    """Build (LRU-cached, read-only) the constants for the active Rx ``rx`` (ascending)."""
+    name = window_name(profile, window)
+    rx_idx = tuple(validate_rx(profile, rx))
+    w, s, n = profile.slot_width, profile.n_slots, profile.n_sample
+    if (np.asarray(profile.tx_offsets) % w).any():
+        raise ConfigError(f"profile {profile.name!r}: Tx offsets must be whole slots")
+    na, nb = split(n)
+    w_r = fft_window(name, n).astype(np.float64)
+    w_d = fft_window(name, profile.n_chirp).astype(np.float64)
+    d1, d2 = _stage_pair(w, s)
+    r1, r2 = _stage_pair(na, nb)
+    dc_bins, dc_range = _dc_side(profile, w_r)
+    q_order = (np.arange(w)[:, None] + w * np.arange(s)[None, :]).reshape(-1)  # (q, s) -> k
+    dense = _dft(profile.n_chirp)[q_order] * w_d[None, :]  # (k in (q, s) order, c)
+    arrays: dict[str, Float64Array] = {
+        "window": np.repeat((w_d[:, None] * w_r[None, :])[:, None, :, None], 2, axis=3),
+        "doppler_first": _iq_first_block(d1),
+        "doppler_second": np.stack([_iq_first_block(m) for m in d2]),
+        "range_first": _iq_first_block(r1),
+        "range_second": np.stack([_iq_first_block(m) for m in r2]),
+        "dc_range": dc_range,
+        "doppler_dense": _pair_block(dense),
+        "gap": gap_matrix(profile),
+        "steering": stacked_steering(profile, rx_idx),
+    }
+    out: dict[str, Float32Array] = {k: v.astype(np.float32) for k, v in arrays.items()}
+    slots: IntArray = (np.asarray(profile.tx_offsets, dtype=np.int64) // w).copy()
+    for arr in out.values():
+        arr.flags.writeable = False
+    dc_bins.flags.writeable = False
+    slots.flags.writeable = False
+    return GraphConstants(rx=rx_idx, range_split=(na, nb), dc_bins=dc_bins, tx_slots=slots, **out)

@@ -10,16 +10,12 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from deeperradar.export.frontend_graph import (
-    DftRadarFrontend,
-    FactoredRadarFrontend,
-    RadarFrontendGraph,
-)
+from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import pack_frame, quantize, to_complex
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
-from deeperradar.runtime.dsp import log_compress, range_azimuth
+from deeperradar.runtime.dsp import ceiling_db, log_compress, range_azimuth
 from deeperradar.training.frontend import RadarFrontend
 from deeperradar.training.frontend import log_compress as torch_log_compress
 
@@ -83,7 +79,7 @@ def test_onnx_frontend_matches_numpy_and_torch(
     fe = RadarFrontend(p)
     with torch.no_grad():
         lin = fe(torch.from_numpy(to_complex(iq))[None], mask)
-    window = (FLOOR_DB, 20.0 * float(np.log10(p.full_scale * p.n_virtual)))
+    window = (FLOOR_DB, ceiling_db(p))
     np.testing.assert_allclose(ours, torch_log_compress(lin, *window).numpy(), atol=2e-5)
 
 
@@ -96,33 +92,39 @@ def test_graph_input_is_the_wire_frame_of_the_active_rx(
     assert inp.shape == [p.n_chirp, len(RX), p.n_sample, 2]
 
 
-def test_dft_variant_agrees(tmp_path: Path) -> None:
+def test_torch_module_equals_its_onnx_graph(mini_session: ort.InferenceSession) -> None:
+    p = load_profile("mini")
+    wire = _wire(p, np.ascontiguousarray(_frame(p, 5)[:, :, list(RX)]))
+    with torch.no_grad():
+        eager = RadarFrontendGraph(p, RX, FLOOR_DB).eval()(torch.from_numpy(wire.copy())).numpy()
+    (ours,) = mini_session.run(None, {"radar_adc": wire})
+    np.testing.assert_allclose(ours, eager, atol=2e-6)
+
+
+def test_no_whole_frame_gather_or_dft_op(tmp_path: Path) -> None:
+    """The shape of the work: MatMuls for every linear stage, one Gather of whole Rx rows."""
     p = load_profile("mini")
     rx = (0, 5, 11)
-    sub = np.ascontiguousarray(_frame(p, 3)[:, :, list(rx)])
-    wire = _wire(p, sub)
-    module = DftRadarFrontend(p, rx, FLOOR_DB, log_scale=False).eval()
-    sess = _export(module, wire, tmp_path / "dft.onnx")
-    (ours,) = sess.run(None, {"radar_adc": wire})
-    # linear maps, relative to the peak: ORT's DFT rounds differently from pocketfft, and
-    # the log window would magnify that on cells near the floor
-    ref = range_azimuth(to_complex(sub), p, rx=list(rx))
-    np.testing.assert_allclose(ours[0], ref, rtol=2e-4, atol=2e-5 * float(ref.max()))
-    ops = {n.op_type for n in onnx.load(str(tmp_path / "dft.onnx")).graph.node}
-    assert "DFT" in ops
+    wire = _wire(p, np.ascontiguousarray(_frame(p, 3)[:, :, list(rx)]))
+    _export(RadarFrontendGraph(p, rx, FLOOR_DB).eval(), wire, tmp_path / "fe.onnx")
+    graph = onnx.shape_inference.infer_shapes(onnx.load(str(tmp_path / "fe.onnx"))).graph
+    ops = [n.op_type for n in graph.node]
+    assert "DFT" not in ops and "GatherElements" not in ops and "GatherND" not in ops
+    assert ops.count("MatMul") >= 5  # two per DFT, the beamformer (and the DC side path)
+    shapes = {v.name: [d.dim_value for d in v.type.tensor_type.shape.dim] for v in graph.value_info}
+    gathers = [n for n in graph.node if n.op_type == "Gather" and shapes.get(n.input[0])]
+    # the DDM gather reads rows of (re/im, Rx): the last axis is 2 * n_R
+    assert any(shapes[n.input[0]][-1] == 2 * len(rx) for n in gathers)
 
 
 @pytest.mark.slow  # a radial frame and export: ~10-25 s on this machine
-def test_factored_variant_on_radial(tmp_path: Path) -> None:
-    """The four-step DFT form (the one radial exports use) against the numpy chain."""
+def test_radial_graph_matches_numpy(tmp_path: Path) -> None:
+    """The radial graph (C = 16 x 16, N = 32 x 16 factored DFTs) against the numpy chain."""
     p = load_profile("radial")
     rx = (0, 4, 9, 15)
     sub = np.ascontiguousarray(_frame(p, 4)[:, :, list(rx)])
     wire = _wire(p, sub)
-    module = FactoredRadarFrontend(p, rx, FLOOR_DB).eval()
-    sess = _export(module, wire, tmp_path / "factored.onnx")
+    sess = _export(RadarFrontendGraph(p, rx, FLOOR_DB).eval(), wire, tmp_path / "radial.onnx")
     (ours,) = sess.run(None, {"radar_adc": wire})
     ref = log_compress(range_azimuth(to_complex(sub), p, rx=list(rx)), p, FLOOR_DB)
     np.testing.assert_allclose(ours[0], ref, atol=2e-5)
-    inits = {i.name for i in onnx.load(str(tmp_path / "factored.onnx")).graph.initializer}
-    assert "range_first" in inits and "range_matrix" not in inits

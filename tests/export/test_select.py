@@ -1,16 +1,14 @@
-"""Receiver choice and mask folding for the export."""
+"""Receiver choice for the export (the hard mask the deploy graph folds in)."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
-from deeperradar.export.fold import active_columns, fold_steering, mask_to_rx, sparsity
 from deeperradar.export.select import choose_rx, parse_rx_list
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import ConfigError
-from deeperradar.hwconfig.geometry import rx_positions_m, steering_matrix
+from deeperradar.hwconfig.geometry import rx_positions_m
 from deeperradar.training.mimo import MimoConfig, MimoDesign
 
 
@@ -69,27 +67,3 @@ def test_parse_rx_list() -> None:
     assert parse_rx_list("0, 3,7") == [0, 3, 7]
     with pytest.raises(ConfigError, match="comma-separated"):
         parse_rx_list("0;3")
-
-
-@pytest.mark.parametrize("rx", [[0, 1], [2, 5, 9, 14], list(range(16))])
-def test_fold_equals_masked_full_beamformer(rx: list[int]) -> None:
-    p = load_profile("mini")
-    mask = np.zeros(p.n_rx)
-    mask[rx] = 1.0
-    assert mask_to_rx(mask) == tuple(rx)
-    folded = fold_steering(p, rx)
-    assert folded.shape == (p.n_angle, p.n_tx * len(rx))
-    np.testing.assert_array_equal(folded, steering_matrix(p, rx=rx))
-    # S_full (m ⊙ x) over all virtual channels == S_fold x_active over the active ones
-    rng = np.random.default_rng(0)
-    x = (rng.standard_normal(p.n_virtual) + 1j * rng.standard_normal(p.n_virtual)).astype(
-        np.complex64
-    )
-    full = steering_matrix(p) @ (np.tile(mask, p.n_tx) * x)
-    np.testing.assert_allclose(folded @ x[active_columns(p, rx)], full, rtol=1e-4, atol=1e-4)
-    assert sparsity(p, rx) == pytest.approx(1 - len(rx) / 16)
-
-
-def test_soft_mask_cannot_be_folded() -> None:
-    with pytest.raises(ConfigError, match="0/1"):
-        mask_to_rx([0.5, 1.0, 0.0])
