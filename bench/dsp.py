@@ -2,13 +2,16 @@
 
 Prints a Markdown table and writes bench/results/dsp.json and bench/results/dsp.md.
 Measures, per n_R: ms per frame (median of the repeats) for each stage (range FFT,
-Doppler FFT, DDM decode, beamforming incl. |y| and the mean) and in total; the
+Doppler FFT, DDM decode, beamforming incl. |y| and the mean) and in total, beside the
+baseline -- the chain of commit ``bench/baseline.BASELINE_COMMIT`` (before the (Doppler,
+range, Rx) layout), loaded from git and timed frame by frame in turn with the current one on
+the same frames, same threads (``--threads``, default 1: FFT workers and BLAS); the
 beamforming FLOP rate (a complex MAC = 8 real FLOPs: 8 * n_angle * D * n_range *
 n_cand), both for the whole stage and for its matmul alone, against a float32 matmul
 peak measured in the same run; and the `gap` vs `full` methods side by side (speed, and
 sharpness of a point target: peak-to-mean and the 3 dB width in angle bins).
 
-Usage: python bench/dsp.py [--profile radial] [--repeats 7] [--out bench/results]
+Usage: python bench/dsp.py [--profile radial] [--repeats 7] [--threads 1] [--out bench/results]
 """
 
 from __future__ import annotations
@@ -24,11 +27,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from baseline import BASELINE_COMMIT, load_old_package
+from threadpoolctl import threadpool_limits
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
-from deeperradar.runtime.dsp import FFT_BACKEND, range_azimuth
+from deeperradar.runtime.dsp import FFT_BACKEND, range_azimuth, set_fft_workers
+from deeperradar.training.experiments.provenance import provenance
+
+BASELINE = load_old_package("runtime/dsp", "baseline_dsp")
 
 N_RS = (3, 5, 7, 9, 12, 16)
 STAGES = ("range_fft", "doppler_fft", "ddm_decode", "beamform")
@@ -76,6 +84,23 @@ def timed(fn: Callable[[], object], repeats: int) -> list[float]:
         fn()
         out.append(time.perf_counter() - t0)
     return out
+
+
+def paired(
+    new: Callable[[], object], old: Callable[[], object], repeats: int
+) -> tuple[list[float], list[float]]:
+    """Time ``new`` and ``old`` in turn, frame by frame: both see the same background load."""
+    new()
+    old()
+    t_new, t_old = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        new()
+        t1 = time.perf_counter()
+        old()
+        t_new.append(t1 - t0)
+        t_old.append(time.perf_counter() - t1)
+    return t_new, t_old
 
 
 def matmul_peak(repeats: int, m: int, k: int, n: int) -> float:
@@ -136,7 +161,13 @@ def run(profile_name: str, repeats: int, full_repeats: int) -> dict[str, Any]:
             range_azimuth(adc, p, rx=rx, stage_times=st)
             sink.append(st)
 
-        totals = timed(one, repeats)
+        def old(rx: list[int] = rx, adc: np.ndarray = adc) -> None:
+            BASELINE.range_azimuth(adc, p, rx=rx)
+
+        totals, base = paired(one, old, repeats)
+        diff = float(
+            np.abs(BASELINE.range_azimuth(adc, p, rx=rx) - range_azimuth(adc, p, rx=rx)).max()
+        )
         stage_runs = stage_runs[1:]  # drop the warm-up
         med = {s: statistics.median(r[s] for r in stage_runs) for s in STAGES}
         best = {s: min(r[s] for r in stage_runs) for s in STAGES}
@@ -144,11 +175,11 @@ def run(profile_name: str, repeats: int, full_repeats: int) -> dict[str, Any]:
         m = p.n_range * p.slot_width
         flops = 8.0 * p.n_angle * d * m
         rng_x = np.random.default_rng(1)
-        s_mat = (rng_x.standard_normal((p.n_angle, d)) + 1j).astype(np.complex64)
-        x = (rng_x.standard_normal((d, m)) + 1j).astype(np.complex64)
+        s_mat = (rng_x.standard_normal((d, p.n_angle)) + 1j).astype(np.complex64)
+        x = (rng_x.standard_normal((m, d)) + 1j).astype(np.complex64)
 
         def matmul(s_mat: np.ndarray = s_mat, x: np.ndarray = x) -> object:
-            return s_mat @ x
+            return x @ s_mat  # the chain's (n_range * W, D) @ (D, A)
 
         t_mm = min(timed(matmul, repeats))
         rows.append(
@@ -157,6 +188,11 @@ def run(profile_name: str, repeats: int, full_repeats: int) -> dict[str, Any]:
                 "rx": rx,
                 "total_ms": 1e3 * statistics.median(totals),
                 "total_min_ms": 1e3 * min(totals),
+                "baseline_ms": 1e3 * statistics.median(base),
+                "baseline_min_ms": 1e3 * min(base),
+                "speedup_vs_baseline": statistics.median(base) / statistics.median(totals),
+                "speedup_vs_baseline_min": min(base) / min(totals),
+                "max_diff_vs_baseline_rel_peak": diff,
                 **{f"{s}_ms": 1e3 * med[s] for s in STAGES},
                 **{f"{s}_min_ms": 1e3 * best[s] for s in STAGES},
                 "beamform_gflops": flops / 1e9,
@@ -188,6 +224,9 @@ def run(profile_name: str, repeats: int, full_repeats: int) -> dict[str, Any]:
         "profile": p.name,
         "profile_hash": p.hash,
         "repeats": repeats,
+        "provenance": provenance(),
+        "baseline_commit": BASELINE_COMMIT,
+        "baseline_fft_backend": BASELINE.FFT_BACKEND,
         "fft_backend": FFT_BACKEND,
         "blas": blas_info(),
         "numpy": np.__version__,
@@ -211,15 +250,22 @@ def markdown(res: dict[str, Any]) -> str:
         f"{res['repeats']} frames, stages and GFLOP/s from the fastest frame; FFT: "
         f"{res['fft_backend']}; float32 matmul peak {peak:.0f} GFLOP/s "
         f"(shape {res['matmul_peak_shape']}; 2048^3: {res['matmul_square2048_gflop_s']:.0f}); "
-        f"load {res['loadavg_before'][0]:.2f} -> {res['loadavg_after'][0]:.2f}.",
+        f"{res['threads']} thread(s) (FFT workers and BLAS); commit "
+        f"{res['provenance']['commit'][:10]}; load average {res['loadavg_before'][0]:.2f} -> "
+        f"{res['loadavg_after'][0]:.2f} (a shared machine: ratios within this run hold). "
+        f"Baseline = the chain of commit {res['baseline_commit']} (FFT "
+        f"{res['baseline_fft_backend']}), timed in turn with the current one on the same frames.",
         "",
-        "| n_R | total ms | range FFT | Doppler FFT | DDM decode | beamform | "
-        "BF GFLOP/s (stage / matmul) | % of peak (stage / matmul) | ms / n_R |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| n_R | total ms | baseline ms | speed-up (median / min) | range FFT | Doppler FFT | "
+        "DDM decode | beamform | BF GFLOP/s (stage / matmul) | % of peak (stage / matmul) | "
+        "ms / n_R |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in res["per_n_r"]:
         lines.append(
             f"| {r['n_r']} | {r['total_ms']:.1f} ({r['total_min_ms']:.1f}) | "
+            f"{r['baseline_ms']:.1f} ({r['baseline_min_ms']:.1f}) | "
+            f"{r['speedup_vs_baseline']:.2f}x / {r['speedup_vs_baseline_min']:.2f}x | "
             f"{r['range_fft_min_ms']:.1f} | {r['doppler_fft_min_ms']:.1f} | "
             f"{r['ddm_decode_min_ms']:.1f} | {r['beamform_min_ms']:.1f} | "
             f"{r['beamform_stage_gflop_s']:.0f} / {r['beamform_matmul_gflop_s']:.0f} | "
@@ -254,9 +300,15 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--full-repeats", type=int, default=3)
     ap.add_argument("--runs", type=int, default=2, help="whole runs; the quietest is kept")
+    ap.add_argument("--threads", type=int, default=1, help="FFT workers and BLAS threads")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results"))
     args = ap.parse_args()
-    res = quietest([run(args.profile, args.repeats, args.full_repeats) for _ in range(args.runs)])
+    set_fft_workers(args.threads)
+    BASELINE.spectra.set_fft_workers(args.threads)
+    with threadpool_limits(args.threads):
+        runs = [run(args.profile, args.repeats, args.full_repeats) for _ in range(args.runs)]
+    res = quietest(runs)
+    res["threads"] = args.threads
     md = markdown(res)
     print(md)
     args.out.mkdir(parents=True, exist_ok=True)

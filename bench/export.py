@@ -15,12 +15,11 @@ one process and one run, median of ``--repeats`` frames after a warm-up:
   calibrated on the same frames);
 
 each at the budget's n_R (round(kappa) of the design module), 7 and 16. The front-end alone
-(int16 wire frame of the active Rx in, RA map out) runs as the exported constant-matrix graph
-(``RadarFrontendGraph``), with each DFT factored into two small matmuls
-(``FactoredRadarFrontend``; exports use it where both lengths are >= 256: radial), with
-ONNX ``DFT`` ops (``DftRadarFrontend``) and as
-the numpy chain ``runtime.dsp.range_azimuth`` (+ the int16 -> complex64 conversion the runtime
-does before it), on the same frames. Writes bench/results/export.{json,md}.
+(int16 wire frame of the active Rx in, RA map out) runs as the exported graph
+(``RadarFrontendGraph``: factored DFTs, docs/frontend.md) and as the numpy chain
+``runtime.dsp.range_azimuth`` (+ the int16 -> complex64 conversion the runtime does before it,
+FFT workers = ``--threads``), on the same frames. Writes bench/results/export.{json,md} with
+provenance and the load average.
 """
 
 from __future__ import annotations
@@ -41,12 +40,9 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import torch
+from threadpoolctl import threadpool_limits
 
-from deeperradar.export.frontend_graph import (
-    DftRadarFrontend,
-    FactoredRadarFrontend,
-    RadarFrontendGraph,
-)
+from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.export.graph import DeployModel, deploy_feeds
 from deeperradar.export.onnx_io import export_onnx, to_bytes
 from deeperradar.export.quantize import quantize_int8
@@ -54,10 +50,10 @@ from deeperradar.export.select import choose_rx
 from deeperradar.export.verify import session
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import quantize, to_complex
-from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth
-from deeperradar.runtime.dsp.factored import can_factor, split
+from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
 from deeperradar.training.data.synthetic import SyntheticDataset
 from deeperradar.training.detector import DetectorConfig
+from deeperradar.training.experiments.provenance import provenance
 from deeperradar.training.model import DeeperRadarModel, ModelConfig
 
 
@@ -185,20 +181,13 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
         if det.has_radar:
             wires = [wire(iq, rx) for iq in iqs]
             mat = frontend_session(RadarFrontendGraph(p, rx, floor), wires[0], threads)
-            dft = frontend_session(DftRadarFrontend(p, rx, floor), wires[0], threads)
 
             def numpy_chain(i: int, rx: tuple = rx, wires: list = wires) -> object:
                 iq_c = wires[i].transpose(0, 2, 1, 3)  # (C, N, n_R, 2) view
                 return log_compress(range_azimuth(to_complex(iq_c), p, rx=list(rx)), p, floor)
 
             jobs[("fe_numpy", n_rx)] = numpy_chain
-            jobs[("fe_matmul", n_rx)] = lambda i, s=mat, w=wires: s.run(None, {"radar_adc": w[i]})
-            jobs[("fe_dft", n_rx)] = lambda i, s=dft, w=wires: s.run(None, {"radar_adc": w[i]})
-            if split(p.n_sample) and split(p.n_chirp):  # measured on both, used on radial
-                fac = frontend_session(FactoredRadarFrontend(p, rx, floor), wires[0], threads)
-                jobs[("fe_factored", n_rx)] = lambda i, s=fac, w=wires: s.run(
-                    None, {"radar_adc": w[i]}
-                )
+            jobs[("fe_onnx", n_rx)] = lambda i, s=mat, w=wires: s.run(None, {"radar_adc": w[i]})
             ref = np.asarray(numpy_chain(0))
             got = np.asarray(mat.run(None, {"radar_adc": wires[0]})[0])[0]
             diffs[n_rx] = float(np.abs(got - ref).max())
@@ -219,7 +208,7 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
     fe_rows = []
     for n_rx, diff in diffs.items():
         row: dict[str, Any] = {"n_rx": n_rx, "label": "budget" if n_rx == budget else ""}
-        for kind in ("numpy", "matmul", "dft", "factored"):
+        for kind in ("numpy", "onnx"):
             if (f"fe_{kind}", n_rx) in stats:
                 row[f"{kind}_ms"] = stats[(f"fe_{kind}", n_rx)]["median_ms"]
                 row[f"{kind}_min_ms"] = stats[(f"fe_{kind}", n_rx)]["min_ms"]
@@ -230,7 +219,6 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
         "profile_hash": p.hash,
         "stack": stack,
         "budget_n_rx": budget,
-        "exports_factored": can_factor(p),
         "frames": n_frames,
         "simulate_s_per_frame": sim_s / n_frames,
         "repeats": repeats,
@@ -239,17 +227,13 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
     }
 
 
-def res_factored(case: dict[str, Any]) -> bool:
-    """Whether the exported graph of this case uses the factored front-end (DeployModel's rule)."""
-    return bool(case.get("exports_factored", False))
-
-
 def markdown(res: dict[str, Any]) -> str:
     lines = [
         f"Per-frame latency over {res['repeats']} interleaved rounds, {res['threads']} "
         f"thread(s) for torch and ONNX Runtime (numpy FFT: {res['fft_backend']}, "
-        f"{res['fft_workers']} workers); CPU {res['cpu']}; commit {res['commit']}; load "
-        f"{res['loadavg_before'][0]:.1f} -> {res['loadavg_after'][0]:.1f}. Random weights of the "
+        f"{res['fft_workers']} workers); CPU {res['cpu']}; commit {res['commit']}; load average "
+        f"{res['loadavg_before'][0]:.1f} -> {res['loadavg_after'][0]:.1f} (a shared machine: "
+        "absolute times carry its load, ratios within this run hold). Random weights of the "
         "default architecture; `budget` = round(kappa) of the design module.",
         "",
     ]
@@ -269,21 +253,16 @@ def markdown(res: dict[str, Any]) -> str:
         if case["frontend"]:
             lines += [
                 "",
-                "| front-end alone, n_R | numpy chain ms | ONNX dense matmul ms | "
-                "ONNX factored matmul ms | ONNX DFT-op ms | exported / numpy | "
-                "DFT / dense | max abs diff |",
-                "|---:|---:|---:|---:|---:|---:|---:|---:|",
+                "| front-end alone, n_R | numpy chain ms, median (min) | ONNX graph ms, median "
+                "(min) | ONNX / numpy (median) | max abs diff |",
+                "|---:|---:|---:|---:|---:|",
             ]
             for f in case["frontend"]:
                 n = f"{f['n_rx']}" + (" (budget)" if f.get("label") else "")
-                fac = f.get("factored_ms")
-                used = fac if fac is not None and res_factored(case) else f["matmul_ms"]
                 lines.append(
-                    f"| {n} | {f['numpy_ms']:.2f} | {f['matmul_ms']:.2f} | "
-                    f"{'-' if fac is None else f'{fac:.2f}'} | "
-                    f"{f['dft_ms']:.2f} | {used / f['numpy_ms']:.2f}x | "
-                    f"{f['dft_ms'] / f['matmul_ms']:.2f}x | "
-                    f"{f['max_abs_diff_vs_numpy']:.1e} |"
+                    f"| {n} | {f['numpy_ms']:.2f} ({f['numpy_min_ms']:.2f}) | "
+                    f"{f['onnx_ms']:.2f} ({f['onnx_min_ms']:.2f}) | "
+                    f"{f['onnx_ms'] / f['numpy_ms']:.2f}x | {f['max_abs_diff_vs_numpy']:.1e} |"
                 )
         lines.append("")
     return "\n".join(lines)
@@ -305,12 +284,14 @@ def main() -> None:
         print(md)
         return
     torch.set_num_threads(args.threads)
+    set_fft_workers(args.threads)
     load_before = os.getloadavg()
-    cases = [
-        run_case(prof, stack, args.frames, args.repeats, args.threads)
-        for prof in args.profiles
-        for stack in args.stacks
-    ]
+    with threadpool_limits(args.threads):  # numpy's BLAS too: every path on the same threads
+        cases = [
+            run_case(prof, stack, args.frames, args.repeats, args.threads)
+            for prof in args.profiles
+            for stack in args.stacks
+        ]
     res = {
         "commit": commit(),
         "cpu": cpu_model(),
@@ -318,7 +299,8 @@ def main() -> None:
         "threads": args.threads,
         "repeats": args.repeats,
         "fft_backend": FFT_BACKEND,
-        "fft_workers": os.cpu_count(),
+        "fft_workers": args.threads,
+        "provenance": provenance(),
         "versions": {
             "python": platform.python_version(),
             "numpy": np.__version__,
