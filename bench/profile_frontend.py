@@ -122,6 +122,15 @@ def _numel(shape: list[int]) -> int:
     return int(np.prod(shape)) if shape else 1
 
 
+_DTYPE_BYTES = {"float": 4, "int64": 8, "int32": 4, "int16": 2, "bool": 1, "int8": 1}
+
+
+def _nbytes(typed_shape: dict[str, list[int]]) -> int:
+    """Bytes of one ``{dtype: shape}`` entry of ORT's profile."""
+    ((dtype, shape),) = typed_shape.items()
+    return _DTYPE_BYTES.get(dtype, 4) * _numel(shape)
+
+
 def _node_stage(node: onnx.NodeProto, inits: set[str]) -> str:
     for name in node.input:
         if name in MATMUL_STAGES:
@@ -171,10 +180,12 @@ def profile_ort(
         name = e["name"][: -len("_kernel_time")]
         per_node[name].append(e["dur"] / 1e3)
         args = e["args"]
+        ins, outs = args.get("input_type_shape", []), args.get("output_type_shape", [])
         info[name] = {
             "op": args.get("op_name"),
-            "in": [next(iter(d.values())) for d in args.get("input_type_shape", [])],
-            "out": [next(iter(d.values())) for d in args.get("output_type_shape", [])],
+            "in": [next(iter(d.values())) for d in ins],
+            "out": [next(iter(d.values())) for d in outs],
+            "bytes": sum(_nbytes(d) for d in ins) + sum(_nbytes(d) for d in outs),
         }
     rows = []
     for name, times in per_node.items():
@@ -182,9 +193,7 @@ def profile_ort(
         node = nodes.get(name)
         stage = _node_stage(node, inits) if node is not None else "elementwise, reductions"
         out = meta["out"][0] if meta["out"] else []
-        nbytes = 4 * (sum(_numel(s) for s in meta["in"]) + sum(_numel(s) for s in meta["out"]))
-        if meta["op"] in NO_COPY:
-            nbytes = 0
+        nbytes = 0 if meta["op"] in NO_COPY else meta["bytes"]
         rows.append(
             {
                 "node": name,

@@ -47,7 +47,7 @@ def test_cache_round_trip_and_fingerprint(tmp_path: Path) -> None:
     assert built.meta["key"] == again.meta["key"]
     np.testing.assert_array_equal(built.rd, again.rd)
     assert [b.tolist() for b in built.boxes] == [b.tolist() for b in again.boxes]
-    assert built.rd.shape == (3, 128, 64, 16) and built.regmask.sum() == 3
+    assert built.rd.shape == (3, 64, 128, 16) and built.regmask.sum() == 3  # (F, C, N, R)
     # same description, different content (a changed simulator): a new cache entry
     changed = build_frames(_Frames(2.0), MINI, GRID, {"what": "test"}, tmp_path)
     assert changed.meta["key"] != built.meta["key"]
