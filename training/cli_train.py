@@ -17,11 +17,12 @@ from pathlib import Path
 import torch
 
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.runtime.dsp import METHODS
 
 from .config import DATA_SOURCES, DEVICES, DataConfig, TrainConfig
 from .data.camera import CameraConfig
 from .detector import STACKS, DetectorConfig
-from .frontend import METHODS, FrontendConfig
+from .frontend import FrontendConfig
 from .loop import train
 from .mimo import MODES, MimoConfig
 from .model import ModelConfig
