@@ -19,11 +19,12 @@ import torch
 from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
+from deeperradar.runtime.dsp import METHODS
 
 from .config import DATA_SOURCES, DEVICES, DataConfig, TrainConfig
 from .data.camera import CameraConfig
 from .detector import STACKS, DetectorConfig
-from .frontend import METHODS, FrontendConfig
+from .frontend import FrontendConfig
 from .loop import train
 from .mimo import MODES, MimoConfig
 from .model import ModelConfig

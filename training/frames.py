@@ -39,7 +39,9 @@ from .frontend import RadarFrontend
 
 log = logging.getLogger(__name__)
 
-CACHE_VERSION = 2  # 2: boxes.npz holds the ignore flags
+# 2: RD cubes in the (Doppler, range, Rx) layout of docs/frontend.md; 3: boxes.npz also holds
+# each box's ignore flag
+CACHE_VERSION = 3
 
 
 class FrameSample(Protocol):
@@ -61,7 +63,7 @@ class FrameDataset(Protocol):
 class FrameSet:
     """Cached frames of one split: arrays indexed by frame along axis 0."""
 
-    rd: np.ndarray  # (F, N, C, R) complex64
+    rd: np.ndarray  # (F, C, N, R) complex64
     image: np.ndarray  # (F, H, W, 3) uint8
     lidar: np.ndarray  # (F, 4, A, N) float32
     heat: np.ndarray  # (F, A', N') float32
@@ -119,7 +121,7 @@ def _compute(
         for i in indices:
             s = dataset[int(i)]
             adc = torch.from_numpy(np.ascontiguousarray(s.adc))[None]
-            out["rd"].append(frontend.range_doppler(adc)[0].numpy())  # (N, C, R)
+            out["rd"].append(frontend.range_doppler(adc)[0].numpy())  # (C, N, R)
             out["image"].append(np.asarray(s.image, np.uint8))
             out["lidar"].append(np.asarray(s.lidar_grid, np.float32))
             heat, reg, regmask = encode_targets(s.boxes, grid)
