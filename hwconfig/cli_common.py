@@ -19,7 +19,7 @@ EXIT_OK = 0
 EXIT_BAD_INPUT = 2  # bad flags, bad files, a refused radar: any project error
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports after Ctrl-C
 # Import names of the [train] extra: without them a training-side command refuses in one line.
-TRAIN_EXTRA = frozenset({"torch", "onnx", "onnxscript", "scipy", "matplotlib", "tqdm", "PIL"})
+TRAIN_EXTRA = frozenset({"torch", "onnx", "onnxscript", "matplotlib", "tqdm", "PIL"})  # scipy: base
 INSTALL_TRAIN = "pip install 'deeperradar[train]'"
 
 

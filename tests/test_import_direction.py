@@ -28,6 +28,7 @@ EXPORT_FROM_TRAINING = {
     "deeperradar.training.mimo",  # restore: the design module whose mask is folded
     "deeperradar.training.selection",  # the checkpoint's held-out frames to verify on
     "deeperradar.training.eval.ap",  # the AP both sides are held to
+    "deeperradar.training.eval.boxes3d",  # the BEV IoU the INT8 gate matches boxes by
 }
 HEAVY = ("torch", "onnx", "onnxscript")  # the [train] extra the vehicle never has
 
