@@ -205,6 +205,11 @@ class ReplaySource:
     def __len__(self) -> int:
         return len(self.files)
 
+    def cache_key(self, index: int, rx: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
+        """What identifies the bytes of ``frame(index, rx)``: a recording does not change
+        while it is replayed, so the streamer may reuse a frame it has sealed before."""
+        return index % len(self.files), tuple(rx)
+
     def frame(self, index: int, rx: tuple[int, ...], tx: tuple[int, ...]) -> bytes:
         """Frame ``index`` (modulo the recording) restricted to ``rx``; ``tx`` is what was
         recorded (a replay cannot switch transmitters) and is ignored."""

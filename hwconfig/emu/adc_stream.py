@@ -12,6 +12,13 @@ The sequence number, byte count and frame counter run on for the life of the str
 (across ``stop()``/``start()``), so a receiver sees one continuous stream; a radar reboot
 shows up as a pause and, until the host re-pushes it, the default channel set.
 
+Frames of a replay (a source with ``cache_key``) are sealed once -- read, CRC-32 computed,
+copied behind a header -- and cycled: each later send of the same source frame only packs
+a new 36-byte header (counter, timestamp) over the cached record's head, up to
+``record_cache_bytes`` of records. The bytes on the wire are the same; what it saves is the
+emulator's CPU per frame (at radial 16 Rx, 8 MiB per frame: the CRC and the copy), which a
+real radar does not spend on the host's cores.
+
 A source frame that cannot be read (a damaged replay file) is skipped, not retried: its
 period passes without a frame and the frame counter does not advance. After
 ``max_source_errors`` unreadable frames in a row the streamer gives up (``failure`` says
@@ -30,8 +37,9 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections import OrderedDict
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass, field, replace
 from typing import TypeVar
 
 import numpy as np
@@ -41,11 +49,14 @@ from ..geometry import validate_rx
 from ..profile import Profile
 from ..udp_packets import (
     BYTE_COUNT_MOD,
+    FRAME_HEADER_NBYTES,
     SEQ_MOD,
     FrameHeader,
     frame_record,
     indices_to_mask,
     iter_packets,
+    pack_frame_header,
+    parse_frame_header,
 )
 from .adc_sources import AdcSource, ReplaySource, SimulatedSource
 
@@ -129,6 +140,7 @@ class AdcStreamer:
         link_rate_bps: float = 1e9,
         sndbuf_bytes: int = 4 << 20,
         max_source_errors: int = 8,
+        record_cache_bytes: int = 256 << 20,
     ) -> None:
         if source.profile.hash != profile.hash:
             raise ConfigError(
@@ -173,6 +185,10 @@ class AdcStreamer:
         self.failure: str | None = None  # why the streamer gave up, once it has
         self._t0_ns = 0
         self._stop_ns = 0
+        self.record_cache_bytes = record_cache_bytes
+        # sealed records of replay frames: cache key -> (record, the ADC bytes' CRC-32)
+        self._records: OrderedDict[Hashable, tuple[bytearray, int]] = OrderedDict()
+        self._cached_bytes = 0
 
     def _check_tx(self, tx: Sequence[int] | None) -> tuple[int, ...]:
         out = tuple(range(self.profile.n_tx)) if tx is None else tuple(int(t) for t in tx)
@@ -269,30 +285,31 @@ class AdcStreamer:
             rx = rx[:-1] if len(rx) > 1 else tuple(sorted({rx[0], (rx[0] + 1) % self.profile.n_rx}))
         index = self._index
         self._index += 1  # an unreadable source frame is skipped, never retried
-        try:
-            adc = self.source.frame(index, rx, tx)
-        except FrameError as err:
-            self.source_errors += 1
-            self._failed_in_a_row += 1
-            log.error("ADC source failed on frame %d (skipped): %s", index, err)
-            if self._failed_in_a_row >= self.max_source_errors:
-                self.failure = (
-                    f"{self._failed_in_a_row} source frames in a row unreadable, last: {err}"
-                )
-                log.error("ADC streamer stops: %s", self.failure)
-                self._stop_ns = time.monotonic_ns()
-                self._stop.set()
-            return
+        key = self._cache_key(index, rx, tx, counter)
+        cached = self._records.get(key) if key is not None else None
+        if cached is None:
+            try:
+                adc = self.source.frame(index, rx, tx)
+            except FrameError as err:
+                self._source_failed(index, err)
+                return
         self._failed_in_a_row = 0
         header = FrameHeader(
             frame_counter=counter,
             rx_mask=indices_to_mask(rx),
             tx_mask=indices_to_mask(tx),
-            adc_nbytes=len(adc),
+            adc_nbytes=len(cached[0]) - FRAME_HEADER_NBYTES if cached else len(adc),
             profile_id=self.profile.profile_id,
             timestamp_ns=time.time_ns(),
         )
-        record = frame_record(header, adc)
+        if cached is not None:  # the same source frame again: only the header is new
+            record, crc = cached
+            self._records.move_to_end(key)
+            record[:FRAME_HEADER_NBYTES] = pack_frame_header(replace(header, adc_crc32=crc))
+        else:
+            record = bytearray(frame_record(header, adc))
+            if key is not None:
+                self._remember(key, record)
         packets = list(iter_packets(record, self._seq, self._byte))
         self._seq = (self._seq + len(packets)) % SEQ_MOD
         self._byte = (self._byte + len(record)) % BYTE_COUNT_MOD
@@ -301,6 +318,37 @@ class AdcStreamer:
             packets = inject_faults(packets, self.faults, self._rng)
         wire_ns = 8e9 * len(record) / self.link_rate_bps
         self._send_paced(packets, t0_ns, min(wire_ns, period_ns * self.send_fraction))
+
+    def _cache_key(
+        self, index: int, rx: tuple[int, ...], tx: tuple[int, ...], counter: int
+    ) -> Hashable | None:
+        """The record cache's key for this send; None where the source has no stable frames
+        (a simulation) or the frame is a fault-injected one."""
+        cache_key = getattr(self.source, "cache_key", None)
+        if cache_key is None or counter in self.faults.wrong_rx_frames:
+            return None
+        return (cache_key(index, rx), tx)
+
+    def _remember(self, key: Hashable, record: bytearray) -> None:
+        if len(record) > self.record_cache_bytes:
+            return
+        sealed = parse_frame_header(record)
+        assert sealed is not None  # frame_record() just wrote it
+        self._records[key] = (record, sealed.adc_crc32)
+        self._cached_bytes += len(record)
+        while self._cached_bytes > self.record_cache_bytes:
+            old, _ = self._records.popitem(last=False)[1]
+            self._cached_bytes -= len(old)
+
+    def _source_failed(self, index: int, err: FrameError) -> None:
+        self.source_errors += 1
+        self._failed_in_a_row += 1
+        log.error("ADC source failed on frame %d (skipped): %s", index, err)
+        if self._failed_in_a_row >= self.max_source_errors:
+            self.failure = f"{self._failed_in_a_row} source frames in a row unreadable, last: {err}"
+            log.error("ADC streamer stops: %s", self.failure)
+            self._stop_ns = time.monotonic_ns()
+            self._stop.set()
 
     def _send_paced(
         self, packets: list[tuple[bytes, memoryview]], t0_ns: int, window_ns: float

@@ -24,6 +24,7 @@ from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.udp_packets import (
     FRAME_HEADER_NBYTES,
     FrameHeader,
+    adc_crc_ok,
     parse_frame_header,
     parse_packet,
 )
@@ -257,3 +258,44 @@ def test_replay_writer_leaves_no_partial_file_under_a_real_name(tmp_path: Path) 
     with pytest.raises(FrameError, match="cannot write replay index"):
         writer.close()
     assert sorted(p.name for p in (tmp_path / "rec").glob("[!.]*")) == ["frame_000000.bin"]
+
+
+def test_replay_frames_sealed_once_and_cycled_are_the_recording(
+    rx_sock: socket.socket, tmp_path: Path
+) -> None:
+    """A replay's frames are sealed once and cycled: each send carries its own counter and
+    timestamp, and the ADC bytes and their CRC-32 are the recording's, every time round."""
+    rx = (0, 3)
+    sim = SimulatedSource(MINI, seed=7)
+    recorded = [sim.frame(i, rx, tuple(range(12))) for i in range(2)]
+    write_replay(tmp_path / "rec", MINI, recorded, rx=rx)
+    src = ReplaySource(tmp_path / "rec")
+    with AdcStreamer(MINI, src, rx_sock.getsockname(), rx=rx) as st:
+        st.start()
+        frames = _collect(rx_sock, _count(5), 30.0)
+        st.stop()
+        frames += _drain(rx_sock)
+        assert len(st._records) == 2  # one sealed record per recorded frame, not per send
+    assert len(frames) >= 5
+    assert [adc for _, adc in frames[:5]] == [recorded[0], recorded[1]] * 2 + [recorded[0]]
+    assert [h.frame_counter for h, _ in frames] == list(range(len(frames)))
+    stamps = [h.timestamp_ns for h, _ in frames]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    for h, adc in frames:
+        assert adc_crc_ok(h, adc)
+
+
+def test_record_cache_is_bounded(rx_sock: socket.socket, tmp_path: Path) -> None:
+    """With room for one record the cache keeps the newest only, and the frames stay right."""
+    rx = (1,)
+    sim = SimulatedSource(MINI, seed=8)
+    recorded = [sim.frame(i, rx, tuple(range(12))) for i in range(3)]
+    write_replay(tmp_path / "rec", MINI, recorded, rx=rx)
+    one = FRAME_HEADER_NBYTES + frame_nbytes(MINI, 1)
+    src = ReplaySource(tmp_path / "rec")
+    with AdcStreamer(MINI, src, rx_sock.getsockname(), rx=rx, record_cache_bytes=one) as st:
+        st.start()
+        frames = _collect(rx_sock, _count(4), 30.0)
+        st.stop()
+        assert len(st._records) == 1 and st._cached_bytes == one
+    assert [adc for _, adc in frames[:4]] == recorded + recorded[:1]
