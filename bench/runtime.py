@@ -12,7 +12,9 @@ the export's Rx) with the camera sidecar (``runtime.sensor_replay``) for R+C.
 
 Per case, in a throw-away network namespace (loopback only; CAN over ``udp_multicast``),
 two processes: ``deeperradar-radar-emu --source REPLAY`` (paced at the profile's frame
-rate: 10 Hz mini, 5 Hz radial; the emulator has no faster mode) and ``deeperradar-run DIR
+rate: 10 Hz mini, 5 Hz radial; the emulator has no faster mode; it does not simulate: the
+replay's ``--replay-frames`` frames were rendered once, and the streamer seals each once and
+cycles them, re-packing only the frame header) and ``deeperradar-run DIR
 --boxes-out --stats-json``. Measured, from the runtime's own records:
 
 - latency p50/p99: ADC complete (last datagram of the frame received) -> its JSON line
@@ -21,7 +23,10 @@ rate: 10 Hz mini, 5 Hz radial; the emulator has no faster mode) and ``deeperrada
 - sustained fps (deliveries over the run) and drops by reason;
 - peak RSS of the runtime process (VmHWM from /proc, sampled every 0.1 s);
 - CPU ms per delivered frame: user + system time of the runtime process (all its threads,
-  start-up included) over the frames delivered, a figure the machine's load barely moves.
+  start-up included) over the frames delivered, a figure the machine's load barely moves;
+- the emulator's CPU ms per frame it sent (its CPU from its ready line to the runtime's
+  exit over the span of radar frame counters the runtime saw): what the emulated radar
+  takes from the same cores, which a real radar does not.
 
 The soak runs one mini R export for ``--soak`` frames, samples the runtime's VmRSS every
 second, and checks that every frame between the first and the last is accounted for
@@ -166,6 +171,15 @@ def emulator(ns: str, profile: str, source: Path) -> Iterator[subprocess.Popen[s
         yield emu
 
 
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds a live process has used (from /proc; None once gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _vm_mib(pid: int) -> tuple[float, float] | None:
     """(VmRSS, VmHWM) of a live process in MiB, from /proc (None once it is gone)."""
     values: dict[str, float] = {}
@@ -203,7 +217,8 @@ def run_case(
         cmd += ["--sensors", str(replay_dir)]
     rss: list[tuple[float, float]] = []
     hwm = [0.0]
-    with emulator(ns, manifest.profile_name, replay_dir):
+    with emulator(ns, manifest.profile_name, replay_dir) as emu:
+        emu_cpu0 = _cpu_s(emu.pid)
         t0 = time.monotonic()
         proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=KEY_ENV
@@ -232,6 +247,7 @@ def run_case(
         done.set()
         sampler.join()
         stdout, stderr = proc.communicate()
+        emu_cpu1 = _cpu_s(emu.pid)
     error = None
     if proc.returncode != 0:  # the run's records are written on every exit: keep them
         error = stderr.strip().splitlines()[-1] if stderr.strip() else f"exit {proc.returncode}"
@@ -271,6 +287,8 @@ def run_case(
         "rss_samples_mib": rss,
         "cpu_user_s": usage.ru_utime,
         "cpu_sys_s": usage.ru_stime,
+        # the emulator's CPU from its ready line to the runtime's exit (streaming only)
+        "emulator_cpu_s": None if emu_cpu0 is None or emu_cpu1 is None else emu_cpu1 - emu_cpu0,
         "wall_s": time.monotonic() - t0,
     }
 
@@ -298,8 +316,9 @@ def _f(value: float | None, digits: int = 1) -> str:
 def table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| profile | stack | n_R | frames | fps | drops | latency p50 / p99 (ms) | "
-        "ORT p50 / p99 (ms) | CPU ms / frame | peak RSS (MiB) | aim |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "ORT p50 / p99 (ms) | CPU ms / frame | emulator CPU ms / frame sent | peak RSS (MiB) | "
+        "aim |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     body = ""
     for r in rows:
@@ -310,11 +329,15 @@ def table(rows: list[dict[str, Any]]) -> str:
         # CPU time of the runtime process (all threads: receive, reassembly, ORT, sinks)
         # per delivered frame: what the run cost, however busy the machine was.
         cpu_ms = 1e3 * (r["cpu_user_s"] + r["cpu_sys_s"]) / max(1, r["frames_delivered"])
+        # the emulator's per frame it sent (the span of radar counters the run saw)
+        emu = r.get("emulator_cpu_s")
+        emu_ms = None if emu is None else 1e3 * emu / max(1, r["frame_span"])
         body += (
             f"| {r['profile']} | {r['stack']} | {r['n_rx']} | {r['frames_delivered']} | "
             f"{_f(r['fps'], 2)} | {drops} | {_f(r['latency_p50_ms'])} / "
             f"{_f(r['latency_p99_ms'])} | {_f(r['infer_p50_ms'])} / {_f(r['infer_p99_ms'])} | "
-            f"{cpu_ms:.0f} | {r['peak_rss_mib']:.0f} | {'keeps' if ok else 'MISSES'} {rate:g} Hz"
+            f"{cpu_ms:.0f} | {_f(emu_ms, 0)} | {r['peak_rss_mib']:.0f} | "
+            f"{'keeps' if ok else 'MISSES'} {rate:g} Hz"
             f"{' (run failed: ' + r['error'] + ')' if r.get('error') else ''} |\n"
         )
     return head + body
