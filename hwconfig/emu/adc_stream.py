@@ -14,8 +14,9 @@ shows up as a pause and, until the host re-pushes it, the default channel set.
 
 Frames of a replay (a source with ``cache_key``) are sealed once -- read, CRC-32 computed,
 copied behind a header -- and cycled: each later send of the same source frame only packs
-a new 36-byte header (counter, timestamp) over the cached record's head, up to
-``record_cache_bytes`` of records. The bytes on the wire are the same; what it saves is the
+a new 36-byte header (counter, timestamp) over the cached record's head. The first frames
+that fit in ``record_cache_bytes`` are kept (no eviction: a replay loops); a change of the
+channel set starts the cache afresh. The bytes on the wire are the same; what it saves is the
 emulator's CPU per frame (at radial 16 Rx, 8 MiB per frame: the CRC and the copy), which a
 real radar does not spend on the host's cores.
 
@@ -37,7 +38,6 @@ import logging
 import socket
 import threading
 import time
-from collections import OrderedDict
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import TypeVar
@@ -187,8 +187,9 @@ class AdcStreamer:
         self._stop_ns = 0
         self.record_cache_bytes = record_cache_bytes
         # sealed records of replay frames: cache key -> (record, the ADC bytes' CRC-32)
-        self._records: OrderedDict[Hashable, tuple[bytearray, int]] = OrderedDict()
+        self._records: dict[Hashable, tuple[bytearray, int]] = {}
         self._cached_bytes = 0
+        self._cached_for: tuple[tuple[int, ...], tuple[int, ...]] | None = None
 
     def _check_tx(self, tx: Sequence[int] | None) -> tuple[int, ...]:
         out = tuple(range(self.profile.n_tx)) if tx is None else tuple(int(t) for t in tx)
@@ -286,6 +287,9 @@ class AdcStreamer:
         index = self._index
         self._index += 1  # an unreadable source frame is skipped, never retried
         key = self._cache_key(index, rx, tx, counter)
+        if key is not None and (rx, tx) != self._cached_for:  # new channels: new records
+            self._records.clear()
+            self._cached_bytes, self._cached_for = 0, (rx, tx)
         cached = self._records.get(key) if key is not None else None
         if cached is None:
             try:
@@ -302,13 +306,14 @@ class AdcStreamer:
             profile_id=self.profile.profile_id,
             timestamp_ns=time.time_ns(),
         )
+        record: bytes | bytearray
         if cached is not None:  # the same source frame again: only the header is new
             record, crc = cached
-            self._records.move_to_end(key)
             record[:FRAME_HEADER_NBYTES] = pack_frame_header(replace(header, adc_crc32=crc))
         else:
-            record = bytearray(frame_record(header, adc))
-            if key is not None:
+            record = frame_record(header, adc)
+            if key is not None and self._cached_bytes + len(record) <= self.record_cache_bytes:
+                record = bytearray(record)
                 self._remember(key, record)
         packets = list(iter_packets(record, self._seq, self._byte))
         self._seq = (self._seq + len(packets)) % SEQ_MOD
@@ -330,15 +335,17 @@ class AdcStreamer:
         return (cache_key(index, rx), tx)
 
     def _remember(self, key: Hashable, record: bytearray) -> None:
-        if len(record) > self.record_cache_bytes:
-            return
+        # No eviction: a replay is sent in a loop, where keeping the first frames that fit
+        # serves every round (an LRU would evict each frame just before its next turn).
         sealed = parse_frame_header(record)
         assert sealed is not None  # frame_record() just wrote it
         self._records[key] = (record, sealed.adc_crc32)
         self._cached_bytes += len(record)
-        while self._cached_bytes > self.record_cache_bytes:
-            old, _ = self._records.popitem(last=False)[1]
-            self._cached_bytes -= len(old)
+
+    @property
+    def cached_records(self) -> tuple[int, int]:
+        """(records, bytes) held by the replay record cache."""
+        return len(self._records), self._cached_bytes
 
     def _source_failed(self, index: int, err: FrameError) -> None:
         self.source_errors += 1

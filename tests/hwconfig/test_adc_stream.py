@@ -275,7 +275,7 @@ def test_replay_frames_sealed_once_and_cycled_are_the_recording(
         frames = _collect(rx_sock, _count(5), 30.0)
         st.stop()
         frames += _drain(rx_sock)
-        assert len(st._records) == 2  # one sealed record per recorded frame, not per send
+        assert st.cached_records[0] == 2  # one sealed record per recorded frame, not per send
     assert len(frames) >= 5
     assert [adc for _, adc in frames[:5]] == [recorded[0], recorded[1]] * 2 + [recorded[0]]
     assert [h.frame_counter for h, _ in frames] == list(range(len(frames)))
@@ -286,7 +286,8 @@ def test_replay_frames_sealed_once_and_cycled_are_the_recording(
 
 
 def test_record_cache_is_bounded(rx_sock: socket.socket, tmp_path: Path) -> None:
-    """With room for one record the cache keeps the newest only, and the frames stay right."""
+    """With room for one record the cache keeps the first frame only (a replay loops, so the
+    first frames that fit serve every round), and every frame stays right."""
     rx = (1,)
     sim = SimulatedSource(MINI, seed=8)
     recorded = [sim.frame(i, rx, tuple(range(12))) for i in range(3)]
@@ -297,5 +298,5 @@ def test_record_cache_is_bounded(rx_sock: socket.socket, tmp_path: Path) -> None
         st.start()
         frames = _collect(rx_sock, _count(4), 30.0)
         st.stop()
-        assert len(st._records) == 1 and st._cached_bytes == one
+        assert st.cached_records == (1, one)
     assert [adc for _, adc in frames[:4]] == recorded + recorded[:1]
