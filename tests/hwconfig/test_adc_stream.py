@@ -300,3 +300,25 @@ def test_record_cache_is_bounded(rx_sock: socket.socket, tmp_path: Path) -> None
         st.stop()
         assert st.cached_records == (1, one)
     assert [adc for _, adc in frames[:4]] == recorded + recorded[:1]
+
+
+def test_record_cache_follows_a_channel_change(rx_sock: socket.socket, tmp_path: Path) -> None:
+    """After the host disables an Rx, the cycled replay frames carry the new set only."""
+    rx = (0, 1, 2)
+    sim = SimulatedSource(MINI, seed=9)
+    write_replay(
+        tmp_path / "rec", MINI, [sim.frame(i, rx, tuple(range(12))) for i in range(2)], rx=rx
+    )
+    src = ReplaySource(tmp_path / "rec")
+    with AdcStreamer(MINI, src, rx_sock.getsockname(), rx=rx) as st:
+        st.start()
+        before = _collect(rx_sock, _count(3), 30.0)
+        st.set_channels((0, 2))
+        after = _collect(rx_sock, lambda f: sum(h.rx == (0, 2) for h, _ in f) >= 3, 30.0)
+        st.stop()
+        assert st.cached_records[0] == 2  # the old set's records were let go
+    assert all(h.rx == rx for h, _ in before)
+    subset = [(h, adc) for h, adc in after if h.rx == (0, 2)]
+    assert len(subset) >= 3
+    want = {src.frame(i, (0, 2), tuple(range(12))) for i in range(2)}
+    assert all(adc in want and adc_crc_ok(h, adc) for h, adc in subset)
