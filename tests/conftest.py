@@ -14,6 +14,7 @@ goes to a throw-away directory, never the user's ``~/.local/state``.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -31,11 +32,22 @@ CHECKOUT_LABELS = SHARED / "data" / RADIAL_LABELS_FILE
 REQUIRE_ENV = "DEEPERRADAR_REQUIRE_RADIAL_LABELS"
 
 
+_OWN_STATE_DIR: list[str] = []  # the freshness state dir this session made (removed at its end)
+
+
 def pytest_configure(config: pytest.Config) -> None:
+    # Freshness state files never land in the user's ~/.local/state from a test run.
     if not os.environ.get("DEEPERRADAR_STATE_DIR"):
-        os.environ["DEEPERRADAR_STATE_DIR"] = tempfile.mkdtemp(prefix="deeperradar-state-")
+        state = tempfile.mkdtemp(prefix="deeperradar-state-")
+        os.environ["DEEPERRADAR_STATE_DIR"] = state
+        _OWN_STATE_DIR.append(state)
     if not os.environ.get(RADIAL_LABELS_ENV) and CHECKOUT_LABELS.is_file():
         os.environ[RADIAL_LABELS_ENV] = str(CHECKOUT_LABELS)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    for state in _OWN_STATE_DIR:
+        shutil.rmtree(state, ignore_errors=True)
 
 
 def labels_required() -> bool:
