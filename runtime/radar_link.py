@@ -391,24 +391,32 @@ class RadarLink:
         echo = host.transact("RADAR_CFG_CHANNELS", channels, f"rx=0x{cfg.rx_mask:04X}", tries)
         for page in cc.profile_pages(self.profile):
             host.transact("RADAR_CFG_PROFILE", page, f"profile page {page['PRF_PAGE']}", tries)
-        seq = self._status_seq
         host.transact("RADAR_CMD", {"CMD": cc.Command.APPLY}, "APPLY", tries)
         expect = _Expect(cc.RadarState.CONFIGURED, cfg.rx_mask, cfg.tx_mask, echo)
-        self._readback(expect, seq)
+        self._readback(expect, self._status_seq)
         self._expect, self._lost = expect, None
         return expect
 
     def _start(self, configured: _Expect) -> None:
         self._expect = None
-        seq = self._status_seq
         self._host.transact("RADAR_CMD", {"CMD": cc.Command.START}, "START")
         expect = _Expect(cc.RadarState.RUNNING, *configured.channels())
-        self._readback(expect, seq)
+        self._readback(expect, self._status_seq)
         self._expect, self._lost, self._want_running = expect, None, True
         self._stall = None
 
     def _readback(self, expect: _Expect, after_seq: int) -> None:
-        """Wait for a status newer than ``after_seq`` that shows exactly ``expect``."""
+        """Wait for a status newer than ``after_seq`` that shows exactly ``expect``.
+
+        ``after_seq`` is taken once the command's ack has been read: `transact` returns on
+        the ack, so every status counted by then left the radar before it acked (its frames
+        come in the order it sends them; SecOC's frame-then-RADAR_RAUTH pairs rely on that
+        too) and may describe the radar before the command. Its heartbeat can fall due
+        between the command arriving and running. Such a status must not count: its
+        CFG_COUNTER_ECHO is a 4-bit counter that a new host session restarts (SYNC 0,
+        STOP 1, CHANNELS 2), so the previous configuration's status often carries this
+        configuration's echo, and would pass for "acknowledged but runs other channels".
+        """
         deadline = time.monotonic() + self.readback_timeout_s
         while True:
             s = self.status

@@ -14,8 +14,8 @@ import can
 import pytest
 
 from deeperradar.hwconfig import can_codec as cc
-from deeperradar.hwconfig import load_profile
-from deeperradar.hwconfig.channels import ChannelConfig
+from deeperradar.hwconfig import load_profile, secoc
+from deeperradar.hwconfig.channels import ChannelConfig, mask_of
 from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import (
     CanError,
@@ -149,6 +149,41 @@ def test_ack_but_other_mask_is_a_mismatch(rig: Rig) -> None:
     rig.emu.faults.apply_rx_mask = 0xFFFF
     with pytest.raises(RadarMismatchError, match="rx=0xFFFF"):
         rig.link().configure()
+
+
+class HeartbeatBeforeApply(RadarEmulator):
+    """A radar whose heartbeat falls due between an APPLY arriving and running (on a loaded
+    host, or any real radar now and then): it reports the configuration in force first."""
+
+    def _execute(self, name: str, frame: cc.Decoded) -> None:
+        if name == "RADAR_CMD" and frame.int("CMD") == cc.Command.APPLY:
+            self._send_status()
+        super()._execute(name, frame)
+
+
+@pytest.mark.parametrize("key", [None, secoc.SecOcKey(bytes(range(16)))], ids=["plain", "secoc"])
+def test_status_sent_before_the_apply_ack_is_not_the_readback(key: secoc.SecOcKey | None) -> None:
+    """A new host session's CHANNELS frame has counter 2 again (SYNC 0, STOP 1), so the status
+    of the previous host's configuration carries this one's echo; sent before the APPLY ack,
+    it describes the radar before APPLY and must not read as "acked but other channels"."""
+    channel = f"link-stale-{uuid.uuid4().hex}"
+    radar_bus, host_bus = open_bus("virtual", channel), open_bus("virtual", channel)
+    emu = HeartbeatBeforeApply(radar_bus, MINI, NullStreamer(), heartbeat_s=60.0, key=key)
+    emu.start()
+    try:
+        links = [
+            RadarLink(host_bus, MINI, ChannelConfig.for_profile(MINI, rx), key=key)
+            for rx in (RX, [1, 2, 13, 14])
+        ]
+        links[0].configure()  # the previous host (or this one before a restart)
+        assert emu.cfg_counter_echo == 2
+        links[1].configure()
+        assert emu.cfg_counter_echo == 2 and emu.rx_mask == mask_of([1, 2, 13, 14])
+        assert links[1].status is not None and links[1].status.rx_mask == emu.rx_mask
+    finally:
+        emu.stop()
+        radar_bus.shutdown()
+        host_bus.shutdown()
 
 
 def test_reboot_mid_run_repushes(rig: Rig) -> None:
