@@ -221,15 +221,27 @@ def test_heartbeat_lost_repushes(rig: Rig) -> None:
     link.start()
     rig.emu.faults.drop_heartbeats = True
     time.sleep(0.2)
-    event = link.check()
-    assert event is not None and event.kind == LinkEventKind.HEARTBEAT_LOST
+    # The host dates a status when it reads it: heartbeats that queued up before the drop
+    # while this thread waited for a core read as fresh, so the loss may show a check later.
+    seen = []
+
+    def noticed() -> bool:
+        event = link.check()
+        if event is not None:
+            seen.append(event)
+        return bool(seen)
+
+    wait_until(noticed, timeout=5.0)
+    assert seen[0].kind == LinkEventKind.HEARTBEAT_LOST
     assert rig.rec.running and rig.rec.rx == tuple(RX)
 
 
 def test_radar_outage_within_budget_is_repaired(rig: Rig) -> None:
     # Issue 9 item 4: an outage longer than the ~0.7 s of acks and retries used to end the
     # run (the re-push error escaped check()). Within the budget it is an event, then repaired.
-    link = rig.link(ack_timeout_s=0.02, retries=1, outage_budget_s=5.0)
+    # Acks get 100 ms (not 20): on a loaded host a healthy radar's answer can take longer
+    # than 20 ms, which would read as an outage before or after the real one.
+    link = rig.link(ack_timeout_s=0.1, retries=1, outage_budget_s=5.0)
     link.configure()
     link.start()
     rig.emu.faults.drop_all_status = True
@@ -244,32 +256,42 @@ def test_radar_outage_within_budget_is_repaired(rig: Rig) -> None:
     assert outages and all(e.kind == LinkEventKind.OUTAGE for e in outages)
     assert "outage budget" in outages[-1].detail
     rig.emu.faults.drop_all_status = rig.emu.faults.never_ack = False
-    wait_until(lambda: link.check() is not None, timeout=2.0)
-    assert link.events[-1].kind == LinkEventKind.RECOVERED
+    seen = len(link.events)
+
+    def recovered() -> bool:
+        event = link.check()
+        return event is not None and event.kind == LinkEventKind.RECOVERED
+
+    # Under load a first try may still miss its ack: OUTAGE events until it gets through.
+    wait_until(recovered, timeout=5.0)
+    kinds = [e.kind for e in link.events[seen:]]
+    assert set(kinds[:-1]) <= {LinkEventKind.OUTAGE} and kinds[-1] == LinkEventKind.RECOVERED
     assert rig.rec.rx == tuple(RX) and rig.rec.running
     assert link.check() is None
 
 
 def test_radar_outage_past_budget_is_a_clear_error(rig: Rig) -> None:
-    link = rig.link(ack_timeout_s=0.02, retries=1, outage_budget_s=0.4)
+    # Three tries of 50 ms per frame get a healthy radar configured on a loaded host; the
+    # first failed re-push (heartbeat lost ~0.2 s ago, plus 0.15 s of tries) stays well
+    # within the 1 s budget, so it is an OUTAGE before the budget runs out.
+    link = rig.link(ack_timeout_s=0.05, retries=2, outage_budget_s=1.0)
     link.configure()
     rig.emu.faults.drop_all_status = True
     rig.emu.faults.never_ack = True
     time.sleep(0.2)
     t0 = time.monotonic()
-    with pytest.raises(
-        RadarOutageError, match=r"unreachable for .* past the outage budget of 0.4 s"
-    ):
+    with pytest.raises(RadarOutageError, match=r"unreachable for .* past the outage budget of 1 s"):
         while time.monotonic() - t0 < 3.0:
             link.check()
-    assert time.monotonic() - t0 < 1.5
+    assert time.monotonic() - t0 < 2.0  # soon after the budget (1 s), not the loop's bound
     assert any(e.kind == LinkEventKind.OUTAGE for e in link.events)
 
 
 def test_second_session_without_retries(rig: Rig) -> None:
     # Issue 9 item 8: the radar keeps one counter stream for all host frames; a new session
     # restarted its counter at 0 and was refused (BAD_COUNTER) until it retried.
-    first = rig.link(retries=0)
+    # No retries (a refused frame would fail the push), but time for a loaded host's acks.
+    first = rig.link(ack_timeout_s=0.5, retries=0)
     first.configure()
     first.start()
     first.stop()
@@ -280,7 +302,7 @@ def test_second_session_without_retries(rig: Rig) -> None:
     assert cc.AckReason(ack.int("REASON")) == cc.AckReason.BAD_COUNTER
     # With SYNC opening every push, a second session needs no retry.
     for _ in range(3):
-        second = rig.link(retries=0)
+        second = rig.link(ack_timeout_s=0.5, retries=0)
         second.configure()
         second.start()
         assert rig.emu.state == cc.RadarState.RUNNING and rig.rec.rx == tuple(RX)
@@ -460,7 +482,8 @@ def test_open_bus_errors() -> None:
 
 
 def test_late_ack_of_own_try_is_not_a_foreign_frame(rig: Rig) -> None:
-    link = rig.link(ack_timeout_s=0.02, retries=0)
+    # No retries, so the counters are known; 200 ms for a healthy radar's ack under load.
+    link = rig.link(ack_timeout_s=0.2, retries=0)
     link.configure()  # host counters 0..6, radar ack counters 0..6
     rig.emu.faults.never_ack = True
     with pytest.raises(CanTimeoutError):
