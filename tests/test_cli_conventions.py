@@ -29,9 +29,9 @@ from deeperradar.hwconfig.errors import ConfigError
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
 VERSION = metadata.version("deeperradar")
-# --help of these must not import torch (train and recon build their parsers from the
-# training modules' own defaults, which live beside torch code)
-FAST_HELP = sorted(set(SCRIPTS) - {"deeperradar-train", "deeperradar-recon"})
+# --help of every command must not import torch (train and recon read their defaults from
+# the torch-free training.config, training.recon_config and training.choices)
+FAST_HELP = sorted(SCRIPTS)
 
 PROBE = """
 import sys
@@ -88,6 +88,7 @@ def test_each_package_says_its_version(place: str) -> None:
 
 @pytest.mark.parametrize("prog", FAST_HELP)
 def test_help_never_imports_torch(prog: str) -> None:
+    assert len(FAST_HELP) == 8  # all of them
     proc = _command(prog, "--help")
     assert proc.returncode == 0, proc.stderr
     assert f"usage: {prog}" in proc.stdout

@@ -13,14 +13,15 @@ from deeperradar.hwconfig.cli_common import missing_train_extra
 
 
 def _run(prog: str, load: Callable[[], Callable[[], int]]) -> int:
+    # The tool's module imports torch only after its flags are parsed (--help stays fast),
+    # so the missing extra can surface while it runs, not only on import.
     try:
-        main = load()
+        return load()()
     except ModuleNotFoundError as err:
         code = missing_train_extra(prog, err)
         if code is None:
             raise
         return code
-    return main()
 
 
 def _train_main() -> Callable[[], int]:

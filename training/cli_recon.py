@@ -12,40 +12,34 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-from collections.abc import Callable
 from dataclasses import fields
 from pathlib import Path
 
-from deeperradar.hwconfig.cli_common import TRAIN_EXTRA, add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import add_version_flag, guarded
+
+from .choices import MODES
+from .recon_config import ReconTrainConfig
 
 PROG = "deeperradar-recon"
-# The lean (vehicle) install has the console script but not the training extra: say so in one
-# line rather than with a traceback from deep inside the import.
-_missing: ModuleNotFoundError | None = None
-try:
-    from .recon_loop import ReconTrainConfig, train
-except ModuleNotFoundError as err:
-    if (err.name or "").split(".")[0] not in TRAIN_EXTRA:
-        raise
-    _missing = err
+DEFAULTS = {f.name: f.default for f in fields(ReconTrainConfig)}  # no instance: no torch
 
 
 # --------------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     add_version_flag(ap)
-    d = ReconTrainConfig()
-    ap.add_argument("--profile", default=d.profile)
-    ap.add_argument("--mode", choices=["heuristic", "learned", "budget"], default=d.mode)
+    d = DEFAULTS
+    ap.add_argument("--profile", default=d["profile"])
+    ap.add_argument("--mode", choices=MODES, default=d["mode"])
     ap.add_argument("--n-rx", type=float, default=None, help="fixed n_R, or initial kappa")
-    ap.add_argument("--layout", type=int, default=d.layout, help="heuristic pool index 0..8")
-    ap.add_argument("--lambda", dest="lam", type=float, default=d.lam)
+    ap.add_argument("--layout", type=int, default=d["layout"], help="heuristic pool index 0..8")
+    ap.add_argument("--lambda", dest="lam", type=float, default=d["lam"])
     ap.add_argument("--straight-through", action="store_true")
     for f in fields(ReconTrainConfig):
         flag = "--" + f.name.replace("_", "-")
         if f.name in {"profile", "mode", "n_rx", "layout", "lam", "straight_through"}:
             continue
-        ap.add_argument(flag, type=type(getattr(d, f.name)), default=getattr(d, f.name))
+        ap.add_argument(flag, type=type(d[f.name]), default=d[f.name])
     ap.add_argument("--out", type=Path, default=Path("runs/recon"))
     ap.add_argument("--cache-dir", type=Path, default=None, help="default: --out")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -53,18 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    if _missing is not None:
-        return guarded(PROG, _raise(_missing))
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     return guarded(PROG, lambda: _train(args))
-
-
-def _raise(err: BaseException) -> Callable[[], int]:
-    def body() -> int:
-        raise err
-
-    return body
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -72,6 +57,8 @@ def _train(args: argparse.Namespace) -> int:
     if args.mode != "budget" and values["n_rx"] is not None:
         values["n_rx"] = int(values["n_rx"])
     cfg = ReconTrainConfig(**values)
+    from .recon_loop import train  # torch: after the flags (--help stays fast)
+
     metrics = train(cfg, args.out, args.cache_dir or args.out, progress=not args.quiet)
     print(json.dumps({k: v for k, v in metrics.items()}, indent=2))
     return 0

@@ -12,23 +12,21 @@ import argparse
 import json
 import logging
 import sys
+from dataclasses import fields
 from pathlib import Path
-
-import torch
+from typing import Any
 
 from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
-from .config import DATA_SOURCES, DEVICES, DataConfig, TrainConfig
-from .data.camera import CameraConfig
-from .detector import STACKS, DetectorConfig
-from .frontend import METHODS, FrontendConfig
-from .loop import train
-from .mimo import MODES, MimoConfig
-from .model import ModelConfig
+from .choices import DATA_SOURCES, DEVICES, METHODS, MODES, STACKS
+from .config import DataConfig, TrainConfig
 
-DEFAULTS = TrainConfig()
+# The run's defaults from the dataclasses' fields: building a TrainConfig would import the
+# model (torch), and --help must not.
+DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(TrainConfig)}
+DATA_DEFAULTS = DataConfig()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,18 +53,18 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="synthetic scenes laid out from the real RADIal labels",
     )
-    ap.add_argument("--n-train", type=int, default=DEFAULTS.data.n_train)
-    ap.add_argument("--n-test", type=int, default=DEFAULTS.data.n_test)
+    ap.add_argument("--n-train", type=int, default=DATA_DEFAULTS.n_train)
+    ap.add_argument("--n-test", type=int, default=DATA_DEFAULTS.n_test)
     ap.add_argument("--data-seed", type=int, default=0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--steps", type=int, default=DEFAULTS.steps)
-    ap.add_argument("--batch-size", type=int, default=DEFAULTS.batch_size)
-    ap.add_argument("--lr", type=float, default=DEFAULTS.lr)
-    ap.add_argument("--lr-mimo", type=float, default=DEFAULTS.lr_mimo)
-    ap.add_argument("--tau-start", type=float, default=DEFAULTS.tau_start)
-    ap.add_argument("--tau-end", type=float, default=DEFAULTS.tau_end)
-    ap.add_argument("--checkpoint-every", type=int, default=DEFAULTS.checkpoint_every)
-    ap.add_argument("--log-every", type=int, default=DEFAULTS.log_every)
+    ap.add_argument("--steps", type=int, default=DEFAULTS["steps"])
+    ap.add_argument("--batch-size", type=int, default=DEFAULTS["batch_size"])
+    ap.add_argument("--lr", type=float, default=DEFAULTS["lr"])
+    ap.add_argument("--lr-mimo", type=float, default=DEFAULTS["lr_mimo"])
+    ap.add_argument("--tau-start", type=float, default=DEFAULTS["tau_start"])
+    ap.add_argument("--tau-end", type=float, default=DEFAULTS["tau_end"])
+    ap.add_argument("--checkpoint-every", type=int, default=DEFAULTS["checkpoint_every"])
+    ap.add_argument("--log-every", type=int, default=DEFAULTS["log_every"])
     ap.add_argument("--device", default="cpu", help=f"one of {DEVICES}")
     ap.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     ap.add_argument("--workers", type=int, default=1, help="processes simulating the frame cache")
@@ -79,6 +77,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The frozen run configuration the flags describe (validated on construction)."""
+    from .data.camera import CameraConfig
+    from .detector import DetectorConfig
+    from .frontend import FrontendConfig
+    from .mimo import MimoConfig
+    from .model import ModelConfig
+
     fixed = args.mode != "budget"
     if fixed and args.n_rx is None:
         raise DeeperRadarError(f"--mode {args.mode} needs --n-rx")
@@ -134,8 +138,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.threads is not None:
             if args.threads < 1:
                 raise DeeperRadarError(f"--threads must be >= 1, got {args.threads}")
+            import torch
+
             torch.set_num_threads(args.threads)
         cfg = config_from_args(args)
+        from .loop import train
+
         result = train(
             cfg,
             args.out,

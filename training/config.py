@@ -5,15 +5,23 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
-from .model import ModelConfig
+from .choices import DATA_SOURCES, DEVICES
 
-DEVICES = ("cpu", "cuda")
-DATA_SOURCES = ("synthetic", "radial")
+if TYPE_CHECKING:  # the model's config lives beside torch code: imported when a run is built
+    from .model import ModelConfig
+
+__all__ = ["DATA_SOURCES", "DEVICES", "DataConfig", "TrainConfig"]
+
+
+def _default_model() -> ModelConfig:
+    from .model import ModelConfig
+
+    return ModelConfig()
 
 
 @dataclass(frozen=True)
@@ -54,7 +62,7 @@ class TrainConfig:
     the temperature of the relaxed top-K falls from ``tau_start`` to ``tau_end``."""
 
     profile: str = DEFAULT_PROFILE
-    model: ModelConfig = field(default_factory=ModelConfig)
+    model: ModelConfig = field(default_factory=_default_model)
     data: DataConfig = field(default_factory=DataConfig)
     steps: int = 1500
     batch_size: int = 8
@@ -100,6 +108,8 @@ class TrainConfig:
 
     @classmethod
     def from_json(cls, text: str) -> TrainConfig:
+        from .model import ModelConfig
+
         try:
             raw = json.loads(text)
             model = ModelConfig.from_dict(raw.pop("model"))

@@ -17,7 +17,9 @@ import json
 import logging
 import os
 import shutil
+import signal
 import tempfile
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -168,18 +170,12 @@ def build_frames(
         if (directory / "meta.json").exists():
             frames = load_frames(directory)
             if frames.meta.get("key") == key:
-                log.info("frame cache hit: %s (%d frames)", directory, len(frames))
+                log.info(
+                    "frame cache reused: %s (%d frames, %s)",
+                    directory, len(frames), _size_text(directory),
+                )  # fmt: skip
                 return frames
-    n = len(dataset)
-    chunks = [list(c) for c in np.array_split(np.arange(n), max(1, min(workers, n))) if len(c)]
-    if len(chunks) == 1:
-        parts = [_compute(dataset, chunks[0], profile, grid)]
-    else:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")  # a fork after torch started its threads can hang
-        with ctx.Pool(len(chunks)) as pool:
-            parts = pool.starmap(_compute, [(dataset, c, profile, grid) for c in chunks])
+    parts = _simulate(dataset, profile, grid, workers)
     arrays: dict[str, Any] = {
         k: np.concatenate([p[k] for p in parts])
         for k in ("rd", "image", "lidar", "heat", "reg", "regmask")
@@ -189,5 +185,55 @@ def build_frames(
         return FrameSet(meta=meta, **arrays)
     directory = cache_dir / f"frames-{key}"
     _write(directory, arrays, meta)
-    log.info("frame cache built: %s (%d frames)", directory, n)
+    size = _size_text(directory)
+    log.info("frame cache built: %s (%d frames, %s)", directory, len(dataset), size)
     return load_frames(directory)
+
+
+# A progress line about every this many frames, and at the end: the cache build takes a
+# minute or more on 2 cores, and a silent minute looks like a hang.
+PROGRESS_CHUNK = 16
+
+
+def _simulate(
+    dataset: FrameDataset, profile: Profile, grid: PolarGrid, workers: int
+) -> list[dict[str, Any]]:
+    """Compute every frame in chunks (in ``workers`` processes when > 1), logging progress."""
+    n = len(dataset)
+    chunks = [list(c) for c in np.array_split(np.arange(n), -(-n // PROGRESS_CHUNK)) if len(c)]
+    t0 = time.perf_counter()
+    done = 0
+
+    def report(part: dict[str, Any]) -> dict[str, Any]:
+        nonlocal done
+        done += len(part["boxes"])
+        log.info(
+            "frame cache: %d/%d frames simulated (%d%%), %.0f s",
+            done, n, 100 * done // n, time.perf_counter() - t0,
+        )  # fmt: skip
+        return part
+
+    if workers <= 1 or len(chunks) == 1:
+        return [report(_compute(dataset, c, profile, grid)) for c in chunks]
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # a fork after torch started its threads can hang
+    # Workers ignore the terminal's SIGINT: the parent's KeyboardInterrupt ends the pool,
+    # and no worker prints a traceback of its own.
+    with ctx.Pool(min(workers, len(chunks)), initializer=_ignore_sigint) as pool:
+        tasks = [(dataset, c, profile, grid) for c in chunks]
+        return [report(p) for p in pool.imap(_compute_task, tasks)]
+
+
+def _compute_task(task: tuple[Any, Sequence[int], Profile, PolarGrid]) -> dict[str, Any]:
+    return _compute(*task)
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _size_text(directory: Path) -> str:
+    """The disk size of a cache directory, e.g. ``312 MB``."""
+    size = sum(f.stat().st_size for f in directory.iterdir() if f.is_file())
+    return f"{size / 1e6:.0f} MB" if size >= 1e6 else f"{size / 1e3:.0f} kB"

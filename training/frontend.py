@@ -30,7 +30,7 @@ from deeperradar.hwconfig.geometry import steering_matrix
 from deeperradar.hwconfig.profile import WINDOWS, Profile
 from deeperradar.runtime.dsp.spectra import fft_window
 
-METHODS = ("gap", "full")
+from .choices import METHODS
 
 
 @dataclass(frozen=True)

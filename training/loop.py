@@ -44,6 +44,7 @@ from .experiments.provenance import provenance
 from .mimo import temperature_at
 from .model import DeeperRadarModel
 from .predict import evaluate_model
+from .progress import Progress, progress_for
 from .selection import batch_order, check_stack_data, frames_for, to_tensors
 
 log = logging.getLogger(__name__)
@@ -210,13 +211,9 @@ def _train(
             },
         )
 
-    bar = None
+    bar: Progress | None = None
     if progress and ctx.is_main:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=config.steps, initial=start_step, desc=f"train {config.stack}", unit="step"
-        )
+        bar = progress_for(config.steps, f"train {config.stack}", "step", initial=start_step)
     t0, frames_seen = time.perf_counter(), 0
     for step in range(start_step, config.steps):
         model.train()

@@ -29,7 +29,8 @@ from torch import Tensor, nn
 
 from deeperradar.hwconfig.errors import ConfigError
 
-MODES = ("heuristic", "learned", "budget")
+from .choices import MODES
+
 POOL_SIZE = 9
 N_UNIFORM = 3
 SOBOL_SEED_BASE = 7000  # the Sobol layouts for n_R use seed SOBOL_SEED_BASE + n_R

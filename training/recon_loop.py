@@ -1,4 +1,4 @@
-"""Reconstruction training (paper Q1): config, frame cache, train loop, evaluation, checkpoints.
+"""Reconstruction training (paper Q1): frame cache, train loop, evaluation, checkpoints.
 
 One run trains the design module with a U-Net that maps the subsampled RA map to the
 full-array map (``train``). Range-Doppler cubes and full-array targets are computed once per
@@ -15,70 +15,25 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from deeperradar.hwconfig.errors import CheckpointError, ConfigError
+from deeperradar.hwconfig.errors import CheckpointError
 from deeperradar.hwconfig.files import atomic_path, write_atomic
-from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile
+from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .checkpoint import check_profile, read_payload, save_checkpoint
 from .frontend import FrontendConfig, RadarFrontend
-from .mimo import MimoConfig, MimoDesign, temperature_at
+from .mimo import MimoDesign, temperature_at
+from .progress import progress_for
 from .recon import FrameCache, UNet, UNetConfig, build_cache, data_range, psnr, source_fingerprint
+from .recon_config import ReconTrainConfig
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class ReconTrainConfig:
-    """Everything one reconstruction run needs; stored in its checkpoint."""
-
-    profile: str = DEFAULT_PROFILE
-    mode: str = "budget"
-    n_rx: float | None = None  # fixed n_R (heuristic/learned) or initial kappa (budget)
-    layout: int = 0
-    lam: float = 5e-4
-    steps: int = 300
-    batch: int = 8
-    lr: float = 2e-3
-    lr_design: float = 0.05
-    tau_start: float = 1.0
-    tau_end: float = 0.1
-    straight_through: bool = False
-    hard_finetune: float = 0.2  # last fraction of steps: design frozen, U-Net on the hard mask
-    seed: int = 0
-    n_train: int = 128
-    n_test: int = 32
-    source: str = "synthetic"  # "synthetic" (training.data) or "points"
-    data_seed: int = 0
-    method: str = "gap"
-    floor_db: float = 0.0
-    unet_base: int = 8
-    unet_depth: int = 2
-    threads: int = 1
-
-    def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch < 1 or self.n_train < 1 or self.n_test < 1:
-            raise ConfigError(f"steps, batch, n_train, n_test must be >= 1: {self}")
-        if not 0.0 <= self.hard_finetune < 1.0:
-            raise ConfigError(f"hard_finetune must be in [0, 1), got {self.hard_finetune}")
-        self.mimo_config()  # validates mode, n_rx, layout, lambda
-
-    def mimo_config(self) -> MimoConfig:
-        return MimoConfig(
-            mode=self.mode,
-            n_active=self.n_rx,
-            layout=self.layout,
-            tau=self.tau_start,
-            straight_through=self.straight_through,
-            lam=self.lam,
-        )
 
 
 # --------------------------------------------------------------------------- data
@@ -178,8 +133,8 @@ def train(
     n_soft = int(round(cfg.steps * (1.0 - cfg.hard_finetune))) if design.learned else 0
     history: list[dict[str, float]] = []
     t0 = time.perf_counter()
-    bar = tqdm(range(cfg.steps), disable=not progress, desc=f"{cfg.mode} n_R={cfg.n_rx}")
-    for step in bar:
+    bar = progress_for(cfg.steps, f"{cfg.mode} n_R={cfg.n_rx}", "step") if progress else None
+    for step in range(cfg.steps):
         idx = torch.from_numpy(rng.choice(len(rd), cfg.batch, replace=False))
         opt.zero_grad(set_to_none=True)
         if fixed_x is not None:
@@ -199,10 +154,15 @@ def train(
         opt.step()
         if step % 10 == 0 or step == cfg.steps - 1:
             kappa = float(design.kappa().detach())
-            bar.set_postfix(mse=f"{float(mse.detach()):.2e}", kappa=f"{kappa:.2f}")
+            if bar is not None:
+                bar.set_postfix(mse=f"{float(mse.detach()):.2e}", kappa=f"{kappa:.2f}")
             history.append(
                 {"step": step, "mse": float(mse.detach()), "kappa": kappa, "tau": design.tau}
             )
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
     design.eval()
     metrics: dict[str, Any] = dict(evaluate(unet, frontend, design, test_cache, dr.compress))
     metrics.update(

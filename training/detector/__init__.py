@@ -1,6 +1,7 @@
 """The polar-BEV fusion detector (DESIGN 4.4): config, network, targets, losses, decoding."""
 
-from .config import STACKS, DetectorConfig, stack_sensors
+from ..choices import STACKS
+from .config import DetectorConfig, stack_sensors
 from .decode import BOX_COLUMNS, decode_boxes
 from .network import FusionDetector
 

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 from deeperradar.hwconfig.errors import ConfigError
 
-STACKS = ("R", "C", "L", "R+C", "R+L", "R+C+L")
+from ..choices import STACKS
+
 MODALITY_OF = {"R": "radar", "C": "camera", "L": "lidar"}
 
 

@@ -39,7 +39,8 @@ from deeperradar.hwconfig.profile import DEFAULT_PROFILE, load_profile
 
 from ..mimo import N_UNIFORM, POOL_SIZE, heuristic_pool
 from ..recon import source_fingerprint
-from ..recon_loop import ReconTrainConfig, load_or_build_cache, train
+from ..recon_config import ReconTrainConfig
+from ..recon_loop import load_or_build_cache, train
 from .provenance import paired_differences, provenance
 from .provenance import summarise as _stats
 
