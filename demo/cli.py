@@ -1,8 +1,9 @@
 """``deeperradar-demo``: the main job in one command, on ``mini``, with no network and no GPU.
 
-    deeperradar-demo [--out DIR | --reuse DIR] [--steps N] [--frames N] ...
+    deeperradar-demo [--out DIR | --reuse DIR] [--train [--steps N] ...] [--frames N] ...
 
-Trains a small R+C detector with the learned receiver budget (progress bar), exports it at
+Takes the shipped R+C detector (``demo.pretrained``, trained with the learned receiver
+budget by the demo's own training; ``--train`` trains a new one, minutes), exports it at
 the learned n_R, starts the emulated radar as its own process, pushes and verifies the CAN
 configuration, streams frames through the runtime and prints a summary: learned n_R and
 Rx, AP of the exported model on the test split, boxes per frame, latency p50/p99, frames
@@ -20,15 +21,16 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
-from deeperradar.hwconfig.cli_common import add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import add_version_flag, guarded, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 PROG = "deeperradar-demo"
 DEFAULT_OUT = Path("demo-run")
-# Training defaults: chosen so that training + export + streaming finish within 5 minutes on
-# 2 CPU cores (README, "Demo"); None in the parser so that --reuse can tell a flag was given.
+# Training defaults of --train, and what the shipped model was trained with
+# (demo.pretrained.TRAIN_ARGS, checked by a test); None in the parser so that --reuse and
+# the shipped model can tell a flag was given.
 TRAIN_DEFAULTS: dict[str, Any] = {
     "profile": DEFAULT_PROFILE,
     # About 2 minutes in all on 2 idle cores (bench/demo.py): 3D AP ~50 at the learned budget.
@@ -55,7 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--out", type=Path, help=f"new run directory (default {DEFAULT_OUT})")
     where.add_argument("--reuse", type=Path, metavar="DIR", help="reuse a finished or cut run")
-    train = ap.add_argument_group("training (a new run only)")
+    train = ap.add_argument_group(
+        "training (a new run only; any of these implies --train)",
+    )
+    train.add_argument(
+        "--train",
+        action="store_true",
+        help="train a new model instead of taking the shipped one (minutes)",
+    )
     d = TRAIN_DEFAULTS
     train.add_argument("--profile", help=f"radar profile name or TOML path ({d['profile']})")
     train.add_argument("--steps", type=int, help=f"training steps ({d['steps']})")
@@ -80,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--min-score", type=float, default=0.3, help="boxes scoring at least this (0.3)"
     )
     ap.add_argument("--threads", type=int, help="torch threads (default: all cores)")
-    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines")
     return add_version_flag(ap)
 
 
@@ -166,14 +175,19 @@ def print_summary(summary: dict[str, Any], config: Any, out: Path, stream: Path)
         ("export", str(out / "export")),
         ("boxes", str(stream / "boxes.jsonl")),
     ]
+    if summary.get("interrupted"):
+        rows.insert(
+            0, ("interrupted", f"Ctrl-C after {summary['frames_streamed']} frames; radar stopped")
+        )
     if "picture" in summary:
         rows.append(("picture", summary["picture"]["path"]))
     if (stream / "run.mcap").exists():
         rows.append(("recording", f"{stream / 'run.mcap'} (open it in Foxglove)"))
     d = config.train.data
+    model = " (the shipped model)" if summary.get("model") == "shipped" else ""
     print(
         f"== {PROG} summary: {config.train.profile}, R+C, {config.train.steps} steps on "
-        f"{d.n_train} frames"
+        f"{d.n_train} frames{model}"
     )
     for name, value in rows:
         print(f"{name:<18} {value}")
@@ -194,11 +208,14 @@ def _demo(args: argparse.Namespace) -> int:
         for k in TRAIN_DEFAULTS
         if k != "profile" and getattr(args, k) is not None
     ]
+    if args.train:
+        given.insert(0, "--train")
     if args.reuse is not None and given:
         raise DeeperRadarError(
             f"{', '.join(given)} set(s) up a new run; --reuse {args.reuse} keeps that run's "
             "own training (drop the flag, or start a new run with --out)"
         )
+    shipped = args.reuse is None and not given and args.profile in (None, DEFAULT_PROFILE)
     if args.threads is not None:
         if args.threads < 1:
             raise DeeperRadarError(f"--threads must be >= 1, got {args.threads}")
@@ -207,7 +224,12 @@ def _demo(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     from .stages import DemoConfig, run_demo
 
-    train_cfg = _train_config(args)
+    if shipped:
+        from .pretrained import shipped_config
+
+        train_cfg = shipped_config()
+    else:
+        train_cfg = _train_config(args)
     out = args.reuse if args.reuse is not None else (args.out or DEFAULT_OUT)
     config = DemoConfig(
         out=out,
@@ -218,9 +240,12 @@ def _demo(args: argparse.Namespace) -> int:
         udp_port=args.udp_port,
         min_score=args.min_score,
         progress=not args.quiet,
+        shipped=shipped,
     )
     result = run_demo(config, say=lambda line: print(line, flush=True))
     print_summary(result.summary, result.config, result.out, result.stream)
+    if result.interrupted:
+        return interrupted(PROG, f"the stream was stopped; stream again with --reuse {out}")
     return 0
 
 

@@ -79,6 +79,7 @@ class DemoConfig:
     udp_port: int = DEFAULT_UDP_PORT
     min_score: float = 0.3  # boxes written, counted and drawn score at least this
     progress: bool = True
+    shipped: bool = False  # the shipped checkpoint (demo.pretrained) instead of training
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -94,12 +95,13 @@ class DemoConfig:
 
 
 # ------------------------------------------------------------------ the run directory
-def _doc(config: TrainConfig, profile: Profile) -> dict[str, Any]:
+def _doc(config: TrainConfig, profile: Profile, shipped: bool = False) -> dict[str, Any]:
     return {
         "format": DEMO_FORMAT,
         "version": DEMO_VERSION,
         "profile": profile.name,
         "profile_hash": profile.hash,
+        "model": "shipped" if shipped else "trained",
         "train": json.loads(config.to_json()),
     }
 
@@ -154,6 +156,18 @@ def check_udp_port(port: int, host: str = "127.0.0.1") -> None:
 
 
 # ------------------------------------------------------------------ stages
+def _trained(out: Path) -> bool:
+    return (out / "train" / "metrics.json").exists() and (out / "train" / "checkpoint.pt").exists()
+
+
+def _exported(out: Path) -> bool:
+    return (out / "export" / "manifest.json").exists()
+
+
+def _replayed(out: Path) -> bool:
+    return (out / "replay" / INDEX_NAME).exists() and (out / "replay" / TRUTH_FILE).exists()
+
+
 def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
     from deeperradar.training.loop import CHECKPOINT, train
     from deeperradar.training.selection import frames_for
@@ -161,9 +175,12 @@ def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
     run_dir = out / "train"
     metrics = run_dir / "metrics.json"
     if metrics.exists() and (run_dir / CHECKPOINT).exists():
-        log.info("reusing the training run in %s", run_dir)
         done: dict[str, Any] = json.loads(metrics.read_text())
         return done
+    if config.shipped:
+        from .pretrained import install_into
+
+        return install_into(run_dir)
     resume = (run_dir / CHECKPOINT).exists()  # a run killed part-way continues
     workers = min(2, os.cpu_count() or 1)  # simulate the frame cache on the cores there are
     # Both splits' frame caches first, while this process has run no torch kernel: the cache
@@ -178,7 +195,7 @@ def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
 
 def _export(config: DemoConfig, out: Path) -> Path:
     export_dir = out / "export"
-    if (export_dir / "manifest.json").exists():
+    if _exported(out):
         return export_dir
     from deeperradar.export.exporter import ExportConfig, run_export
 
@@ -201,7 +218,7 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     from deeperradar.training.selection import dataset_for
 
     replay = out / "replay"
-    if (replay / INDEX_NAME).exists() and (replay / TRUTH_FILE).exists():
+    if _replayed(out):
         return replay
     if replay.exists():  # a replay cut short: start it again
         for f in replay.iterdir():
@@ -250,14 +267,22 @@ def stream_export(
     frames: int,
     udp_port: int = DEFAULT_UDP_PORT,
     min_score: float = 0.0,
+    announce: Callable[[str], None] | None = None,
 ) -> tuple[RunReport, list[str]]:
     """Stream ``frames`` frames of ``replay`` from the emulated radar process through the
     runtime running ``export`` (what ``deeperradar-run`` does), outputs into ``stream``;
-    returns the run's report and the lines it announced."""
+    returns the run's report and the lines it announced (each also to ``announce`` as it
+    happens: "configured" when the radar is configured, not after the stream)."""
     raw = secrets.token_bytes(16)  # this run's SecOC key, shared with the radar process
     group = f"{MCAST_PREFIX}{secrets.randbelow(200) + 20}"
     check_udp_port(udp_port)
     lines: list[str] = []
+
+    def said(line: str) -> None:
+        lines.append(line)
+        if announce is not None:
+            announce(line)
+
     runtime = RuntimeConfig(
         export=export,
         can_interface="udp_multicast",
@@ -273,7 +298,7 @@ def stream_export(
         mcap=stream / "run.mcap" if _has_foxglove() else None,
     )
     with emulated_radar(profile, replay, group, udp_port, raw.hex()):
-        report = run(runtime, announce=lines.append)
+        report = run(runtime, announce=said)
     return report, lines
 
 
@@ -348,51 +373,106 @@ class DemoResult:
     stream: Path
     summary: dict[str, Any]
     announced: list[str]
+    interrupted: bool = False  # Ctrl-C ended the stream (the radar was stopped)
 
 
-def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -> DemoResult:
-    """Every stage of the demo (module docstring); ``say`` gets one line per stage."""
+# Loggers whose INFO lines are the demo's progress: the frame cache build, the export.
+PROGRESS_LOGGERS = ("deeperradar.training.frames", "deeperradar.export.exporter")
+
+
+@contextlib.contextmanager
+def progress_lines(say: Callable[[str], None], enabled: bool = True) -> Iterator[None]:
+    """The frame cache's and the export's progress (their INFO log lines) as demo lines."""
+    if not enabled:
+        yield
+        return
+
+    class _Say(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            say(f"      {record.getMessage()}")
+
+    handler = _Say(logging.INFO)
+    saved = []
+    for name in PROGRESS_LOGGERS:
+        logger = logging.getLogger(name)
+        saved.append((logger, logger.level, logger.propagate))
+        logger.setLevel(logging.INFO)
+        logger.propagate = False  # once, as a demo line, not again on stderr
+        logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        for logger, level, propagate in saved:
+            logger.removeHandler(handler)
+            logger.setLevel(level)
+            logger.propagate = propagate
+
+
+def _start(config: DemoConfig, profile: Profile) -> DemoConfig:
+    """The run directory: an earlier run read back (``reuse``) or a new one created."""
     out = config.out
-    train_cfg = config.train
-    profile = load_profile(train_cfg.profile)
-    check_udp_port(config.udp_port)  # before minutes of training, not after
     if config.reuse:
         stored, doc = read_run(out)
         check_profile(out, doc, profile)
-        train_cfg = stored
-        config = replace(config, train=stored)
-    else:
-        if out.exists() and any(out.iterdir()):
-            raise ConfigError(
-                f"--out {out} is not empty; continue that run with --reuse {out}, or give a new "
-                "directory"
-            )
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            (out / DEMO_FILE).write_text(json.dumps(_doc(train_cfg, profile), indent=1) + "\n")
-        except OSError as err:
-            raise ConfigError(f"cannot create the run directory {out}: {err}") from err
-    took: dict[str, float] = {}
+        return replace(config, train=stored, shipped=doc.get("model") == "shipped")
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(
+            f"--out {out} is not empty; continue that run with --reuse {out}, or give a new "
+            "directory"
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        doc = _doc(config.train, profile, config.shipped)
+        (out / DEMO_FILE).write_text(json.dumps(doc, indent=1) + "\n")
+    except OSError as err:
+        raise ConfigError(f"cannot create the run directory {out}: {err}") from err
+    return config
 
-    t0 = time.perf_counter()
-    d = train_cfg.data
-    say(
-        f"[1/4] training {train_cfg.stack} on {profile.name} ({train_cfg.steps} steps, "
-        f"{d.n_train} train / {d.n_test} test frames, learned budget) -> {out / 'train'}"
+
+def _stage_lines(config: DemoConfig, profile: Profile) -> dict[str, str]:
+    """What each stage announces when it runs (a stage picked up from ``out`` says nothing)."""
+    out, t = config.out, config.train
+    d = t.data
+    what = f"{t.stack} on {profile.name}, {t.steps} steps on {d.n_train} frames, learned budget"
+    train = (
+        f"[1/4] the shipped model ({what}; `--train` trains a new one) -> {out / 'train'}"
+        if config.shipped
+        else f"[1/4] training {what} ({d.n_test} test frames) -> {out / 'train'}"
     )
-    _train(config, out)
-    took["train_s"] = time.perf_counter() - t0
+    return {
+        "training": train,
+        "export": f"[2/4] exporting at the learned n_R -> {out / 'export'}",
+        "replay": f"[3/4] writing {config.replay_frames} simulated test frames (radar, camera) "
+        f"-> {out / 'replay'}",
+    }
 
-    t0 = time.perf_counter()
-    say(f"[2/4] exporting at the learned n_R -> {out / 'export'}")
-    export = _export(config, out)
+
+def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -> DemoResult:
+    """Every stage of the demo (module docstring); ``say`` gets one line per stage run."""
+    profile = load_profile(config.train.profile)
+    check_udp_port(config.udp_port)  # before minutes of training, not after
+    config = _start(config, profile)
+    out = config.out
+    done = {"training": _trained(out), "export": _exported(out), "replay": _replayed(out)}
+    reused = [stage for stage, finished in done.items() if finished]
+    if reused:
+        say(f"reusing the finished {', '.join(reused)} of {out}")
+    lines = _stage_lines(config, profile)
+    took: dict[str, float] = {}
+    stages: list[tuple[str, str, Callable[[], Any]]] = [
+        ("training", "train_s", lambda: _train(config, out)),
+        ("export", "export_s", lambda: _export(config, out)),
+        ("replay", "replay_s", lambda: _replay(config, out, profile)),
+    ]
+    with progress_lines(say, config.progress):
+        for stage, key, body in stages:
+            t0 = time.perf_counter()
+            if not done[stage]:
+                say(lines[stage])
+            body()
+            took[key] = time.perf_counter() - t0
+    export, replay = out / "export", out / "replay"
     manifest = read_manifest(export)
-    took["export_s"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    say(f"[3/4] writing {config.replay_frames} simulated test frames (radar, camera) -> replay/")
-    replay = _replay(config, out, profile)
-    took["replay_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     stream = _stream_dir(out)
@@ -402,16 +482,16 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     )
     report, announced = stream_export(
         config.train.profile, export, replay, stream, config.frames, config.udp_port,
-        config.min_score,
+        config.min_score, announce=lambda line: say(f"      {line}"),
     )  # fmt: skip
-    for line in announced:
-        say(f"      {line}")
     took["stream_s"] = time.perf_counter() - t0
-    if report.error is not None:
+    if report.error is not None and not report.interrupted:
         raise report.error
     boxes = read_boxes(stream / "boxes.jsonl")
     summary = summarise(report, manifest, boxes, config.min_score)
     summary["took_s"] = took
+    summary["model"] = "shipped" if config.shipped else "trained"
+    summary["interrupted"] = report.interrupted
     summary["configured"] = next((e for e in report.summary["events"] if "configured" in e), None)
     if boxes:
         truth = _truth(replay)
@@ -420,4 +500,4 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
         pictures.write_picture(stream / "frame.png", png)
         summary["picture"] = {"path": str(stream / "frame.png"), "frame": best["frame"]}
     (stream / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    return DemoResult(config, out, stream, summary, announced)
+    return DemoResult(config, out, stream, summary, announced, report.interrupted)

@@ -197,13 +197,16 @@ def run_export(config: ExportConfig) -> ExportResult:
     log.info("export: stack %s, %d Rx %s (%s)", deploy.stack, choice.n_rx, choice.rx, choice.how)
 
     n_frames = max(config.verify_frames, config.ap_frames)
+    log.info("export: simulating %d held-out %s frames", n_frames, VERIFY_SPLIT)
     frames = held_out_frames(ckpt, VERIFY_SPLIT, n_frames)
     feeds = [deploy_feeds(deploy, f.iq, f.image, f.lidar) for f in frames]
     torch_boxes = [source_boxes(model, choice.rx, f.iq, f.image, f.lidar) for f in frames]
 
+    log.info("export: tracing the deploy model to ONNX")
     fp32 = export_onnx(deploy, feeds[0])
     check_model(fp32)
     check_deploy_graph(fp32, deploy)
+    log.info("export: ONNX Runtime against PyTorch on %d frames, then the AP of both", len(feeds))
     sess = session(to_bytes(fp32), config.threads)
     onnx_boxes = _run(sess, feeds)
     nv = min(config.verify_frames, len(frames))

@@ -35,7 +35,7 @@ import sys
 from pathlib import Path
 
 from deeperradar.hwconfig.can_options import add_can_arguments, can_options_from_args
-from deeperradar.hwconfig.cli_common import add_version_flag, fail
+from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
@@ -208,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
             )
     if report.error is not None:
         fail(PROG, report.error)
+    if report.interrupted:
+        interrupted(PROG, f"stopped after {report.stats.delivered} frames")
     return report.exit_code
 
 

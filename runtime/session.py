@@ -32,6 +32,7 @@ import can
 
 from deeperradar.hwconfig.can_options import hands_back_own_frames
 from deeperradar.hwconfig.channels import ChannelConfig
+from deeperradar.hwconfig.cli_common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from deeperradar.hwconfig.emu.adc_sources import AdcSource, ReplaySource, SimulatedSource
 from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.emu.emulator import EmulatorFaults, RadarEmulator
@@ -57,6 +58,7 @@ if TYPE_CHECKING:
     from .mcap_sink import FoxgloveSink
 
 log = logging.getLogger(__name__)
+STOPPED_BY_SIGINT = f"signal {int(signal.SIGINT)}"  # Ctrl-C: the user ended the run
 
 
 @dataclass
@@ -69,11 +71,17 @@ class RunReport:
     stopped_by: str  # "frames", "duration", "signal <n>", "error"
 
     @property
+    def interrupted(self) -> bool:
+        """Whether Ctrl-C (SIGINT) ended the run; the radar was stopped all the same."""
+        return self.stopped_by == STOPPED_BY_SIGINT
+
+    @property
     def exit_code(self) -> int:
-        """0: frames delivered, no error; 1: nothing delivered; 2: any other error."""
-        if self.error is None:
-            return 0
-        return 1 if self.stats.delivered == 0 and isinstance(self.error, StreamError) else 2
+        """130 after Ctrl-C; else 0: no error (SIGTERM, the service manager's stop, included);
+        2: any error, a run that delivered no frame included."""
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        return 0 if self.error is None else EXIT_BAD_INPUT
 
 
 class _Closable(Protocol):
@@ -261,7 +269,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                     if fatal and error is None:
                         error = DeeperRadarError(f"{what}: {err}")
             drain_unconsumed(queue, stats)
-            if error is None and stats.delivered == 0:
+            if error is None and stats.delivered == 0 and stopped_by[0] != STOPPED_BY_SIGINT:
                 error = StreamError("no frame was delivered")
             summary = _summary(stats, channels, link, error, stopped_by[0], model)
             for sink in sinks:

@@ -11,9 +11,12 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -166,12 +169,60 @@ def test_reuse_streams_again_into_a_new_directory(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     assert "== deeperradar-demo summary" in out.stdout
     assert f"n_R = {len(RX)}, Rx {list(RX)}" in out.stdout
+    # the stages it picks up are named once, never announced as if they ran
+    assert f"reusing the finished training, export, replay of {run}" in out.stdout
+    assert not any(f"[{k}/4]" in out.stdout for k in (1, 2, 3)), out.stdout
+    lines = out.stdout.splitlines()
+    configured = next(i for i, ln in enumerate(lines) if "configured mini" in ln)
+    assert configured < lines.index(next(ln for ln in lines if ln.startswith("== ")))
     stream = run / "stream-2"
     summary = json.loads((stream / "summary.json").read_text())
     assert summary["frames_streamed"] == len(read_boxes(stream / "boxes.jsonl")) >= 3
     assert summary["boxes_per_frame"] == 6  # the fixture's K boxes, all scoring >= 0
     assert summary["took_s"]["train_s"] < 1 and summary["took_s"]["export_s"] < 1
     assert (stream / "frame.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_ctrl_c_while_streaming_is_130_with_an_interrupted_summary(tmp_path: Path) -> None:
+    """Ctrl-C as a terminal sends it, to the demo's whole process group, while it streams:
+    exit 130, the summary says it was interrupted, the radar process (a group of its own)
+    was stopped, and nothing prints a traceback."""
+    run = tmp_path / "run"
+    _finished_run(run)
+    port = str(_free_udp_port())
+    proc = subprocess.Popen(
+        [*DEMO, "--reuse", str(run), "--frames", "100000", "--udp-port", port],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a process group of its own, as a shell's foreground job
+    )
+    try:
+        assert proc.stdout is not None
+        seen = []
+        for line in proc.stdout:  # "configured" is printed when it happens, not at the end
+            seen.append(line)
+            if "configured mini" in line:
+                break
+        assert any("configured mini" in ln for ln in seen), (seen, proc.stderr)
+        boxes = run / "stream-1" / "boxes.jsonl"
+        deadline = time.monotonic() + 60
+        while (not boxes.exists() or not boxes.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    out = "".join(seen) + rest
+    assert proc.returncode == 130, (out, err)
+    assert "Traceback" not in err and "Traceback" not in out, err
+    assert err.strip().splitlines()[-1].startswith("deeperradar-demo: interrupted"), err
+    assert "== deeperradar-demo summary" in out and "interrupted        Ctrl-C after" in out
+    summary = json.loads((run / "stream-1" / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["frames_streamed"] >= 1
+    stats = json.loads((run / "stream-1" / "stats.json").read_text())
+    assert stats["stopped_by"] == "signal 2" and "radar stopped" in stats["events"]
 
 
 def test_unknown_flag_value_is_one_line() -> None:

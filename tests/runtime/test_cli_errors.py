@@ -94,7 +94,7 @@ def test_no_frame_delivered_is_a_failure(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Every datagram lost on the way: the radar runs, nothing arrives; the watchdog ends
-    the run after its budget, the radar is stopped, the record says why; exit 1."""
+    the run after its budget, the radar is stopped, the record says why; exit 2."""
     stats = tmp_path / "stats.json"
     code, out, err = _run(
         capsys,
@@ -109,7 +109,7 @@ def test_no_frame_delivered_is_a_failure(
         "--stats-json",
         str(stats),
     )
-    assert code == 1 and "configured" in out
+    assert code == 2 and "configured" in out
     _one_error_line(err, "no frame delivered for")
     saved = json.loads(stats.read_text())
     assert saved["frames_delivered"] == 0 and "stall budget" in saved["error"]

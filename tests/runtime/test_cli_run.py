@@ -246,7 +246,15 @@ def test_signal_ends_the_run_cleanly_with_its_record(tmp_path: Path, sig: int) -
         _, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
-    assert proc.returncode == 0, err
+    # Ctrl-C is 130 with one line saying so; SIGTERM (a service manager's stop) is 0
+    assert "Traceback" not in err
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130, err
+        assert (
+            err.strip().splitlines()[-1].startswith("deeperradar-run: interrupted; stopped after")
+        )
+    else:
+        assert proc.returncode == 0, err
     saved = json.loads(stats.read_text())
     assert saved["stopped_by"] == f"signal {int(sig)}" and saved["error"] is None
     assert saved["frames_delivered"] >= 2 and "radar stopped" in saved["events"]

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from deeperradar.hwconfig import load_profile
+from deeperradar.training import frames
 from deeperradar.training.detector.grid import PolarGrid
 from deeperradar.training.frames import build_frames
 
@@ -53,3 +56,25 @@ def test_cache_round_trip_and_fingerprint(tmp_path: Path) -> None:
     assert changed.meta["key"] != built.meta["key"]
     assert not np.array_equal(changed.rd, built.rd)
     assert len(list(tmp_path.glob("frames-*"))) == 2
+
+
+def test_cache_build_says_its_progress_and_size(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(frames, "PROGRESS_CHUNK", 2)  # a line per 2 frames of the 5
+    caplog.set_level(logging.INFO, logger="deeperradar.training.frames")
+    build_frames(_Frames(1.0, n=5), MINI, GRID, {"what": "test"}, tmp_path)
+    said = [r.getMessage() for r in caplog.records]
+    progress = [m for m in said if m.startswith("frame cache: ")]
+    assert [m.split(" frames")[0] for m in progress] == [
+        "frame cache: 2/5",
+        "frame cache: 4/5",
+        "frame cache: 5/5",
+    ]
+    size = sum(f.stat().st_size for f in next(tmp_path.glob("frames-*")).iterdir())
+    built = [m for m in said if m.startswith("frame cache built: ")]
+    assert len(built) == 1 and built[0].endswith(f"(5 frames, {size / 1e6:.0f} MB)"), built
+    caplog.clear()
+    build_frames(_Frames(1.0, n=5), MINI, GRID, {"what": "test"}, tmp_path)
+    said = [r.getMessage() for r in caplog.records]
+    assert said == [built[0].replace("built", "reused")]  # no simulation, the size again
