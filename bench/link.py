@@ -149,8 +149,8 @@ def run_case(
         "datagrams_sent": sender["datagrams_sent"],
         "datagrams_received": d["packets"]["received"],
         "datagram_kinds": d["packets"],
-        "latency_p50_ms": d["latency_p50_ms"],
-        "latency_p99_ms": d["latency_p99_ms"],
+        "latency_p50_ms": d["radar_to_dequeue_p50_ms"],
+        "latency_p99_ms": d["radar_to_dequeue_p99_ms"],
         "sender_overruns": sender["overruns"],
         "rcvbuf_bytes": receiver.rcvbuf_effective,
         "peak_rss_receiver_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -315,7 +315,7 @@ def _fmt(v: float | None, spec: str = ".1f") -> str:
 def markdown(results: dict[str, Any]) -> str:
     lines = [
         "| profile | n_R | frame MiB | target fps | fps | sent | delivered | dropped "
-        "| datagrams lost | latency p50 / p99 ms | peak RSS rx / tx MiB |",
+        "| datagrams lost | radar -> dequeued p50 / p99 ms | peak RSS rx / tx MiB |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in results["throughput"]:

@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--train",
         action="store_true",
-        help="train a new model instead of taking the shipped one (minutes)",
+        help="train a new model instead of taking the shipped one: minutes",
     )
     d = TRAIN_DEFAULTS
     train.add_argument("--profile", help=f"radar profile name or TOML path ({d['profile']})")
@@ -158,9 +158,10 @@ def print_summary(summary: dict[str, Any], config: Any, out: Path, stream: Path)
         ),
         (
             "latency",
-            f"ADC complete -> boxes written p50 {ms('latency_p50_ms')}, p99 "
-            f"{ms('latency_p99_ms')}; ONNX Runtime p50 {ms('ort_p50_ms')}, p99 {ms('ort_p99_ms')}",
+            f"p50 {ms('latency_p50_ms')}, p99 {ms('latency_p99_ms')} (ADC complete -> boxes "
+            "written)",
         ),
+        ("ONNX Runtime", f"p50 {ms('ort_p50_ms')}, p99 {ms('ort_p99_ms')} (the model call alone)"),
         (
             "frames dropped",
             ", ".join(f"{k} {n}" for k, n in drops.items()) or "none",

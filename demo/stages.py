@@ -227,7 +227,11 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     n = min(config.replay_frames, len(ds))
     samples = [ds[i] for i in range(n)]
     write_replay(replay, profile, [quantize(s.adc, profile) for s in samples])  # all 16 Rx
-    sidecar = SensorReplayWriter(replay)
+    cam = config.train.model.camera
+    fx, fy, cx, cy = cam.intrinsics
+    calibration = {"width": cam.width, "height": cam.height, "fx": fx, "fy": fy, "cx": cx,
+                   "cy": cy, "position_m": list(cam.position_m)}  # fmt: skip
+    sidecar = SensorReplayWriter(replay, camera=calibration)  # Foxglove draws it in 3D
     for s in samples:
         sidecar.append({"image": s.image})  # the camera the R+C stack reads beside the radar
     sidecar.close()

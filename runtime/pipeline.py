@@ -12,7 +12,7 @@ put it somewhere (``BringupWriter``: npz + PNG; ``RecordSink``: a replay directo
 recording); ``close(summary)`` is called once at the end of a run with the run's
 summary, on every exit path.
 
-``consume`` counts deliveries (latency = sensor timestamp to dequeue), calls the radar
+``consume`` counts deliveries (and the radar timestamp -> dequeue time), calls the radar
 link's ``check()`` regularly so a rebooted radar is re-configured while the stream runs,
 feeds ``StreamWatchdog`` and stops after a frame count, a duration or ``stop()``.
 """

@@ -7,7 +7,9 @@ exactly as the model takes them (sidecar format ``deeperradar-sensor-replay``, v
     <dir>/sensors.json        {"format": "deeperradar-sensor-replay", "version": 1,
                                "frames": 40,
                                "image": {"shape": [H, W, 3], "dtype": "uint8"},       (or null)
-                               "lidar_grid": {"shape": [4, A, N], "dtype": "float32"}} (or null)
+                               "lidar_grid": {"shape": [4, A, N], "dtype": "float32"},(or null)
+                               "camera": {"width", "height", "fx", "fy", "cx", "cy",
+                                          "position_m": [x, y, z]}}    (optional: calibration)
     <dir>/image_<i>.npy       uint8 (H, W, 3), RGB, row 0 at the top        (numpy .npy, no pickle)
     <dir>/lidar_grid_<i>.npy  float32 (4, A, N) polar pillar grid of frame i
 
@@ -21,6 +23,7 @@ code call to write one (plain numpy, no torch); `SensorReplay` reads it with
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -59,6 +62,24 @@ def _check_array(name: str, value: Array, shape: tuple[int, ...] | None) -> None
         )
 
 
+CAMERA_KEYS = ("width", "height", "fx", "fy", "cx", "cy", "position_m")
+
+
+def _camera(raw: Any, what: str) -> dict[str, Any]:
+    """The camera's calibration: pinhole intrinsics (pixels), its position in the radar frame
+    (m; it looks along the radar's x); ConfigError naming what is wrong."""
+    if not isinstance(raw, dict) or sorted(raw) != sorted(CAMERA_KEYS):
+        raise ConfigError(f"{what} must have exactly {list(CAMERA_KEYS)}, got {raw!r}")
+    pos = raw["position_m"]
+    numbers = [raw[k] for k in CAMERA_KEYS[:6]] + (list(pos) if isinstance(pos, list) else [])
+    if not (isinstance(pos, list) and len(pos) == 3) or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        for v in numbers
+    ):
+        raise ConfigError(f"{what}: numbers expected, position_m of 3, got {raw!r}")
+    return {**raw, "position_m": [float(v) for v in pos]}
+
+
 class SensorReplayWriter:
     """Writes the sidecar frame by frame; ``close()`` writes ``sensors.json``.
 
@@ -66,8 +87,9 @@ class SensorReplayWriter:
     with the same shapes. A directory that already holds a sidecar is refused.
     """
 
-    def __init__(self, directory: str | Path) -> None:
+    def __init__(self, directory: str | Path, camera: Mapping[str, Any] | None = None) -> None:
         self.directory = Path(directory)
+        self.camera = None if camera is None else _camera(dict(camera), "camera")
         try:
             self.directory.mkdir(parents=True, exist_ok=True)
         except OSError as err:
@@ -110,6 +132,8 @@ class SensorReplayWriter:
             index[name] = (
                 {"shape": list(shapes[name]), "dtype": _DTYPES[name]} if name in shapes else None
             )
+        if self.camera is not None:
+            index["camera"] = self.camera
         path = self.directory / SENSOR_INDEX
         try:
             path.write_text(json.dumps(index, indent=1) + "\n")
@@ -157,6 +181,11 @@ class SensorReplay:
             self.shapes[name] = tuple(spec["shape"])
         if not self.shapes:
             raise DataError(f"{path} lists neither image nor lidar_grid")
+        raw = index.get("camera")
+        try:
+            self.camera = None if raw is None else _camera(raw, f"{path}: camera")
+        except ConfigError as err:
+            raise DataError(str(err)) from err
 
     def has(self, name: str) -> bool:
         return name in self.shapes

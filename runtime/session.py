@@ -114,7 +114,11 @@ def stages(
 
 
 def _viz_sink(
-    config: RuntimeConfig, profile: Profile, stats: LinkStats, model: ModelProcessor | None
+    config: RuntimeConfig,
+    profile: Profile,
+    channels: ChannelConfig,
+    stats: LinkStats,
+    model: ModelProcessor | None,
 ) -> FoxgloveSink | None:
     """``--mcap`` / ``--foxglove``: foxglove-sdk is imported only when one is asked for."""
     if config.mcap is None and config.foxglove_port is None:
@@ -127,8 +131,20 @@ def _viz_sink(
         ) from err
     sensors = None if model is None else model.sensors
     return FoxgloveSink(
-        profile, mcap=config.mcap, live_port=config.foxglove_port, sensors=sensors, stats=stats
-    )
+        profile, mcap=config.mcap, live_port=config.foxglove_port, sensors=sensors, stats=stats,
+        min_score=config.min_score, metadata=_recording_metadata(profile, channels, model),
+    )  # fmt: skip
+
+
+def _recording_metadata(
+    profile: Profile, channels: ChannelConfig, model: ModelProcessor | None
+) -> dict[str, str]:
+    """What a recording was made of: the profile, the Rx, the export (MCAP metadata)."""
+    meta = {"profile": profile.name, "profile_hash": profile.hash, "rx": str(list(channels.rx))}
+    if model is not None:
+        m = model.runner.manifest
+        meta.update(stack=m.stack, precision=m.precision, export_sha256=m.onnx.sha256)
+    return meta
 
 
 def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) -> RunReport:
@@ -175,7 +191,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             processor, sinks = stages(config, profile, channels, export)
             if isinstance(processor, ModelProcessor):
                 model = processor
-            viz = _viz_sink(config, profile, stats, model)
+            viz = _viz_sink(config, profile, channels, stats, model)
             if viz is not None:
                 sinks.append(viz)
             receiver.start()
@@ -194,7 +210,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             if traffic is not None:
                 parts.append(("CAN log", traffic, True))
             if viz is not None:  # every CAN frame into the recording too
-                traffic = viz.can_tap(traffic)
+                traffic = viz.can_tap(traffic, own_echo)
             if export is not None and config.can_objects:
                 sinks.append(CanObjectSink(bus, config.min_score, traffic))
             link = RadarLink(

@@ -35,7 +35,9 @@ PACKET_KINDS = ("received", "duplicate", "late", "orphan_dropped", "malformed")
 
 
 class LinkStats:
-    """Thread-safe counters for one receive session (frames, datagrams, latency, fps)."""
+    """Thread-safe counters for one receive session (frames, datagrams, fps, and the time from
+    the radar's frame timestamp to the frame's dequeue: the link's share, not "latency",
+    which in this project means ADC complete -> boxes written, ``runtime.sinks``)."""
 
     def __init__(self, latency_window: int = 100_000) -> None:
         self._lock = threading.Lock()
@@ -52,7 +54,7 @@ class LinkStats:
 
     # ----------------------------------------------------------------- record
     def record_delivered(self, latency_s: float | None = None, now_ns: int | None = None) -> None:
-        """One complete, correct frame handed to the consumer (latency: sensor to here)."""
+        """A complete, correct frame handed to the consumer (``latency_s``: radar clock to now)."""
         t = time.monotonic_ns() if now_ns is None else now_ns
         with self._lock:
             self.delivered += 1
@@ -99,8 +101,8 @@ class LinkStats:
         with self._lock:
             return self.delivered + sum(self.drops.values())
 
-    def latency_percentiles(self) -> tuple[float | None, float | None]:
-        """(p50, p99) latency in seconds over the window; None without samples."""
+    def radar_to_dequeue_percentiles(self) -> tuple[float | None, float | None]:
+        """(p50, p99) radar timestamp -> dequeue in seconds over the window; None if no samples."""
         with self._lock:
             lat = np.fromiter(self._latency_s, dtype=np.float64)
         if lat.size == 0:
@@ -118,7 +120,7 @@ class LinkStats:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready snapshot."""
-        p50, p99 = self.latency_percentiles()
+        p50, p99 = self.radar_to_dequeue_percentiles()
         fps = self.fps()
         with self._lock:
             return {
@@ -127,8 +129,8 @@ class LinkStats:
                 "frames_dropped": sum(self.drops.values()),
                 "drops": {str(r): n for r, n in self.drops.items()},
                 "packets": dict(self.packets),
-                "latency_p50_ms": None if p50 is None else p50 * 1e3,
-                "latency_p99_ms": None if p99 is None else p99 * 1e3,
+                "radar_to_dequeue_p50_ms": None if p50 is None else p50 * 1e3,
+                "radar_to_dequeue_p99_ms": None if p99 is None else p99 * 1e3,
                 "fps": fps,
                 "elapsed_s": (time.monotonic_ns() - self.started_ns) / 1e9,
                 "events": list(self.events),
@@ -152,8 +154,8 @@ class LinkStats:
             (f"datagrams {k}", str(n)) for k, n in d["packets"].items() if n or k == "received"
         ]
         rows += [
-            ("latency p50", fmt(d["latency_p50_ms"], "ms")),
-            ("latency p99", fmt(d["latency_p99_ms"], "ms")),
+            ("radar -> dequeued p50", fmt(d["radar_to_dequeue_p50_ms"], "ms")),
+            ("radar -> dequeued p99", fmt(d["radar_to_dequeue_p99_ms"], "ms")),
             ("frame rate", fmt(d["fps"], "fps")),
             ("elapsed", fmt(d["elapsed_s"], "s")),
         ]

@@ -129,6 +129,18 @@ def test_stream_from_the_radar_process_known_answers(tmp_path: Path) -> None:
     assert pushed == [sum(1 << r for r in RX)]
     assert any(m.arbitration_id == cc.frame_id("RADAR_AUTH") for m in sent)
     assert json.loads((stream / "stats.json").read_text())["frames_delivered"] >= 4
+    if demo._has_foxglove():  # udp_multicast hands our frames back: recorded once, as sent
+        from mcap.reader import make_reader
+
+        with (stream / "run.mcap").open("rb") as f:
+            docs = [
+                json.loads(m.data)
+                for _, ch, m in make_reader(f).iter_messages(topics=["/can/frames"])
+            ]
+        tx = [(d["id"], d["data"]) for d in docs if d["direction"] == "tx"]
+        assert tx == [(m.arbitration_id, bytes(m.data).hex()) for m in sent]
+        rx = {(d["id"], d["data"]) for d in docs if d["direction"] == "rx"}
+        assert not rx & set(tx)  # no host frame logged a second time, as received
 
 
 def test_stream_without_the_camera_is_refused_before_the_radar_starts(tmp_path: Path) -> None:

@@ -73,7 +73,7 @@ def test_run_emulated_bringup_end_to_end(tmp_path: Path) -> None:
         str(log),
     )
     assert "configured mini: rx=[0, 2, 5, 9]" in proc.stdout
-    assert "latency p99" in proc.stdout and "frames delivered" in proc.stdout
+    assert "radar -> dequeued p99" in proc.stdout and "frames delivered" in proc.stdout
     assert stats["frames_delivered"] >= 5
     bad = {k: v for k, v in stats["drops"].items() if v and k not in ("unconsumed",)}
     assert not bad or sum(bad.values()) <= 1, bad  # a loaded CI host may lose one frame

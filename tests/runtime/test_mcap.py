@@ -11,11 +11,14 @@ from __future__ import annotations
 import json
 import math
 import socket
+import struct
 import subprocess
 import sys
 import uuid
+import zlib
 from collections import defaultdict
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -117,7 +120,7 @@ def test_mcap_holds_every_frame_boxes_maps_camera_can_and_stats(tmp_path: Path) 
             np.testing.assert_allclose(2 * math.atan2(q.z, q.w), row[7], atol=1e-4)
             assert float(entity.metadata[0].value) == pytest.approx(row[0], abs=1e-4)
 
-    # RA map and camera: one image per frame, the camera byte-exact from the sidecar.
+    # RA map and camera: one image per frame, the camera (PNG) byte-exact from the sidecar.
     ra = topics["/radar/ra_map"]
     assert len(ra) == len(lines)
     for _, img in ra:
@@ -127,8 +130,19 @@ def test_mcap_holds_every_frame_boxes_maps_camera_can_and_stats(tmp_path: Path) 
     assert len(camera) == len(lines)
     for line, (_, img) in zip(lines, camera, strict=True):
         want = images[line["frame"] % N_REPLAY]
-        got = np.frombuffer(img.data, np.uint8).reshape(img.height, img.width, 3)
-        np.testing.assert_array_equal(got, want)
+        assert img.format == "png" and img.frame_id == "camera"
+        np.testing.assert_array_equal(_png_rgb(bytes(img.data)), want)
+    # every topic's log times run forward; the transform tree comes with every frame
+    for topic, messages in topics.items():
+        times = [t for t, _ in messages]
+        assert times == sorted(times), topic
+    assert len(topics["/tf"]) == len(lines)
+    (tf,) = topics["/tf"][0][1].transforms  # no calibration in this sidecar: vehicle -> radar
+    assert (tf.parent_frame_id, tf.child_frame_id) == ("vehicle", "radar")
+    meta = _metadata(mcap)["deeperradar"]
+    manifest = json.loads((tmp_path / "export" / "manifest.json").read_text())
+    assert meta["profile"] == "mini" and meta["rx"] == str(list(RX))
+    assert meta["export_sha256"] == manifest["onnx"]["sha256"] and meta["stack"] == "R+C"
 
     # CAN: the configuration the link pushed; stats after each frame and the summary last.
     can_frames = [doc for _, doc in topics["/can/frames"]]
@@ -142,6 +156,75 @@ def test_mcap_holds_every_frame_boxes_maps_camera_can_and_stats(tmp_path: Path) 
     stats = [doc for _, doc in topics["/runtime/stats"]]
     assert [s["frame"] for s in stats[:-1]] == [line["frame"] for line in lines]
     assert stats[-1]["summary"]["model"]["frames_inferred"] == len(lines)
+
+
+def _png_rgb(data: bytes) -> np.ndarray:
+    """An 8-bit RGB PNG with filter 0 on every row (what runtime.png writes) as (H, W, 3)."""
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    pos, idat, size = 8, b"", (0, 0)
+    while pos < len(data):
+        (n,) = struct.unpack(">I", data[pos : pos + 4])
+        kind, body = data[pos + 4 : pos + 8], data[pos + 8 : pos + 8 + n]
+        if kind == b"IHDR":
+            size = struct.unpack(">II", body[:8])
+            assert body[8:10] == bytes([8, 2])  # 8 bits, RGB
+        elif kind == b"IDAT":
+            idat += body
+        pos += 12 + n
+    w, h = size
+    rows = np.frombuffer(zlib.decompress(idat), np.uint8).reshape(h, 1 + 3 * w)
+    assert not rows[:, 0].any()
+    return rows[:, 1:].reshape(h, w, 3)
+
+
+def _metadata(path: Path) -> dict[str, dict[str, str]]:
+    with path.open("rb") as f:
+        return {m.name: dict(m.metadata) for m in mcap_reader.make_reader(f).iter_metadata()}
+
+
+def test_the_recording_keeps_min_score_monotonic_times_tf_and_calibration(
+    tmp_path: Path,
+) -> None:
+    """The sink alone: only boxes at or above --min-score; a frame whose radar clock went
+    back (a reboot) still logs forward; the camera's calibration and its place in the tree."""
+    from deeperradar.runtime.mcap_sink import FoxgloveSink
+    from deeperradar.runtime.sensor_replay import SensorReplay
+    from deeperradar.runtime.sinks import Detections
+
+    camera = {"width": 4, "height": 2, "fx": 3.0, "fy": 3.5, "cx": 2.0, "cy": 1.0,
+              "position_m": [0.5, 0.0, 0.45]}  # fmt: skip
+    sidecar = SensorReplayWriter(tmp_path / "sensors", camera=camera)
+    image = np.arange(24, dtype=np.uint8).reshape(2, 4, 3)
+    sidecar.append({"image": image})
+    sidecar.close()
+    sink = FoxgloveSink(
+        MINI, mcap=tmp_path / "r.mcap", sensors=SensorReplay(tmp_path / "sensors"),
+        ra_map=False, min_score=0.5, metadata={"profile": "mini"},
+    )  # fmt: skip
+    boxes = np.array([[0.9, 10, 0, 0, 2, 4, 1.5, 0], [0.4, 20, 1, 0, 2, 4, 1.5, 0],
+                      [0.6, 30, -1, 0, 2, 4, 1.5, 0]], np.float32)  # fmt: skip
+    for counter, stamp in ((0, 2_000_000_000), (1, 1_000_000_000)):  # the clock goes back
+        frame = SimpleNamespace(header=SimpleNamespace(timestamp_ns=stamp), frame_counter=counter)
+        sink.write(frame, Detections(counter, stamp, stamp, boxes, 0.001))  # type: ignore[arg-type]
+    sink.close({"frames": 2})
+    topics = _read(tmp_path / "r.mcap")
+    for _, update in topics["/radar/boxes"]:
+        scores = [float(e.metadata[0].value) for e in update.entities]
+        assert scores == pytest.approx([0.9, 0.6], abs=1e-4)  # 0.4 < --min-score is not drawn
+    for topic, messages in topics.items():
+        times = [t for t, _ in messages]
+        assert times == sorted(times), topic
+    assert [t for t, _ in topics["/radar/boxes"]] == [2_000_000_000, 2_000_000_000]
+    _, calib = topics["/camera/calibration"][0]
+    assert (calib.width, calib.height, calib.frame_id) == (4, 2, "camera")
+    assert list(calib.K) == [3.0, 0.0, 2.0, 0.0, 3.5, 1.0, 0.0, 0.0, 1.0]
+    tfs = {(t.parent_frame_id, t.child_frame_id): t for t in topics["/tf"][0][1].transforms}
+    cam = tfs[("radar", "camera")]
+    assert [cam.translation.x, cam.translation.y, cam.translation.z] == [0.5, 0.0, 0.45]
+    q = cam.rotation  # the optical frame looks along the radar's x, its x to the radar's -y
+    assert [q.x, q.y, q.z, q.w] == [-0.5, 0.5, -0.5, 0.5]
+    np.testing.assert_array_equal(_png_rgb(bytes(topics["/camera/image"][0][1].data)), image)
+    assert _metadata(tmp_path / "r.mcap") == {"deeperradar": {"profile": "mini"}}
 
 
 def test_mcap_refuses_an_existing_file(tmp_path: Path) -> None:

@@ -38,7 +38,7 @@ def test_loopback_stream_with_faults_is_fully_accounted() -> None:
     assert d["drops"][DropReason.WRONG_RX] == 1
     assert sent - 1 <= stats.accounted <= sent, d  # a lost first header hides one frame at most
     assert d["packets"]["duplicate"] > 0 and len(frames) >= sent - 4
-    assert d["latency_p99_ms"] is not None and d["latency_p99_ms"] < 200
+    assert d["radar_to_dequeue_p99_ms"] is not None and d["radar_to_dequeue_p99_ms"] < 200
 
 
 def test_rmem_max_is_readable_here() -> None:
