@@ -36,6 +36,20 @@ def provenance() -> dict[str, Any]:
     return common(REPO)
 
 
+def table(doc: dict[str, Any]) -> str:
+    """The markdown table of one ``demo.json`` (bench/tables.py renders the docs' copy)."""
+    st = doc["stages_s"]
+    ap3d = (doc["ap_onnx"] or {}).get("ap3d")
+    start, end = doc["load_average_start"][0], doc["load_average_end"][0]
+    return (
+        "| wall (s) | CPU (s) | train / export / replay / stream (s) | n_R | AP3D (%) | "
+        "load avg start / end |\n|---|---|---|---|---|---|\n"
+        f"| {doc['wall_s']:.0f} | {doc['cpu_s']:.0f} | {st['train_s']:.0f} / "
+        f"{st['export_s']:.0f} / {st['replay_s']:.0f} / {st['stream_s']:.0f} | {doc['n_rx']} | "
+        f"{'-' if ap3d is None else f'{ap3d:.1f}'} | {start:.1f} / {end:.1f} |\n"
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, help="run directory (default: a temporary one)")
@@ -76,14 +90,7 @@ def main() -> int:
         "frames_dropped": summary["frames_dropped"],
         "stdout": done.stdout.splitlines()[-14:],
     }
-    st = doc["stages_s"]
-    ap3d = (doc["ap_onnx"] or {}).get("ap3d")
-    md = (
-        "| wall (s) | CPU (s) | train / export / replay / stream (s) | n_R | AP3D (%) | "
-        "load avg start / end |\n|---|---|---|---|---|---|\n"
-        f"| {wall:.0f} | {doc['cpu_s']:.0f} | {st['train_s']:.0f} / {st['export_s']:.0f} / "
-        f"{st['replay_s']:.0f} / {st['stream_s']:.0f} | {doc['n_rx']} | "
-        f"{'-' if ap3d is None else f'{ap3d:.1f}'} | {load_start[0]:.1f} / {load_end[0]:.1f} |\n"
+    md = table(doc) + (
         f"\n`{doc['command']}` on {prov['cpu_model']} ({prov['logical_cores']} cores, torch "
         f"{prov['torch_threads']} threads), commit {prov['commit'][:10]}"
         f"{' (dirty)' if prov['dirty'] else ''}.\n"

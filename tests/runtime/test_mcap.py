@@ -274,3 +274,34 @@ def test_lean_runtime_does_not_import_foxglove() -> None:
         "assert 'foxglove' not in sys.modules and 'mcap' not in sys.modules, 'imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_the_shipped_layout_names_topics_the_recording_has() -> None:
+    from deeperradar.runtime import mcap_sink
+
+    layout = json.loads((Path(__file__).resolve().parents[2] / "docs" / "foxglove_layout.json")
+                        .read_text())  # fmt: skip
+    published = {
+        mcap_sink.BOXES_TOPIC, mcap_sink.RA_TOPIC, mcap_sink.CAMERA_TOPIC, mcap_sink.TF_TOPIC,
+        mcap_sink.CALIBRATION_TOPIC, mcap_sink.CAN_TOPIC, mcap_sink.STATS_TOPIC,
+    }  # fmt: skip
+    text = json.dumps(layout["configById"])
+    named = {t for t in published if f'"{t}' in text}
+    assert named == published  # every topic has a panel
+    for panel in layout["configById"].values():
+        for topic in panel.get("topics", {}):
+            assert topic in published
+        image = panel.get("imageMode", {})
+        for key in ("imageTopic", "calibrationTopic"):
+            assert image.get(key, mcap_sink.CAMERA_TOPIC) in published
+    stats_fields = set(mcap_sink._STATS_SCHEMA["properties"])
+    for path in layout["configById"]["Plot!fps"]["paths"]:
+        assert path["value"].split(".", 1)[1] in stats_fields
+
+
+def test_the_stats_schema_describes_every_field_the_stats_have() -> None:
+    from deeperradar.runtime import mcap_sink
+    from deeperradar.runtime.stats import LinkStats
+
+    fields = {"frame", *LinkStats().as_dict()}
+    assert fields <= set(mcap_sink._STATS_SCHEMA["properties"])
