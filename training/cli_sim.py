@@ -132,7 +132,8 @@ def plot_frame(
         rx = validate_rx(profile, rx)
         ra = range_azimuth(sample.adc[..., rx], profile, rx)  # (n_angle, n_range)
         ax = fig.add_subplot(grid[1, k])
-        ax.pcolormesh(az_deg, profile.range_bins, _db(ra).T, shading="nearest", cmap="magma")
+        mesh = ax.pcolormesh(az_deg, profile.range_bins, _db(ra).T, shading="nearest", cmap="magma")
+        fig.colorbar(mesh, ax=ax, label="RA power (dB re one ADC count)", shrink=0.8)
         for n in range(len(foot_az)):
             ax.plot(foot_az[n], foot_r[n], color=colours(n % 10), lw=1.0)
         ax.set_xlim(az_deg[-1], az_deg[0])  # left (+azimuth) on the left, like the camera

@@ -104,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
         amap = image_attention_map(model, heat, h, w)
         ax = axes[0, j]
         ax.imshow(image)
-        ax.imshow(amap, cmap="magma", alpha=0.55)
+        shown = ax.imshow(amap, cmap="magma", alpha=0.55)
+        label = "attention weight, summed over the box centres"
+        fig.colorbar(shown, ax=ax, label=label, shrink=0.7)
         n_rx = int(mask.sum())
         ax.set_title(f"{name}: n_R={n_rx}\nimage-to-polar attention at the box centres", fontsize=8)
         ax.axis("off")
