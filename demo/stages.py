@@ -1,10 +1,11 @@
-"""The main job in one command (``deeperradar-demo``): train, export, radar, stream, summary.
+"""The main job in one command (``deeperradar-demo``): model, export, radar, stream, summary.
 
 ``run_demo(DemoConfig(...))`` fills one run directory, stage by stage; each stage leaves a
 finished product that a later call with ``reuse`` picks up instead of redoing it::
 
     OUT/demo.json        what the run is (profile name + hash, the training configuration)
-    OUT/train/           deeperradar-train's run: checkpoint.pt, metrics.json, frame cache
+    OUT/train/           the model: the shipped checkpoint.pt + metrics.json (demo.pretrained),
+                         or with --train deeperradar-train's run (and its frame cache)
     OUT/export/          deeperradar-export at the learned n_R: model.onnx, manifest.json,
                          channels.json
     OUT/replay/          the simulated test frames as the radar sees them: ADC of all 16 Rx
@@ -13,14 +14,11 @@ finished product that a later call with ``reuse`` picks up instead of redoing it
     OUT/stream-<k>/      one streaming run: boxes.jsonl, stats.json, can.asc, run.mcap
                          (with the [viz] extra), frame.png, summary.json
 
-Streaming: the emulated radar (``deeperradar-radar-emu --source OUT/replay``) runs as its
-own process; CAN between the two processes goes over python-can's ``udp_multicast``
-interface (a bus needs no network namespace for that: the group's frames stay on this
-host's link with a hop limit of 1, and SecOC with a key made for this run authenticates
-every configuration frame, so a frame from any other sender is refused); the ADC comes over
-UDP on loopback. The runtime (``runtime.session.run``, exactly what ``deeperradar-run``
-does) pushes and verifies the export's channel configuration, starts the radar, feeds the
-camera from the sidecar and writes the boxes.
+Streaming (``demo.stream``): the emulated radar runs as its own process; the runtime
+(``runtime.session.run``, exactly what ``deeperradar-run`` does) pushes and verifies the
+export's channel configuration, starts the radar, feeds the camera from the sidecar and
+writes the boxes. Each stage that runs says so in one line (``say``); the frame cache's
+and the export's progress come as further lines (``progress_lines``).
 """
 
 from __future__ import annotations
@@ -29,9 +27,6 @@ import contextlib
 import json
 import logging
 import os
-import secrets
-import socket
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -42,21 +37,20 @@ import numpy as np
 
 from deeperradar.hwconfig.adc import quantize, to_complex, unpack_frame
 from deeperradar.hwconfig.emu.adc_sources import INDEX_NAME, ReplaySource, write_replay
-from deeperradar.hwconfig.emu.process import emulator_process
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
-from deeperradar.hwconfig.secoc import KEY_ENV, SecOcKey
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 from deeperradar.runtime import pictures
-from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.dsp import range_azimuth
 from deeperradar.runtime.manifest import Manifest
 from deeperradar.runtime.png import encode_png, ra_image
 from deeperradar.runtime.runner import read_manifest
 from deeperradar.runtime.sensor_replay import SensorReplay, SensorReplayWriter
-from deeperradar.runtime.session import RunReport, run
+from deeperradar.runtime.session import RunReport
 from deeperradar.runtime.sinks import read_boxes
 from deeperradar.training.config import TrainConfig
+
+from .stream import check_udp_port, stream_export
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +58,6 @@ DEMO_FORMAT = "deeperradar-demo"
 DEMO_VERSION = 1
 DEMO_FILE = "demo.json"
 TRUTH_FILE = "truth.npz"
-MCAST_PREFIX = "239.74.164."  # administratively scoped: a group of its own per demo run
 
 
 @dataclass(frozen=True)
@@ -141,18 +134,6 @@ def check_profile(directory: Path, doc: dict[str, Any], profile: Profile) -> Non
             f"--reuse {directory} was made for profile {name} with hash {digest}; this "
             f"profile's hash is {profile.hash} (the profile changed): start a new run"
         )
-
-
-def check_udp_port(port: int, host: str = "127.0.0.1") -> None:
-    """ConfigError when another process already receives on ``host:port``."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind((host, port))
-        except OSError as err:
-            raise ConfigError(
-                f"UDP port {port} is busy ({err.strerror}): another radar stream is received "
-                "there; pick a free one with --udp-port"
-            ) from err
 
 
 # ------------------------------------------------------------------ stages
@@ -241,19 +222,6 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     return replay
 
 
-@contextlib.contextmanager
-def emulated_radar(
-    profile: str, replay: Path, group: str, port: int, key_hex: str
-) -> Iterator[subprocess.Popen[str]]:
-    """``deeperradar-radar-emu`` as its own process, listening when entered, stopped after."""
-    args = [
-        "--profile", profile, "--can-interface", "udp_multicast", "--can-channel", group,
-        "--udp-dest", f"127.0.0.1:{port}", "--source", str(replay), "--log-level", "ERROR",
-    ]  # fmt: skip
-    with emulator_process(args, env={**os.environ, KEY_ENV: key_hex}) as emu:
-        yield emu
-
-
 def _stream_dir(out: Path) -> Path:
     k = 1
     while (out / f"stream-{k}").exists():
@@ -261,55 +229,6 @@ def _stream_dir(out: Path) -> Path:
     path = out / f"stream-{k}"
     path.mkdir()
     return path
-
-
-def stream_export(
-    profile: str,
-    export: Path,
-    replay: Path,
-    stream: Path,
-    frames: int,
-    udp_port: int = DEFAULT_UDP_PORT,
-    min_score: float = 0.0,
-    announce: Callable[[str], None] | None = None,
-) -> tuple[RunReport, list[str]]:
-    """Stream ``frames`` frames of ``replay`` from the emulated radar process through the
-    runtime running ``export`` (what ``deeperradar-run`` does), outputs into ``stream``;
-    returns the run's report and the lines it announced (each also to ``announce`` as it
-    happens: "configured" when the radar is configured, not after the stream)."""
-    raw = secrets.token_bytes(16)  # this run's SecOC key, shared with the radar process
-    group = f"{MCAST_PREFIX}{secrets.randbelow(200) + 20}"
-    check_udp_port(udp_port)
-    lines: list[str] = []
-
-    def said(line: str) -> None:
-        lines.append(line)
-        if announce is not None:
-            announce(line)
-
-    runtime = RuntimeConfig(
-        export=export,
-        can_interface="udp_multicast",
-        can_channel=group,
-        can_key=SecOcKey(raw),
-        udp_port=udp_port,
-        frames=frames,
-        boxes_out=stream / "boxes.jsonl",
-        min_score=min_score,
-        sensors=replay,
-        stats_json=stream / "stats.json",
-        can_log=stream / "can.asc",
-        mcap=stream / "run.mcap" if _has_foxglove() else None,
-    )
-    with emulated_radar(profile, replay, group, udp_port, raw.hex()):
-        report = run(runtime, announce=said)
-    return report, lines
-
-
-def _has_foxglove() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("foxglove") is not None
 
 
 # ------------------------------------------------------------------ summary and picture

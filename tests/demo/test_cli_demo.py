@@ -27,6 +27,7 @@ from export_fixture import IMAGE_SHAPE, expected_boxes, write_fixture_export  # 
 
 from deeperradar.demo import cli as cli_demo  # noqa: E402
 from deeperradar.demo import stages as demo  # noqa: E402
+from deeperradar.demo import stream as demo_stream  # noqa: E402
 from deeperradar.hwconfig import can_codec as cc  # noqa: E402
 from deeperradar.hwconfig import load_profile  # noqa: E402
 from deeperradar.hwconfig.adc import unpack_frame  # noqa: E402
@@ -129,7 +130,7 @@ def test_stream_from_the_radar_process_known_answers(tmp_path: Path) -> None:
     assert pushed == [sum(1 << r for r in RX)]
     assert any(m.arbitration_id == cc.frame_id("RADAR_AUTH") for m in sent)
     assert json.loads((stream / "stats.json").read_text())["frames_delivered"] >= 4
-    if demo._has_foxglove():  # udp_multicast hands our frames back: recorded once, as sent
+    if demo_stream._has_foxglove():  # udp_multicast hands our frames back: recorded once, as sent
         from mcap.reader import make_reader
 
         with (stream / "run.mcap").open("rb") as f:
@@ -328,7 +329,7 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
     assert summary["latency_p50_ms"] <= summary["latency_p99_ms"]
     png = (stream / "frame.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
-    if demo._has_foxglove():  # the [viz] extra records the run too
+    if demo_stream._has_foxglove():  # the [viz] extra records the run too
         assert (stream / "run.mcap").stat().st_size > 0
 
     again = _demo_process("--reuse", str(run), "--frames", "3", "--udp-port", port, timeout=300)
