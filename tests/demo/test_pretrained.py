@@ -18,9 +18,10 @@ from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 from deeperradar.training.checkpoint import load_checkpoint
 from deeperradar.training.cli_train import build_parser, config_from_args
 
-pytestmark = pytest.mark.skipif(
-    not pretrained.available(), reason="this checkout ships no demo/pretrained checkpoint"
-)
+
+def test_the_install_carries_the_shipped_model() -> None:
+    """Package data (pyproject): a non-editable install, as CI's, has it too."""
+    assert pretrained.available(), pretrained.SHIPPED
 
 
 def _demo_defaults() -> argparse.Namespace:
