@@ -11,7 +11,8 @@ timing the install and the demo apart, with the CPU time of both and the machine
 average before, between and after (a shared machine's wall time grows with its load).
 ``--no-cache`` keeps pip from using its download cache, as on a machine that never
 installed these packages (the wheels then come from the configured index). Prints a table
-and writes ``bench/results/first_run.{json,md}`` with the commit, versions, CPU and threads.
+and writes ``bench/results/NAME.{json,md}`` (``--name``, default ``first_run``) with the
+commit, versions, CPU and threads.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, help="where to clone (default: a temporary folder)")
     ap.add_argument("--no-cache", action="store_true", help="pip without its download cache")
+    ap.add_argument("--name", default="first_run", help="results file name (first_run)")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO))
     from deeperradar.training.experiments.provenance import provenance
@@ -116,8 +118,8 @@ def main() -> int:
         f"{' (dirty)' if prov['dirty'] else ''}.\n"
     )
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "first_run.json").write_text(json.dumps(doc, indent=1) + "\n")
-    (RESULTS / "first_run.md").write_text(md)
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    (RESULTS / f"{args.name}.md").write_text(md)
     print(md)
     return 0
 
