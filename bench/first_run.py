@@ -82,6 +82,9 @@ def main() -> int:
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     subprocess.run(["git", "clone", "-q", str(REPO), str(clone)], check=True)
+    cloned = subprocess.run(
+        ["git", "-C", str(clone), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+    ).stdout.strip()  # what ran: the committed files only ("dirty" above is this checkout's)
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     env = {**os.environ, "PATH": f"{venv / 'bin'}:{os.environ['PATH']}", "VIRTUAL_ENV": str(venv)}
     env.pop("PYTHONPATH", None)
@@ -105,6 +108,7 @@ def main() -> int:
     doc = {
         **prov,
         "readme_command": f"{INSTALL} && {DEMO}",
+        "cloned_commit": cloned,
         "no_cache": args.no_cache,
         "install": install,
         "demo": demo,
@@ -113,9 +117,8 @@ def main() -> int:
         "demo_stdout": (work / "demo.log").read_text().splitlines()[-16:],
     }
     md = table(doc) + (
-        f"\n`{doc['readme_command']}` in a fresh clone and venv on {prov['cpu_model']} "
-        f"({prov['logical_cores']} cores), commit {prov['commit'][:10]}"
-        f"{' (dirty)' if prov['dirty'] else ''}.\n"
+        f"\n`{doc['readme_command']}` in a fresh clone of commit {cloned[:10]} and a fresh venv "
+        f"on {prov['cpu_model']} ({prov['logical_cores']} cores).\n"
     )
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(doc, indent=1) + "\n")

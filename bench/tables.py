@@ -59,10 +59,10 @@ def _bench_md(root: Path, name: str, index: int) -> str:
     return tables[index - 1]
 
 
-def bench_json(root: Path, name: str) -> str:
-    """A bench's table rendered from its JSON by the bench's own ``table`` function."""
+def bench_json(root: Path, bench: str, name: str) -> str:
+    """A bench's table rendered from its JSON (``NAME.json``) by the bench's own ``table``."""
     sys.path.insert(0, str(root / "bench"))
-    module = importlib.import_module(name)
+    module = importlib.import_module(bench)
     doc = json.loads((root / "bench" / "results" / f"{name}.json").read_text(encoding="utf-8"))
     rendered: str = module.table(doc)
     return rendered
@@ -97,9 +97,9 @@ def render(source: str, root: Path = ROOT) -> str:
     }
     if source in special:
         return special[source]()
-    m = re.fullmatch(r"bench/results/(demo|first_run)\.json", source)
-    if m is not None:
-        return bench_json(root, m.group(1))
+    m = re.fullmatch(r"bench/results/((demo|first_run)(_\w+)?)\.json", source)
+    if m is not None:  # e.g. first_run_nocache.json: bench/first_run.py --name first_run_nocache
+        return bench_json(root, m.group(2), m.group(1))
     m = re.fullmatch(r"bench/results/([\w.-]+\.md)#(\d+)", source)
     if m is None:
         raise ValueError(f"unknown table source {source!r}")

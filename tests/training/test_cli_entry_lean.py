@@ -19,7 +19,7 @@ raise SystemExit(entry.{func}())
 @pytest.mark.parametrize(
     ("prog", "func", "args"),
     [
-        ("deeperradar-train", "train", ["--help"]),  # its flags are read from torch modules
+        ("deeperradar-train", "train", ["--out", "unused"]),  # --help needs none either
         ("deeperradar-eval", "evaluate", ["ckpt.pt", "--out", "m.json"]),  # --help needs none
     ],
 )
@@ -34,3 +34,13 @@ def test_lean_install_says_what_to_install(prog: str, func: str, args: list[str]
         f"{prog}: error: this needs the [train] extra (torch is not installed): "
         "pip install 'deeperradar[train]'"
     )
+
+
+def test_lean_install_still_prints_the_training_help() -> None:
+    """--help reads its defaults from torch-free modules: it works without the extra."""
+    code = PROBE.format(prog="deeperradar-train", func="train", args=["--help"])
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "usage: deeperradar-train" in proc.stdout and "--steps" in proc.stdout
