@@ -305,6 +305,13 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
     out = _demo_process("--out", str(run), *args, "--frames", "6", "--udp-port", port, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "Traceback" not in out.stderr
+    # what a user watches in a log (not a terminal): plain lines, no carriage returns
+    assert "\r" not in out.stdout and "\r" not in out.stderr
+    assert "[1/4] training R+C on mini, 4 steps on 16 frames" in out.stdout
+    assert "frame cache: 16/16 frames simulated (100%)" in out.stdout
+    assert "frame cache built: " in out.stdout and " MB)" in out.stdout
+    assert "export: simulating 8 held-out test frames" in out.stdout
+    assert "train R+C: 4/4 step (100%)" in out.stderr
 
     manifest = json.loads((run / "export" / "manifest.json").read_text())
     assert {p.name for p in (run / "export").iterdir()} >= {
