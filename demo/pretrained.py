@@ -1,6 +1,6 @@
 """The model the demo ships: a small R+C checkpoint, so the main job needs no training.
 
-``demo/pretrained/checkpoint.pt`` (weights only, a few MB) and its ``metrics.json`` are
+``demo/shipped_model/checkpoint.pt`` (weights only, a few MB) and its ``metrics.json`` are
 package data. They were made by exactly the demo's own training (``deeperradar-demo
 --train`` with its defaults), written as the ``deeperradar-train`` command below; a test
 (tests/demo/test_pretrained.py) proves that they still load and export with the current code
@@ -21,7 +21,7 @@ from typing import Any
 
 from deeperradar.hwconfig.errors import ConfigError
 
-SHIPPED = Path(__file__).resolve().parent / "pretrained"
+SHIPPED = Path(__file__).resolve().parent / "shipped_model"
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.json"
 # The demo's defaults (cli.TRAIN_DEFAULTS) as deeperradar-train flags; checkpoint_every is
@@ -65,7 +65,7 @@ def install_into(run_dir: Path) -> dict[str, Any]:
 
 def slim(run_dir: Path, dest: Path = SHIPPED) -> Path:
     """Write the checkpoint of a finished ``deeperradar-train`` run, without its optimizer and
-    RNG state, and its metrics.json into ``dest`` (the package's ``pretrained/``)."""
+    RNG state, and its metrics.json into ``dest`` (the package data folder ``shipped_model/``)."""
     import torch
 
     from deeperradar.training.checkpoint import read_payload, save_checkpoint
