@@ -1,10 +1,11 @@
-"""The main job in one command (``deeperradar-demo``): train, export, radar, stream, summary.
+"""The main job in one command (``deeperradar-demo``): model, export, radar, stream, summary.
 
 ``run_demo(DemoConfig(...))`` fills one run directory, stage by stage; each stage leaves a
 finished product that a later call with ``reuse`` picks up instead of redoing it::
 
     OUT/demo.json        what the run is (profile name + hash, the training configuration)
-    OUT/train/           deeperradar-train's run: checkpoint.pt, metrics.json, frame cache
+    OUT/train/           the model: the shipped checkpoint.pt + metrics.json (demo.pretrained),
+                         or with --train deeperradar-train's run (and its frame cache)
     OUT/export/          deeperradar-export at the learned n_R: model.onnx, manifest.json,
                          channels.json
     OUT/replay/          the simulated test frames as the radar sees them: ADC of all 16 Rx
@@ -13,14 +14,11 @@ finished product that a later call with ``reuse`` picks up instead of redoing it
     OUT/stream-<k>/      one streaming run: boxes.jsonl, stats.json, can.asc, run.mcap
                          (with the [viz] extra), frame.png, summary.json
 
-Streaming: the emulated radar (``deeperradar-radar-emu --source OUT/replay``) runs as its
-own process; CAN between the two processes goes over python-can's ``udp_multicast``
-interface (a bus needs no network namespace for that: the group's frames stay on this
-host's link with a hop limit of 1, and SecOC with a key made for this run authenticates
-every configuration frame, so a frame from any other sender is refused); the ADC comes over
-UDP on loopback. The runtime (``runtime.session.run``, exactly what ``deeperradar-run``
-does) pushes and verifies the export's channel configuration, starts the radar, feeds the
-camera from the sidecar and writes the boxes.
+Streaming (``demo.stream``): the emulated radar runs as its own process; the runtime
+(``runtime.session.run``, exactly what ``deeperradar-run`` does) pushes and verifies the
+export's channel configuration, starts the radar, feeds the camera from the sidecar and
+writes the boxes. Each stage that runs says so in one line (``say``); the frame cache's
+and the export's progress come as further lines (``progress_lines``).
 """
 
 from __future__ import annotations
@@ -29,9 +27,6 @@ import contextlib
 import json
 import logging
 import os
-import secrets
-import socket
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -42,21 +37,20 @@ import numpy as np
 
 from deeperradar.hwconfig.adc import quantize, to_complex, unpack_frame
 from deeperradar.hwconfig.emu.adc_sources import INDEX_NAME, ReplaySource, write_replay
-from deeperradar.hwconfig.emu.process import emulator_process
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
-from deeperradar.hwconfig.secoc import KEY_ENV, SecOcKey
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 from deeperradar.runtime import pictures
-from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.dsp import range_azimuth
 from deeperradar.runtime.manifest import Manifest
 from deeperradar.runtime.png import encode_png, ra_image
 from deeperradar.runtime.runner import read_manifest
 from deeperradar.runtime.sensor_replay import SensorReplay, SensorReplayWriter
-from deeperradar.runtime.session import RunReport, run
+from deeperradar.runtime.session import RunReport
 from deeperradar.runtime.sinks import read_boxes
 from deeperradar.training.config import TrainConfig
+
+from .stream import check_udp_port, stream_export
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +58,6 @@ DEMO_FORMAT = "deeperradar-demo"
 DEMO_VERSION = 1
 DEMO_FILE = "demo.json"
 TRUTH_FILE = "truth.npz"
-MCAST_PREFIX = "239.74.164."  # administratively scoped: a group of its own per demo run
 
 
 @dataclass(frozen=True)
@@ -79,6 +72,7 @@ class DemoConfig:
     udp_port: int = DEFAULT_UDP_PORT
     min_score: float = 0.3  # boxes written, counted and drawn score at least this
     progress: bool = True
+    shipped: bool = False  # the shipped checkpoint (demo.pretrained) instead of training
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -94,12 +88,13 @@ class DemoConfig:
 
 
 # ------------------------------------------------------------------ the run directory
-def _doc(config: TrainConfig, profile: Profile) -> dict[str, Any]:
+def _doc(config: TrainConfig, profile: Profile, shipped: bool = False) -> dict[str, Any]:
     return {
         "format": DEMO_FORMAT,
         "version": DEMO_VERSION,
         "profile": profile.name,
         "profile_hash": profile.hash,
+        "model": "shipped" if shipped else "trained",
         "train": json.loads(config.to_json()),
     }
 
@@ -141,19 +136,19 @@ def check_profile(directory: Path, doc: dict[str, Any], profile: Profile) -> Non
         )
 
 
-def check_udp_port(port: int, host: str = "127.0.0.1") -> None:
-    """ConfigError when another process already receives on ``host:port``."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind((host, port))
-        except OSError as err:
-            raise ConfigError(
-                f"UDP port {port} is busy ({err.strerror}): another radar stream is received "
-                "there; pick a free one with --udp-port"
-            ) from err
-
-
 # ------------------------------------------------------------------ stages
+def _trained(out: Path) -> bool:
+    return (out / "train" / "metrics.json").exists() and (out / "train" / "checkpoint.pt").exists()
+
+
+def _exported(out: Path) -> bool:
+    return (out / "export" / "manifest.json").exists()
+
+
+def _replayed(out: Path) -> bool:
+    return (out / "replay" / INDEX_NAME).exists() and (out / "replay" / TRUTH_FILE).exists()
+
+
 def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
     from deeperradar.training.loop import CHECKPOINT, train
     from deeperradar.training.selection import frames_for
@@ -161,9 +156,12 @@ def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
     run_dir = out / "train"
     metrics = run_dir / "metrics.json"
     if metrics.exists() and (run_dir / CHECKPOINT).exists():
-        log.info("reusing the training run in %s", run_dir)
         done: dict[str, Any] = json.loads(metrics.read_text())
         return done
+    if config.shipped:
+        from .pretrained import install_into
+
+        return install_into(run_dir)
     resume = (run_dir / CHECKPOINT).exists()  # a run killed part-way continues
     workers = min(2, os.cpu_count() or 1)  # simulate the frame cache on the cores there are
     # Both splits' frame caches first, while this process has run no torch kernel: the cache
@@ -178,7 +176,7 @@ def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
 
 def _export(config: DemoConfig, out: Path) -> Path:
     export_dir = out / "export"
-    if (export_dir / "manifest.json").exists():
+    if _exported(out):
         return export_dir
     from deeperradar.export.exporter import ExportConfig, run_export
 
@@ -201,7 +199,7 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     from deeperradar.training.selection import dataset_for
 
     replay = out / "replay"
-    if (replay / INDEX_NAME).exists() and (replay / TRUTH_FILE).exists():
+    if _replayed(out):
         return replay
     if replay.exists():  # a replay cut short: start it again
         for f in replay.iterdir():
@@ -210,7 +208,11 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     n = min(config.replay_frames, len(ds))
     samples = [ds[i] for i in range(n)]
     write_replay(replay, profile, [quantize(s.adc, profile) for s in samples])  # all 16 Rx
-    sidecar = SensorReplayWriter(replay)
+    cam = config.train.model.camera
+    fx, fy, cx, cy = cam.intrinsics
+    calibration = {"width": cam.width, "height": cam.height, "fx": fx, "fy": fy, "cx": cx,
+                   "cy": cy, "position_m": list(cam.position_m)}  # fmt: skip
+    sidecar = SensorReplayWriter(replay, camera=calibration)  # Foxglove draws it in 3D
     for s in samples:
         sidecar.append({"image": s.image})  # the camera the R+C stack reads beside the radar
     sidecar.close()
@@ -220,19 +222,6 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     return replay
 
 
-@contextlib.contextmanager
-def emulated_radar(
-    profile: str, replay: Path, group: str, port: int, key_hex: str
-) -> Iterator[subprocess.Popen[str]]:
-    """``deeperradar-radar-emu`` as its own process, listening when entered, stopped after."""
-    args = [
-        "--profile", profile, "--can-interface", "udp_multicast", "--can-channel", group,
-        "--udp-dest", f"127.0.0.1:{port}", "--source", str(replay), "--log-level", "ERROR",
-    ]  # fmt: skip
-    with emulator_process(args, env={**os.environ, KEY_ENV: key_hex}) as emu:
-        yield emu
-
-
 def _stream_dir(out: Path) -> Path:
     k = 1
     while (out / f"stream-{k}").exists():
@@ -240,47 +229,6 @@ def _stream_dir(out: Path) -> Path:
     path = out / f"stream-{k}"
     path.mkdir()
     return path
-
-
-def stream_export(
-    profile: str,
-    export: Path,
-    replay: Path,
-    stream: Path,
-    frames: int,
-    udp_port: int = DEFAULT_UDP_PORT,
-    min_score: float = 0.0,
-) -> tuple[RunReport, list[str]]:
-    """Stream ``frames`` frames of ``replay`` from the emulated radar process through the
-    runtime running ``export`` (what ``deeperradar-run`` does), outputs into ``stream``;
-    returns the run's report and the lines it announced."""
-    raw = secrets.token_bytes(16)  # this run's SecOC key, shared with the radar process
-    group = f"{MCAST_PREFIX}{secrets.randbelow(200) + 20}"
-    check_udp_port(udp_port)
-    lines: list[str] = []
-    runtime = RuntimeConfig(
-        export=export,
-        can_interface="udp_multicast",
-        can_channel=group,
-        can_key=SecOcKey(raw),
-        udp_port=udp_port,
-        frames=frames,
-        boxes_out=stream / "boxes.jsonl",
-        min_score=min_score,
-        sensors=replay,
-        stats_json=stream / "stats.json",
-        can_log=stream / "can.asc",
-        mcap=stream / "run.mcap" if _has_foxglove() else None,
-    )
-    with emulated_radar(profile, replay, group, udp_port, raw.hex()):
-        report = run(runtime, announce=lines.append)
-    return report, lines
-
-
-def _has_foxglove() -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec("foxglove") is not None
 
 
 # ------------------------------------------------------------------ summary and picture
@@ -348,51 +296,106 @@ class DemoResult:
     stream: Path
     summary: dict[str, Any]
     announced: list[str]
+    interrupted: bool = False  # Ctrl-C ended the stream (the radar was stopped)
 
 
-def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -> DemoResult:
-    """Every stage of the demo (module docstring); ``say`` gets one line per stage."""
+# Loggers whose INFO lines are the demo's progress: the frame cache build, the export.
+PROGRESS_LOGGERS = ("deeperradar.training.frames", "deeperradar.export.exporter")
+
+
+@contextlib.contextmanager
+def progress_lines(say: Callable[[str], None], enabled: bool = True) -> Iterator[None]:
+    """The frame cache's and the export's progress (their INFO log lines) as demo lines."""
+    if not enabled:
+        yield
+        return
+
+    class _Say(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            say(f"      {record.getMessage()}")
+
+    handler = _Say(logging.INFO)
+    saved = []
+    for name in PROGRESS_LOGGERS:
+        logger = logging.getLogger(name)
+        saved.append((logger, logger.level, logger.propagate))
+        logger.setLevel(logging.INFO)
+        logger.propagate = False  # once, as a demo line, not again on stderr
+        logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        for logger, level, propagate in saved:
+            logger.removeHandler(handler)
+            logger.setLevel(level)
+            logger.propagate = propagate
+
+
+def _start(config: DemoConfig, profile: Profile) -> DemoConfig:
+    """The run directory: an earlier run read back (``reuse``) or a new one created."""
     out = config.out
-    train_cfg = config.train
-    profile = load_profile(train_cfg.profile)
-    check_udp_port(config.udp_port)  # before minutes of training, not after
     if config.reuse:
         stored, doc = read_run(out)
         check_profile(out, doc, profile)
-        train_cfg = stored
-        config = replace(config, train=stored)
-    else:
-        if out.exists() and any(out.iterdir()):
-            raise ConfigError(
-                f"--out {out} is not empty; continue that run with --reuse {out}, or give a new "
-                "directory"
-            )
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            (out / DEMO_FILE).write_text(json.dumps(_doc(train_cfg, profile), indent=1) + "\n")
-        except OSError as err:
-            raise ConfigError(f"cannot create the run directory {out}: {err}") from err
-    took: dict[str, float] = {}
+        return replace(config, train=stored, shipped=doc.get("model") == "shipped")
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(
+            f"--out {out} is not empty; continue that run with --reuse {out}, or give a new "
+            "directory"
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        doc = _doc(config.train, profile, config.shipped)
+        (out / DEMO_FILE).write_text(json.dumps(doc, indent=1) + "\n")
+    except OSError as err:
+        raise ConfigError(f"cannot create the run directory {out}: {err}") from err
+    return config
 
-    t0 = time.perf_counter()
-    d = train_cfg.data
-    say(
-        f"[1/4] training {train_cfg.stack} on {profile.name} ({train_cfg.steps} steps, "
-        f"{d.n_train} train / {d.n_test} test frames, learned budget) -> {out / 'train'}"
+
+def _stage_lines(config: DemoConfig, profile: Profile) -> dict[str, str]:
+    """What each stage announces when it runs (a stage picked up from ``out`` says nothing)."""
+    out, t = config.out, config.train
+    d = t.data
+    what = f"{t.stack} on {profile.name}, {t.steps} steps on {d.n_train} frames, learned budget"
+    train = (
+        f"[1/4] the shipped model ({what}; `--train` trains a new one) -> {out / 'train'}"
+        if config.shipped
+        else f"[1/4] training {what} ({d.n_test} test frames) -> {out / 'train'}"
     )
-    _train(config, out)
-    took["train_s"] = time.perf_counter() - t0
+    return {
+        "training": train,
+        "export": f"[2/4] exporting at the learned n_R -> {out / 'export'}",
+        "replay": f"[3/4] writing {config.replay_frames} simulated test frames (radar, camera) "
+        f"-> {out / 'replay'}",
+    }
 
-    t0 = time.perf_counter()
-    say(f"[2/4] exporting at the learned n_R -> {out / 'export'}")
-    export = _export(config, out)
+
+def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -> DemoResult:
+    """Every stage of the demo (module docstring); ``say`` gets one line per stage run."""
+    profile = load_profile(config.train.profile)
+    check_udp_port(config.udp_port)  # before minutes of training, not after
+    config = _start(config, profile)
+    out = config.out
+    done = {"training": _trained(out), "export": _exported(out), "replay": _replayed(out)}
+    reused = [stage for stage, finished in done.items() if finished]
+    if reused:
+        say(f"reusing the finished {', '.join(reused)} of {out}")
+    lines = _stage_lines(config, profile)
+    took: dict[str, float] = {}
+    stages: list[tuple[str, str, Callable[[], Any]]] = [
+        ("training", "train_s", lambda: _train(config, out)),
+        ("export", "export_s", lambda: _export(config, out)),
+        ("replay", "replay_s", lambda: _replay(config, out, profile)),
+    ]
+    with progress_lines(say, config.progress):
+        for stage, key, body in stages:
+            t0 = time.perf_counter()
+            if not done[stage]:
+                say(lines[stage])
+            body()
+            took[key] = time.perf_counter() - t0
+    export, replay = out / "export", out / "replay"
     manifest = read_manifest(export)
-    took["export_s"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    say(f"[3/4] writing {config.replay_frames} simulated test frames (radar, camera) -> replay/")
-    replay = _replay(config, out, profile)
-    took["replay_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     stream = _stream_dir(out)
@@ -402,16 +405,16 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     )
     report, announced = stream_export(
         config.train.profile, export, replay, stream, config.frames, config.udp_port,
-        config.min_score,
+        config.min_score, announce=lambda line: say(f"      {line}"),
     )  # fmt: skip
-    for line in announced:
-        say(f"      {line}")
     took["stream_s"] = time.perf_counter() - t0
-    if report.error is not None:
+    if report.error is not None and not report.interrupted:
         raise report.error
     boxes = read_boxes(stream / "boxes.jsonl")
     summary = summarise(report, manifest, boxes, config.min_score)
     summary["took_s"] = took
+    summary["model"] = "shipped" if config.shipped else "trained"
+    summary["interrupted"] = report.interrupted
     summary["configured"] = next((e for e in report.summary["events"] if "configured" in e), None)
     if boxes:
         truth = _truth(replay)
@@ -420,4 +423,4 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
         pictures.write_picture(stream / "frame.png", png)
         summary["picture"] = {"path": str(stream / "frame.png"), "frame": best["frame"]}
     (stream / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    return DemoResult(config, out, stream, summary, announced)
+    return DemoResult(config, out, stream, summary, announced, report.interrupted)

@@ -32,6 +32,7 @@ import can
 
 from deeperradar.hwconfig.can_options import hands_back_own_frames
 from deeperradar.hwconfig.channels import ChannelConfig
+from deeperradar.hwconfig.cli_common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from deeperradar.hwconfig.emu.adc_sources import AdcSource, ReplaySource, SimulatedSource
 from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
 from deeperradar.hwconfig.emu.emulator import EmulatorFaults, RadarEmulator
@@ -59,6 +60,7 @@ if TYPE_CHECKING:
     from .mcap_sink import FoxgloveSink
 
 log = logging.getLogger(__name__)
+STOPPED_BY_SIGINT = f"signal {int(signal.SIGINT)}"  # Ctrl-C: the user ended the run
 
 
 @dataclass
@@ -71,11 +73,17 @@ class RunReport:
     stopped_by: str  # "frames", "duration", "signal <n>", "error"
 
     @property
+    def interrupted(self) -> bool:
+        """Whether Ctrl-C (SIGINT) ended the run; the radar was stopped all the same."""
+        return self.stopped_by == STOPPED_BY_SIGINT
+
+    @property
     def exit_code(self) -> int:
-        """0: frames delivered, no error; 1: nothing delivered; 2: any other error."""
-        if self.error is None:
-            return 0
-        return 1 if self.stats.delivered == 0 and isinstance(self.error, StreamError) else 2
+        """130 after Ctrl-C; else 0: no error (SIGTERM, the service manager's stop, included);
+        2: any error, a run that delivered no frame included."""
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        return 0 if self.error is None else EXIT_BAD_INPUT
 
 
 class _Closable(Protocol):
@@ -108,7 +116,11 @@ def stages(
 
 
 def _viz_sink(
-    config: RuntimeConfig, profile: Profile, stats: LinkStats, model: ModelProcessor | None
+    config: RuntimeConfig,
+    profile: Profile,
+    channels: ChannelConfig,
+    stats: LinkStats,
+    model: ModelProcessor | None,
 ) -> FoxgloveSink | None:
     """``--mcap`` / ``--foxglove``: foxglove-sdk is imported only when one is asked for."""
     if config.mcap is None and config.foxglove_port is None:
@@ -121,8 +133,20 @@ def _viz_sink(
         ) from err
     sensors = None if model is None else model.sensors
     return FoxgloveSink(
-        profile, mcap=config.mcap, live_port=config.foxglove_port, sensors=sensors, stats=stats
-    )
+        profile, mcap=config.mcap, live_port=config.foxglove_port, sensors=sensors, stats=stats,
+        min_score=config.min_score, metadata=_recording_metadata(profile, channels, model),
+    )  # fmt: skip
+
+
+def _recording_metadata(
+    profile: Profile, channels: ChannelConfig, model: ModelProcessor | None
+) -> dict[str, str]:
+    """What a recording was made of: the profile, the Rx, the export (MCAP metadata)."""
+    meta = {"profile": profile.name, "profile_hash": profile.hash, "rx": str(list(channels.rx))}
+    if model is not None:
+        m = model.runner.manifest
+        meta.update(stack=m.stack, precision=m.precision, export_sha256=m.onnx.sha256)
+    return meta
 
 
 def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) -> RunReport:
@@ -169,7 +193,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             processor, sinks = stages(config, profile, channels, export)
             if isinstance(processor, ModelProcessor):
                 model = processor
-            viz = _viz_sink(config, profile, stats, model)
+            viz = _viz_sink(config, profile, channels, stats, model)
             if viz is not None:
                 sinks.append(viz)
             receiver.start()
@@ -188,7 +212,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             if traffic is not None:
                 parts.append(("CAN log", traffic, True))
             if viz is not None:  # every CAN frame into the recording too
-                traffic = viz.can_tap(traffic)
+                traffic = viz.can_tap(traffic, own_echo)
             if export is not None and config.can_objects:
                 sinks.append(CanObjectSink(bus, config.min_score, traffic))
             link = RadarLink(
@@ -266,7 +290,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                     if fatal and error is None:
                         error = DeeperRadarError(f"{what}: {err}")
             drain_unconsumed(queue, stats)
-            if error is None and stats.delivered == 0:
+            if error is None and stats.delivered == 0 and stopped_by[0] != STOPPED_BY_SIGINT:
                 error = StreamError("no frame was delivered")
             summary = _summary(stats, channels, link, error, stopped_by[0], model)
             for sink in sinks:

@@ -11,9 +11,12 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +27,7 @@ from export_fixture import IMAGE_SHAPE, expected_boxes, write_fixture_export  # 
 
 from deeperradar.demo import cli as cli_demo  # noqa: E402
 from deeperradar.demo import stages as demo  # noqa: E402
+from deeperradar.demo import stream as demo_stream  # noqa: E402
 from deeperradar.hwconfig import can_codec as cc  # noqa: E402
 from deeperradar.hwconfig import load_profile  # noqa: E402
 from deeperradar.hwconfig.adc import unpack_frame  # noqa: E402
@@ -126,6 +130,18 @@ def test_stream_from_the_radar_process_known_answers(tmp_path: Path) -> None:
     assert pushed == [sum(1 << r for r in RX)]
     assert any(m.arbitration_id == cc.frame_id("RADAR_AUTH") for m in sent)
     assert json.loads((stream / "stats.json").read_text())["frames_delivered"] >= 4
+    if demo_stream._has_foxglove():  # udp_multicast hands our frames back: recorded once, as sent
+        from mcap.reader import make_reader
+
+        with (stream / "run.mcap").open("rb") as f:
+            docs = [
+                json.loads(m.data)
+                for _, ch, m in make_reader(f).iter_messages(topics=["/can/frames"])
+            ]
+        tx = [(d["id"], d["data"]) for d in docs if d["direction"] == "tx"]
+        assert tx == [(m.arbitration_id, bytes(m.data).hex()) for m in sent]
+        rx = {(d["id"], d["data"]) for d in docs if d["direction"] == "rx"}
+        assert not rx & set(tx)  # no host frame logged a second time, as received
 
 
 def test_stream_without_the_camera_is_refused_before_the_radar_starts(tmp_path: Path) -> None:
@@ -166,12 +182,60 @@ def test_reuse_streams_again_into_a_new_directory(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     assert "== deeperradar-demo summary" in out.stdout
     assert f"n_R = {len(RX)}, Rx {list(RX)}" in out.stdout
+    # the stages it picks up are named once, never announced as if they ran
+    assert f"reusing the finished training, export, replay of {run}" in out.stdout
+    assert not any(f"[{k}/4]" in out.stdout for k in (1, 2, 3)), out.stdout
+    lines = out.stdout.splitlines()
+    configured = next(i for i, ln in enumerate(lines) if "configured mini" in ln)
+    assert configured < lines.index(next(ln for ln in lines if ln.startswith("== ")))
     stream = run / "stream-2"
     summary = json.loads((stream / "summary.json").read_text())
     assert summary["frames_streamed"] == len(read_boxes(stream / "boxes.jsonl")) >= 3
     assert summary["boxes_per_frame"] == 6  # the fixture's K boxes, all scoring >= 0
     assert summary["took_s"]["train_s"] < 1 and summary["took_s"]["export_s"] < 1
     assert (stream / "frame.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_ctrl_c_while_streaming_is_130_with_an_interrupted_summary(tmp_path: Path) -> None:
+    """Ctrl-C as a terminal sends it, to the demo's whole process group, while it streams:
+    exit 130, the summary says it was interrupted, the radar process (a group of its own)
+    was stopped, and nothing prints a traceback."""
+    run = tmp_path / "run"
+    _finished_run(run)
+    port = str(_free_udp_port())
+    proc = subprocess.Popen(
+        [*DEMO, "--reuse", str(run), "--frames", "100000", "--udp-port", port],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # a process group of its own, as a shell's foreground job
+    )
+    try:
+        assert proc.stdout is not None
+        seen = []
+        for line in proc.stdout:  # "configured" is printed when it happens, not at the end
+            seen.append(line)
+            if "configured mini" in line:
+                break
+        assert any("configured mini" in ln for ln in seen), (seen, proc.stderr)
+        boxes = run / "stream-1" / "boxes.jsonl"
+        deadline = time.monotonic() + 60
+        while (not boxes.exists() or not boxes.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    out = "".join(seen) + rest
+    assert proc.returncode == 130, (out, err)
+    assert "Traceback" not in err and "Traceback" not in out, err
+    assert err.strip().splitlines()[-1].startswith("deeperradar-demo: interrupted"), err
+    assert "== deeperradar-demo summary" in out and "interrupted        Ctrl-C after" in out
+    summary = json.loads((run / "stream-1" / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["frames_streamed"] >= 1
+    stats = json.loads((run / "stream-1" / "stats.json").read_text())
+    assert stats["stopped_by"] == "signal 2" and "radar stopped" in stats["events"]
 
 
 def test_unknown_flag_value_is_one_line() -> None:
@@ -241,6 +305,13 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
     out = _demo_process("--out", str(run), *args, "--frames", "6", "--udp-port", port, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "Traceback" not in out.stderr
+    # what a user watches in a log (not a terminal): plain lines, no carriage returns
+    assert "\r" not in out.stdout and "\r" not in out.stderr
+    assert "[1/4] training R+C on mini, 4 steps on 16 frames" in out.stdout
+    assert "frame cache: 16/16 frames simulated (100%)" in out.stdout
+    assert "frame cache built: " in out.stdout and " MB)" in out.stdout
+    assert "export: simulating 8 held-out test frames" in out.stdout
+    assert "train R+C: 4/4 step (100%)" in out.stderr
 
     manifest = json.loads((run / "export" / "manifest.json").read_text())
     assert {p.name for p in (run / "export").iterdir()} >= {
@@ -265,7 +336,7 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
     assert summary["latency_p50_ms"] <= summary["latency_p99_ms"]
     png = (stream / "frame.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
-    if demo._has_foxglove():  # the [viz] extra records the run too
+    if demo_stream._has_foxglove():  # the [viz] extra records the run too
         assert (stream / "run.mcap").stat().st_size > 0
 
     again = _demo_process("--reuse", str(run), "--frames", "3", "--udp-port", port, timeout=300)
