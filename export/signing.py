@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import stat
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from deeperradar.hwconfig.errors import ConfigError
+from deeperradar.hwconfig.files import read_private
 from deeperradar.runtime.bundle_trust import (
     ALGORITHM,
     SIGNATURE_SCHEMA,
@@ -64,16 +64,7 @@ def write_signing_key(private: Path) -> str:
 
 def load_signing_key(path: Path) -> Ed25519PrivateKey:
     """The private key at ``path`` (ConfigError if unreadable, not Ed25519, or not mode 600)."""
-    try:
-        mode = path.stat().st_mode
-        data = path.read_bytes()
-    except OSError as err:
-        raise ConfigError(f"cannot read the signing key {path}: {err}") from err
-    if mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ConfigError(
-            f"signing key {path} is accessible by group or others "
-            f"(mode {stat.S_IMODE(mode):o}); chmod 600 it"
-        )
+    data = read_private(path, "the signing key")
     try:
         key = serialization.load_pem_private_key(data, password=None)
     except (ValueError, TypeError) as err:

@@ -12,8 +12,11 @@ from __future__ import annotations
 import contextlib
 import os
 import secrets
+import stat
 from collections.abc import Iterator
 from pathlib import Path
+
+from .errors import ConfigError
 
 
 def temporary_sibling(path: Path, unique: bool = False) -> Path:
@@ -59,3 +62,21 @@ def write_atomic(
         with open(tmp, "wb") as fh:
             fh.write(raw)
     return path
+
+
+def read_private(path: Path, what: str) -> bytes:
+    """The bytes of a secret file that only its owner may read (mode 600), else ConfigError.
+
+    ``what`` names the file in the message ("the SecOC key file", "the signing key").
+    """
+    try:
+        mode = path.stat().st_mode
+        data = path.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"cannot read {what} {path}: {err}") from err
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ConfigError(
+            f"{what} {path} is accessible by group or others "
+            f"(mode {stat.S_IMODE(mode):o}); chmod 600 it"
+        )
+    return data

@@ -38,7 +38,6 @@ import enum
 import hashlib
 import hmac
 import os
-import stat
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -47,7 +46,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 
 from . import can_codec as cc
 from .errors import CanError, ConfigError
-from .files import write_atomic
+from .files import read_private, write_atomic
 
 KEY_ENV = "DEEPERRADAR_CAN_KEY"
 KEY_BYTES = 16  # AES-128
@@ -135,16 +134,7 @@ def load_key(path: Path | None = None, env: Mapping[str, str] | None = None) -> 
     A key file that others may read is refused: the key must stay between host and radar.
     """
     if path is not None:
-        try:
-            mode = path.stat().st_mode
-            data = path.read_bytes()
-        except OSError as err:
-            raise ConfigError(f"cannot read the SecOC key file {path}: {err}") from err
-        if mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise ConfigError(
-                f"SecOC key file {path} is accessible by group or others "
-                f"(mode {stat.S_IMODE(mode):o}); chmod 600 it"
-            )
+        data = read_private(path, "the SecOC key file")
         return parse_key(data, f"file {path}")
     value = (os.environ if env is None else env).get(KEY_ENV)
     if value is None or not value.strip():
