@@ -88,7 +88,7 @@ def test_each_package_says_its_version(place: str) -> None:
 
 @pytest.mark.parametrize("prog", FAST_HELP)
 def test_help_never_imports_torch(prog: str) -> None:
-    assert len(FAST_HELP) == 8  # all of them
+    assert len(FAST_HELP) == len(SCRIPTS) == 9  # all of them
     proc = _command(prog, "--help")
     assert proc.returncode == 0, proc.stderr
     assert f"usage: {prog}" in proc.stdout
