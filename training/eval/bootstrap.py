@@ -119,3 +119,85 @@ def _one_key(m: Matches, base: Matches | None, counts: npt.NDArray[np.int64]) ->
             "p_not_better": float(np.mean(diffs <= 0.0)) if diffs.size else None,
         }
     return entry
+
+
+# --------------------------------------------------------------------------- seeds x frames
+# The runs of an experiment are scored on one test set and trained from several seeds; an
+# interval for "method A vs method B" must hold both sources of chance. Each draw resamples
+# the frames (one draw shared by every run, as the test set is one) and the seeds (paired:
+# seed s of A goes with seed s of B), and recomputes every run's AP on the drawn frames.
+Z_975, Z_80 = 1.959964, 0.841621  # normal quantiles: two-sided 5 % test, 80 % power
+
+
+def frame_draw_aps(
+    preds: Sequence[npt.ArrayLike],
+    gts: Sequence[npt.ArrayLike],
+    counts: npt.NDArray[np.int64],
+    keys: Sequence[str] = ("ap3d",),
+    iou: float = 0.5,
+    protocol: str = "coco",
+    min_score: float | None = None,
+) -> dict[str, tuple[float | None, npt.NDArray[np.float64]]]:
+    """Per AP key: the AP on all frames and the APs (B,) on the frame draws ``counts`` (B, F)
+    (NaN where a draw holds no ground truth in the band)."""
+    if counts.ndim != 2 or counts.shape[1] != len(gts):
+        raise DataError(f"counts must be (B, {len(gts)}) frame counts, got {counts.shape}")
+    matches = _ranked(match_frames(preds, gts, iou, protocol, min_score))
+    missing = [k for k in keys if k not in matches]
+    if missing:
+        raise ConfigError(f"unknown AP keys {missing}; known: {sorted(matches)}")
+    return {k: (matches[k].curve().ap, _draw_aps(matches[k], counts)) for k in keys}
+
+
+def seeds_frames_interval(
+    point_a: Sequence[float],
+    draws_a: npt.ArrayLike,
+    point_b: Sequence[float] | None = None,
+    draws_b: npt.ArrayLike | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Mean over seeds of AP_a (or of AP_a - AP_b, paired by seed) with its bootstrap spread.
+
+    ``point_*`` (S,) are the APs of S seeds on all test frames, ``draws_*`` (S, B) their APs on
+    B frame draws (the same draws for every run). Draw j also resamples the S seeds with
+    replacement. Returns ``point``, ``mean``/``std``/``ci95`` of the draws, ``ci90`` (for an
+    equivalence test), ``p_not_better`` (share of draws <= 0), ``mde80`` (the smallest true
+    difference a two-sided 5 % test would detect with 80 % power: (z_.975 + z_.80) * std),
+    ``n_seeds`` and ``n_draws``."""
+    pa = np.asarray(point_a, dtype=np.float64)  # (S,)
+    da = np.asarray(draws_a, dtype=np.float64)  # (S, B)
+    if pa.ndim != 1 or da.ndim != 2 or da.shape[0] != pa.size or pa.size == 0:
+        raise DataError(f"need S point values and (S, B) draws, got {pa.shape} and {da.shape}")
+    if (point_b is None) != (draws_b is None):
+        raise ConfigError("give both point_b and draws_b, or neither")
+    if point_b is not None and draws_b is not None:
+        pb = np.asarray(point_b, dtype=np.float64)
+        db = np.asarray(draws_b, dtype=np.float64)
+        if pb.shape != pa.shape or db.shape != da.shape:
+            raise DataError(f"paired runs need equal shapes, got {pb.shape}/{db.shape}")
+        pa, da = pa - pb, da - db
+    s, b = da.shape
+    pick = np.random.default_rng([seed, 1879]).integers(0, s, size=(b, s))  # (B, S) seeds
+    values = np.nanmean(da[pick, np.arange(b)[:, None]], axis=1)  # (B,) seed mean per draw
+    values = values[~np.isnan(values)]
+    if values.size < 2:
+        raise DataError("fewer than 2 defined bootstrap draws")
+    lo90, hi90 = np.percentile(values, [5.0, 95.0])
+    spread = _spread(values.tolist())
+    return {
+        "point": float(pa.mean()),
+        **spread,
+        "ci90": [float(lo90), float(hi90)],
+        "p_not_better": float(np.mean(values <= 0.0)),
+        "mde80": float((Z_975 + Z_80) * spread["std"]),
+        "n_seeds": int(s),
+        "n_draws": int(values.size),
+    }
+
+
+def equivalence(interval: dict[str, Any], margin: float) -> dict[str, Any]:
+    """Two one-sided tests at 5 % each: equivalent within +-``margin`` when the 90 % interval
+    of the difference lies inside it; ``bound`` is the smallest margin the data support."""
+    lo, hi = interval["ci90"]
+    bound = float(max(abs(lo), abs(hi)))
+    return {"margin": float(margin), "equivalent": bool(bound < margin), "bound": bound}

@@ -3,11 +3,13 @@
 Each line is ``{"frame": id, "pred": [[score, x, y, z, w, l, h, yaw], ...],
 "gt": [[x, y, z, w, l, h, yaw], ...]}`` with boxes in the radar frame (DESIGN 4.1); ``id``
 is an int or a string, unique in the file. Floats are written by ``repr``, so a dump read
-back holds the very float64 values that were written.
+back holds the very float64 values that were written. A path ending in ``.gz`` is written and
+read gzip-compressed (the same lines).
 """
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import tempfile
@@ -72,8 +74,10 @@ def write_predictions(path: str | Path, frames: Iterable[FramePredictions]) -> i
     except OSError as err:
         raise DataError(f"cannot write predictions to {target}: {err}") from err
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.writelines(lines)
+        with os.fdopen(fd, "wb") as f:
+            data = "".join(lines).encode("utf-8")
+            # mtime 0: the same predictions give the same bytes
+            f.write(gzip.compress(data, mtime=0) if target.suffix == ".gz" else data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, target)
@@ -118,8 +122,9 @@ def read_predictions(path: str | Path) -> list[FramePredictions]:
     """Read a dump written by :func:`write_predictions` (blank lines are skipped)."""
     source = Path(path)
     try:
-        text = source.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
+        raw = source.read_bytes()
+        text = (gzip.decompress(raw) if source.suffix == ".gz" else raw).decode("utf-8")
+    except (OSError, UnicodeDecodeError, EOFError) as err:
         raise DataError(f"cannot read predictions from {source}: {err}") from err
     frames: list[FramePredictions] = []
     seen: set[int | str] = set()

@@ -1,0 +1,107 @@
+"""The receiver experiment end to end on a tiny plan: the test split is read only after every
+choice is written, each run's test AP is its dump's AP, and a rerun trains nothing again."""
+
+from __future__ import annotations
+
+import gzip
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from deeperradar.training import loop, splits
+from deeperradar.training.experiments import receiver
+from deeperradar.training.experiments.dumps import ap_of_dump, compact, score_frames, write_dump
+from deeperradar.training.experiments.receiver_plan import Plan
+from deeperradar.training.splits import SplitPlan
+
+TINY = Plan(
+    SplitPlan(n_train=8, n_val=4, n_test=4),
+    width=8,
+    max_steps=2,
+    step_every=1,
+    weight_decays=(0.0,),
+    lambdas=(1e-2, 1e-1),
+    key_seeds=(0,),
+    other_seeds=(),
+    stack_seeds=(),
+    n_rx_points=(3,),
+    n_train_eval=4,
+    n_boot=20,
+)
+
+
+@pytest.fixture()
+def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
+    """Every frame read by anyone (the loop included), and every choice, in order."""
+    events: list[tuple[str, str]] = []
+    real_frames_for = loop.frames_for
+    real_save = receiver._save_selection
+
+    def frames_for(config: Any, profile: Any, split: str, *args: Any, **kw: Any) -> Any:
+        events.append(("read", split))
+        return real_frames_for(config, profile, split, *args, **kw)
+
+    def save(dirs: Any, sel: dict[str, Any], what: str) -> None:
+        events.append(("chose", what))
+        real_save(dirs, sel, what)
+
+    monkeypatch.setattr(loop, "frames_for", frames_for)
+    monkeypatch.setattr(receiver, "_save_selection", save)
+    yield events
+    splits.seal_test()
+    splits.set_access_log(None)
+
+
+def test_test_split_is_read_only_after_every_choice(
+    tmp_path: Path, reads: list[tuple[str, str]]
+) -> None:
+    dirs = receiver.Dirs(tmp_path / "out", tmp_path / "work", tmp_path / "cache")
+    splits.seal_test()
+    receiver.run_experiment(TINY, dirs, jobs=1, until=None)
+    chose = [i for i, e in enumerate(reads) if e[0] == "chose"]
+    assert [reads[i][1] for i in chose] == ["training", "lambdas", "n_rx_star"]
+    tests = [i for i, e in enumerate(reads) if e == ("read", "test")]
+    assert tests and min(tests) > chose[-1]  # not one test read before the last choice
+    trains = [i for i, e in enumerate(reads) if e == ("read", "train")]
+    assert min(trains) < chose[0]  # (the order is really observed)
+    log = splits.read_access_log(dirs.access_log)
+    first_test = next(i for i, e in enumerate(log) if e.get("split") == "test")
+    assert all(e.get("split") != "test" for e in log[:first_test])
+    assert log[first_test - 1]["event"] == "unseal-test"
+    assert all(e["purpose"] == "final" for e in log if e.get("split") == "test")
+
+    sel = json.loads(dirs.selection.read_text())
+    assert sel["training"]["steps"] in (1, 2) and len(sel["lambdas"]["lambdas"]) == 2
+    assert sorted(sel["trained"]) == ["RC-heuristic-16-s0", "RC-heuristic-3-s0", "RC-learned-3-s0"]
+    for name in sel["trained"]:
+        rec = json.loads((dirs.out / "runs" / name / "run.json").read_text())
+        dump = dirs.out / "runs" / name / "test.jsonl.gz"
+        assert gzip.decompress(dump.read_bytes())  # a real gzip file
+        assert ap_of_dump(dump)["ap3d"] == rec["test"]["ap3d"]
+        assert {"val", "train", "test", "mimo", "train_metrics"} <= set(rec)
+        assert rec["config"]["steps"] == sel["training"]["steps"]  # one training length
+    assert json.loads((dirs.out / "splits.json").read_text())["disjoint"] is True
+
+    # A rerun reads every run back: no training, no new choice.
+    reads.clear()
+    receiver.run_experiment(TINY, dirs, jobs=1, until=None)
+    assert ("chose", "training") not in reads and ("chose", "lambdas") not in reads
+
+
+def test_a_dump_holds_exactly_what_was_scored(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    gts = [np.array([[10.0 + i, 1.0, 0.7, 1.8, 4.4, 1.5, 0.1]]) for i in range(6)]
+    preds = [
+        np.vstack([np.r_[rng.uniform(0.3, 1.0), g[0] + rng.normal(0, 0.1, 7)], np.r_[0.01, g[0]]])
+        for g in gts
+    ]  # one near hit per frame and one box below the score floor
+    frames, metrics = score_frames(preds, gts)
+    assert all(len(f.pred) == 1 for f in frames)  # the 0.01 box is cut
+    p, _ = compact(preds[0], gts[0])
+    assert np.array_equal(p, np.round(p, 3))
+    path = tmp_path / "d.jsonl.gz"
+    assert write_dump(path, frames) == 6
+    assert ap_of_dump(path) == metrics

@@ -1,0 +1,148 @@
+"""What the receiver experiment runs: its plans, its runs and the configuration of each.
+
+A run is one (stack, design mode, n_R, seed[, lambda]) trained for the steps and weight decay
+that validation chose (``receiver.py``). Heuristic layouts are the uniform ones of the pool
+(index ``seed % 3``); the full array is the heuristic layout of every receiver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from ..splits import SplitPlan
+
+PAPER_LAMBDA = 5e-4
+
+
+@dataclass(frozen=True)
+class Run:
+    stack: str
+    mode: str  # heuristic | learned | budget | none (no radar)
+    n_rx: int | None
+    seed: int
+    lam: float | None = None  # the budget weight (budget mode only)
+
+    @property
+    def name(self) -> str:
+        n = "b" if self.n_rx is None else str(self.n_rx)
+        lam = "" if self.lam is None else f"-lam{self.lam:g}"
+        return f"{self.stack.replace('+', '')}-{self.mode}-{n}{lam}-s{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "name": self.name}
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The experiment's sizes and the candidates validation chooses among.
+
+    ``max_steps`` caps training (what the cores allow); the pilot scores validation every
+    ``step_every`` steps for each of ``weight_decays``. ``tol_ap`` is the validation tolerance
+    of "no loss" (steps, lambda and n_R* read-offs) and the equivalence margin on test.
+    """
+
+    splits: SplitPlan
+    width: int
+    max_steps: int
+    step_every: int
+    weight_decays: tuple[float, ...]
+    lambdas: tuple[float, ...]
+    key_seeds: tuple[int, ...]  # R+C at n_R 3, 5 and the full array
+    other_seeds: tuple[int, ...]  # the learned budgets, R, n_R 7
+    stack_seeds: tuple[int, ...]  # the other stacks at their budget
+    n_rx_points: tuple[int, ...] = (3, 5, 7)
+    pilot_seed: int = 100  # never a reported seed
+    n_train_eval: int = 300  # training frames scored for the train AP
+    tol_ap: float = 2.0
+    batch_size: int = 8
+    n_boot: int = 1000
+
+
+PLANS = {
+    # Sized for 2 shared CPU cores in about an hour (docs/experiments.md).
+    "receiver": Plan(
+        SplitPlan(n_train=2000, n_val=400, n_test=600),
+        width=16,
+        max_steps=800,
+        step_every=100,
+        weight_decays=(0.0, 1e-4),
+        lambdas=(3e-3, 1e-2, 3e-2, 1e-1),
+        key_seeds=(0, 1, 2, 3, 4),
+        other_seeds=(0, 1),
+        stack_seeds=(0,),
+    ),
+    "smoke": Plan(
+        SplitPlan(n_train=16, n_val=8, n_test=8),
+        width=8,
+        max_steps=4,
+        step_every=2,
+        weight_decays=(0.0, 1e-4),
+        lambdas=(1e-2, 1e-1),
+        key_seeds=(0, 1),
+        other_seeds=(0,),
+        stack_seeds=(0,),
+        n_rx_points=(3,),
+        n_train_eval=8,
+        n_boot=50,
+    ),
+}
+
+
+def key_runs(plan: Plan, n_full: int) -> list[Run]:
+    """Priority (a): R+C learned vs heuristic at the two smallest n_R, and the full array."""
+    runs = []
+    for seed in plan.key_seeds:
+        for n in plan.n_rx_points[:2]:
+            runs += [Run("R+C", "heuristic", n, seed), Run("R+C", "learned", n, seed)]
+        runs.append(Run("R+C", "heuristic", n_full, seed))
+    return runs
+
+
+def budget_runs(plan: Plan, lambdas: tuple[float, ...]) -> list[Run]:
+    """Priority (b): the R+C learned budget at the validation-chosen weights."""
+    return [Run("R+C", "budget", None, s, lam) for s in plan.other_seeds for lam in lambdas]
+
+
+def other_runs(plan: Plan, n_full: int, lam: float) -> list[Run]:
+    """Priorities (c) and (d): R at the same points, R+C at the remaining n_R, and every
+    stack at its budget (``lam``, the first chosen weight)."""
+    runs = []
+    for seed in plan.other_seeds:
+        for n in plan.n_rx_points[:2]:
+            runs += [Run("R", "heuristic", n, seed), Run("R", "learned", n, seed)]
+        runs.append(Run("R", "heuristic", n_full, seed))
+    for seed in plan.other_seeds:
+        for n in plan.n_rx_points[2:]:
+            for stack in ("R+C", "R"):
+                runs += [Run(stack, "heuristic", n, seed), Run(stack, "learned", n, seed)]
+    for seed in plan.stack_seeds:
+        runs += [Run(s, "budget", None, seed, lam) for s in ("R", "R+L", "R+C+L")]
+        runs += [Run(s, "none", None, seed) for s in ("C", "L")]
+    return runs
+
+
+def train_config(run: Run, plan: Plan, steps: int, weight_decay: float, every: int) -> Any:
+    """The TrainConfig of a run (every split's size is in it, so all runs share the caches)."""
+    from ..config import DataConfig, TrainConfig
+    from ..detector import DetectorConfig
+    from ..mimo import MimoConfig
+    from ..model import ModelConfig
+
+    if run.mode in ("heuristic", "learned"):
+        mimo = MimoConfig(mode=run.mode, n_active=run.n_rx, layout=run.seed % 3)
+    else:
+        mimo = MimoConfig(mode="budget", lam=PAPER_LAMBDA if run.lam is None else run.lam)
+    s = plan.splits
+    model = ModelConfig(detector=DetectorConfig(stack=run.stack, width=plan.width), mimo=mimo)
+    data = DataConfig(n_train=s.n_train, n_val=s.n_val, n_test=s.n_test, data_seed=s.data_seed)
+    return TrainConfig(
+        model=model,
+        data=data,
+        steps=steps,
+        seed=run.seed,
+        batch_size=plan.batch_size,
+        weight_decay=weight_decay,
+        checkpoint_every=every,
+        log_every=max(1, min(50, steps)),
+    )

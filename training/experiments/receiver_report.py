@@ -1,0 +1,348 @@
+"""The receiver experiment's report, from the committed dumps alone: intervals, tables, plot.
+
+Every number on test is recomputed here from the runs' dumps (``runs/*/test.jsonl.gz``) and
+checked against the AP each run reported. Intervals resample the test frames (one draw shared
+by all runs) and the seeds (paired by seed), ``training.eval.bootstrap.seeds_frames_interval``.
+
+Writes ``results.json``, ``table.md`` and ``ap_vs_nrx.png`` beside the runs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deeperradar.hwconfig.errors import DataError
+
+from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds_frames_interval
+from .dumps import read_dump
+from .provenance import provenance
+from .receiver_plan import Plan
+
+log = logging.getLogger(__name__)
+
+KEYS = ("ap3d", "ap3d_0_50", "ap3d_50_100")
+Cell = tuple[str, str, int | None, float | None]  # stack, mode, n_rx, lambda
+
+
+def load_runs(out: Path) -> dict[str, dict[str, Any]]:
+    """Every run with a test result and a dump, by name."""
+    recs = {}
+    for path in sorted((out / "runs").glob("*/run.json")):
+        rec = json.loads(path.read_text())
+        if "test" in rec and (path.parent / "test.jsonl.gz").exists():
+            recs[rec["run"]["name"]] = rec
+    return recs
+
+
+def draws_of(out: Path, recs: dict[str, Any], n_boot: int) -> dict[str, Any]:
+    """Per run: the AP of its dump and on each frame draw; raises when a dump's AP differs
+    from the reported one or the runs were not scored on the same frames."""
+    gts0: list[np.ndarray] | None = None
+    counts = None
+    res = {}
+    for name, rec in recs.items():
+        preds, gts = read_dump(out / "runs" / name / "test.jsonl.gz")
+        if gts0 is None:
+            gts0, counts = gts, resample_counts(len(gts), n_boot, seed=0)
+        elif len(gts) != len(gts0) or any(
+            not np.array_equal(a, b) for a, b in zip(gts, gts0, strict=True)
+        ):
+            raise DataError(f"run {name} was scored on other test frames than the first run")
+        assert counts is not None
+        d = frame_draw_aps(preds, gts, counts, KEYS)
+        for k in KEYS:
+            if d[k][0] != rec["test"][k]:
+                raise DataError(
+                    f"run {name}: {k} of its dump {d[k][0]} != reported {rec['test'][k]}"
+                )
+        res[name] = d
+    return res
+
+
+def cell_of(rec: dict[str, Any]) -> Cell:
+    r = rec["run"]
+    return (r["stack"], r["mode"], r["n_rx"], r["lam"])
+
+
+def _interval(
+    names_a: list[str], draws: dict[str, Any], key: str, names_b: list[str] | None = None
+) -> dict[str, Any]:
+    pa = [draws[n][key][0] for n in names_a]
+    da = np.stack([draws[n][key][1] for n in names_a])  # (S, B)
+    if names_b is None:
+        return seeds_frames_interval(pa, da)
+    pb = [draws[n][key][0] for n in names_b]
+    db = np.stack([draws[n][key][1] for n in names_b])  # (S, B)
+    return seeds_frames_interval(pa, da, pb, db)
+
+
+def summarise(
+    recs: dict[str, Any], draws: dict[str, Any], n_full: int, tol: float
+) -> dict[str, Any]:
+    """Cells (mean AP with intervals), learned - heuristic, reduced - full array, budgets."""
+    by_cell: dict[Cell, dict[int, str]] = {}
+    for name, rec in recs.items():
+        by_cell.setdefault(cell_of(rec), {})[rec["run"]["seed"]] = name
+    cells = []
+    for cell, seeds in sorted(by_cell.items(), key=lambda kv: str(kv[0])):
+        names = [seeds[s] for s in sorted(seeds)]
+        entry: dict[str, Any] = {
+            "stack": cell[0],
+            "mode": cell[1],
+            "n_rx": cell[2],
+            "lam": cell[3],
+            "seeds": sorted(seeds),
+        }
+        for k in KEYS:
+            entry[k] = _interval(names, draws, k)
+        for split in ("train", "val"):
+            vals = [recs[n][split]["ap3d"] for n in names if split in recs[n]]
+            entry[f"{split}_ap3d"] = float(np.mean(vals)) if vals else None
+        entry["n_rx_deployed"] = [recs[n]["mimo"]["n_rx"] for n in names]
+        cells.append(entry)
+
+    def paired(a: Cell, b: Cell) -> tuple[list[str], list[str], list[int]] | None:
+        sa, sb = by_cell.get(a, {}), by_cell.get(b, {})
+        common = sorted(set(sa) & set(sb))
+        return ([sa[s] for s in common], [sb[s] for s in common], common) if common else None
+
+    lvh, rvf, bvf = [], [], []
+    for stack in ("R+C", "R"):
+        full = (stack, "heuristic", n_full, None)
+        for n in sorted({c[2] for c in by_cell if c[0] == stack and c[2] and c[2] < n_full}):
+            p = paired((stack, "learned", n, None), (stack, "heuristic", n, None))
+            if p:
+                iv = {k: _interval(p[0], draws, k, p[1]) for k in KEYS}
+                lvh.append({"stack": stack, "n_rx": n, "seeds": p[2], **iv})
+            for mode in ("heuristic", "learned"):
+                p = paired((stack, mode, n, None), full)
+                if p:
+                    iv = _interval(p[0], draws, "ap3d", p[1])
+                    rvf.append(
+                        {
+                            "stack": stack,
+                            "mode": mode,
+                            "n_rx": n,
+                            "seeds": p[2],
+                            "ap3d": iv,
+                            "equivalence": equivalence(iv, tol),
+                        }
+                    )
+        for cell in by_cell:
+            if cell[0] == stack and cell[1] == "budget":
+                p = paired(cell, full)
+                if p:
+                    iv = _interval(p[0], draws, "ap3d", p[1])
+                    bvf.append(
+                        {
+                            "stack": stack,
+                            "lam": cell[3],
+                            "seeds": p[2],
+                            "ap3d": iv,
+                            "equivalence": equivalence(iv, tol),
+                        }
+                    )
+    return {
+        "cells": cells,
+        "learned_minus_heuristic": lvh,
+        "reduced_minus_full": rvf,
+        "budget_minus_full": bvf,
+    }
+
+
+def _ci(iv: dict[str, Any]) -> str:
+    return f"{iv['point']:.1f} [{iv['ci95'][0]:.1f}, {iv['ci95'][1]:.1f}]"
+
+
+def _dci(iv: dict[str, Any]) -> str:
+    return f"{iv['point']:+.1f} [{iv['ci95'][0]:+.1f}, {iv['ci95'][1]:+.1f}]"
+
+
+def verdict(iv: dict[str, Any], a: str, b: str) -> str:
+    lo, hi = iv["ci95"]
+    if lo > 0:
+        return f"{a} > {b}"
+    if hi < 0:
+        return f"{a} < {b}"
+    return f"not resolved (smallest detectable: {iv['mde80']:.1f} AP)"
+
+
+def _f(x: float | None) -> str:
+    return "—" if x is None else f"{x:.1f}"
+
+
+def markdown(s: dict[str, Any], sel: dict[str, Any], plan: Plan, n_checked: int) -> str:
+    t, sp = sel["training"], plan.splits
+    lam = sel["lambdas"]
+    lines = [
+        f"Splits: {sp.n_train} train / {sp.n_val} validation / {sp.n_test} test frames of "
+        f"`mini` (data seed {sp.data_seed}; disjoint seed spaces, `splits.json`). Every run: "
+        f"{t['steps']} steps, batch {plan.batch_size}, weight decay {t['weight_decay']:g}, "
+        f"width {plan.width} (chosen on validation: {t['rule']}). Budget weights chosen on "
+        f"validation: {', '.join(f'{x:g}' for x in lam['lambdas'])} ({lam['rule']}).",
+        "",
+        "3D AP@0.5 in percent. Brackets: 95 % interval of a bootstrap that resamples seeds "
+        f"and test frames together ({plan.n_boot} draws). The test APs of all {n_checked} runs "
+        "were recomputed from their dumps and equal the reported ones.",
+        "",
+        "**Every cell (mean over seeds)**",
+        "",
+        "| stack | design | n_R | seeds | train AP | val AP | test AP [95 %] | 0–50 m | 50–100 m |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in s["cells"]:
+        n = c["n_rx"] if c["n_rx"] else "n_R* " + ",".join(str(x) for x in c["n_rx_deployed"])
+        design = c["mode"] + (f" λ={c['lam']:g}" if c["lam"] is not None else "")
+        lines.append(
+            f"| {c['stack']} | {design} | {n} | {len(c['seeds'])} | {_f(c['train_ap3d'])} | "
+            f"{_f(c['val_ap3d'])} | {_ci(c['ap3d'])} | {_ci(c['ap3d_0_50'])} | "
+            f"{_ci(c['ap3d_50_100'])} |"
+        )
+    lines += [
+        "",
+        "**Learned − heuristic (paired by seed)**",
+        "",
+        "| stack | n_R | seeds | 3D AP diff [95 %] | verdict | 0–50 m | 50–100 m |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for d in s["learned_minus_heuristic"]:
+        lines.append(
+            f"| {d['stack']} | {d['n_rx']} | {len(d['seeds'])} | {_dci(d['ap3d'])} | "
+            f"{verdict(d['ap3d'], 'learned', 'heuristic')} | {_dci(d['ap3d_0_50'])} | "
+            f"{_dci(d['ap3d_50_100'])} |"
+        )
+    lines += [
+        "",
+        f"**Reduced n_R − full array (paired by seed; equivalence margin ±{plan.tol_ap:g} "
+        "AP, two one-sided 5 % tests on the 90 % interval)**",
+        "",
+        "| stack | design | n_R | seeds | diff [95 %] | 90 % interval | equivalent "
+        f"within ±{plan.tol_ap:g}? | the data bound the loss within |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    rows = [(d, d["mode"], d["n_rx"]) for d in s["reduced_minus_full"]]
+    rows += [(d, f"budget λ={d['lam']:g}", "n_R*") for d in s["budget_minus_full"]]
+    for d, design, n in rows:
+        iv, eq = d["ap3d"], d["equivalence"]
+        lines.append(
+            f"| {d['stack']} | {design} | {n} | {len(d['seeds'])} | {_dci(iv)} | "
+            f"[{iv['ci90'][0]:+.1f}, {iv['ci90'][1]:+.1f}] | {'yes' if eq['equivalent'] else 'no'}"
+            f" | ±{eq['bound']:.1f} |"
+        )
+    lines += [
+        "",
+        "**n_R* read off on validation** (smallest n_R within "
+        f"{plan.tol_ap:g} AP of the full array's mean validation AP)",
+        "",
+    ]
+    for k, v in sel.get("n_rx_star", {}).items():
+        lines.append(f"- {k}: n_R* = {v['n_rx_star']}")
+    if sel.get("not_trained"):
+        lines += ["", f"Not trained (cut by the clock): {', '.join(sel['not_trained'])}."]
+    return "\n".join(lines) + "\n"
+
+
+def plot(s: dict[str, Any], n_full: int, steps: int, n_test: int, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    styles = {
+        ("R+C", "heuristic"): ("tab:blue", "o", -0.12),
+        ("R+C", "learned"): ("tab:orange", "s", 0.12),
+        ("R", "heuristic"): ("tab:green", "o", -0.12),
+        ("R", "learned"): ("tab:red", "s", 0.12),
+    }
+    cells = s["cells"]
+    for (stack, mode), (colour, marker, dx) in styles.items():
+        pts = [
+            c
+            for c in cells
+            if c["stack"] == stack
+            and c["n_rx"]
+            and (c["mode"] == mode or (c["n_rx"] == n_full and c["mode"] == "heuristic"))
+        ]
+        pts.sort(key=lambda c: c["n_rx"])
+        if not [c for c in pts if c["n_rx"] != n_full]:
+            continue
+        x = np.array([c["n_rx"] for c in pts]) + dx
+        y = np.array([c["ap3d"]["point"] for c in pts])
+        lo = y - np.array([c["ap3d"]["ci95"][0] for c in pts])
+        hi = np.array([c["ap3d"]["ci95"][1] for c in pts]) - y
+        ax.errorbar(
+            x,
+            y,
+            yerr=[lo, hi],
+            marker=marker,
+            capsize=3,
+            color=colour,
+            label=f"{stack} {mode} ({len(pts[0]['seeds'])} seeds)",
+        )
+    for c in cells:
+        if c["mode"] == "budget" and c["stack"] in ("R+C", "R"):
+            ax.errorbar(
+                [np.mean(c["n_rx_deployed"])],
+                [c["ap3d"]["point"]],
+                xerr=[
+                    [np.mean(c["n_rx_deployed"]) - min(c["n_rx_deployed"])],
+                    [max(c["n_rx_deployed"]) - np.mean(c["n_rx_deployed"])],
+                ],
+                yerr=[
+                    [c["ap3d"]["point"] - c["ap3d"]["ci95"][0]],
+                    [c["ap3d"]["ci95"][1] - c["ap3d"]["point"]],
+                ],
+                marker="*",
+                markersize=12,
+                linestyle="none",
+                capsize=2,
+                label=f"{c['stack']} learned budget λ={c['lam']:g} (n_R* range)",
+            )
+    ax.set_xlabel("n_R (active receivers; 16 = full array)")
+    ax.set_ylabel("test 3D AP@0.5 (%)")
+    ax.set_title(
+        f"every point {steps} training steps; {n_test} test frames;\n"
+        "bars: 95 % interval over seeds and test frames",
+        fontsize=8,
+    )
+    ax.legend(fontsize=6)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "ap_vs_nrx.png", dpi=130)
+    plt.close(fig)
+
+
+def report(plan: Plan, dirs: Any) -> dict[str, Any]:
+    """Recompute every test AP from its dump, the intervals, and write the report files."""
+    from .receiver import _profile, read_json, write_json
+
+    sel = read_json(dirs.selection)
+    if sel is None or "training" not in sel or "lambdas" not in sel:
+        raise DataError(f"{dirs.selection} holds no choices yet: run the experiment first")
+    recs = load_runs(dirs.out)
+    if not recs:
+        raise DataError(f"no finished runs under {dirs.out / 'runs'}")
+    n_full = int(_profile(plan).n_rx)
+    draws = draws_of(dirs.out, recs, plan.n_boot)
+    summary = summarise(recs, draws, n_full, plan.tol_ap)
+    result = {
+        "provenance": provenance(),
+        "selection": sel,
+        "summary": summary,
+        "n_runs_recomputed_from_dumps": len(recs),
+        "runs": {
+            n: {k: r[k] for k in ("run", "mimo", "val", "test") if k in r}
+            | {"train": r.get("train")}
+            for n, r in recs.items()
+        },
+    }
+    write_json(dirs.out / "results.json", result)
+    (dirs.out / "table.md").write_text(markdown(summary, sel, plan, len(recs)))
+    plot(summary, n_full, sel["training"]["steps"], plan.splits.n_test, dirs.out)
+    return result

@@ -1,0 +1,152 @@
+"""The train / validation / test splits of an experiment, and the seal on the test split.
+
+The splits are disjoint by construction: a synthetic frame of split ``s`` and index ``i`` is
+drawn from ``SeedSequence([data_seed, split_id(s), i])`` (``training.data.synthetic``), so
+the three splits live in distinct seed spaces, and the frame cache of each split is keyed by
+its name. :func:`split_manifest` records that seed space per split and checks it on the
+frames themselves: no frame's content hash (boxes and image) appears in two splits.
+
+Every read of a split by an experiment goes through :func:`load_split`, which names its
+purpose (``train``, ``select``: validation for a choice, ``report``: validation or training AP
+of a reported run, ``final``: the one test evaluation) and appends one line to an access log,
+so the order of reads can be checked afterwards. The test split is sealed: it loads only for
+purpose ``final`` and only after :func:`unseal_test` in this process, which the experiment
+calls once every choice has been written down.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deeperradar.hwconfig.errors import ConfigError, DataError
+from deeperradar.hwconfig.profile import Profile
+
+from .config import TrainConfig
+from .frames import FrameSet
+
+SPLITS = ("train", "val", "test")
+PURPOSES = ("train", "select", "report", "final")
+SPLIT_IDS = {"train": 0, "val": 1, "test": 2}  # as training.data.synthetic draws them
+
+_state: dict[str, Any] = {"test_open": False, "log": None}
+
+
+@dataclass(frozen=True)
+class SplitPlan:
+    """Sizes and data seed of the three splits (validation >= 1 frame, test >= 1 frame)."""
+
+    n_train: int
+    n_val: int
+    n_test: int
+    data_seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.n_train < 1 or self.n_val < 1 or self.n_test < 1:
+            raise ConfigError(
+                f"every split needs frames, got train {self.n_train}, val {self.n_val}, "
+                f"test {self.n_test}"
+            )
+
+    def seed_space(self, split: str) -> list[int]:
+        """The entropy prefix every frame of ``split`` is drawn from (frame i appends i)."""
+        return [self.data_seed, SPLIT_IDS[split]]
+
+
+def set_access_log(path: Path | None) -> None:
+    """Where this process appends its split reads (None: no log)."""
+    _state["log"] = None if path is None else Path(path)
+
+
+def unseal_test() -> None:
+    """Open the test split in this process: call only when every choice is written down."""
+    _state["test_open"] = True
+    record_event("unseal-test")
+
+
+def seal_test() -> None:
+    _state["test_open"] = False
+
+
+def record_event(event: str, **fields: Any) -> None:
+    """Append one event to the access log (one short line: atomic under O_APPEND)."""
+    path = _state["log"]
+    if path is None:
+        return
+    line = json.dumps({"t": time.time(), "pid": os.getpid(), "event": event, **fields})
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, (line + "\n").encode())
+    finally:
+        os.close(fd)
+
+
+def read_access_log(path: Path) -> list[dict[str, Any]]:
+    """The events of an access log, in the order they were written."""
+    if not path.exists():
+        return []
+    return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+
+
+def load_split(
+    config: TrainConfig,
+    profile: Profile,
+    split: str,
+    purpose: str,
+    cache_dir: Path | None,
+    run: str = "",
+    workers: int = 1,
+) -> FrameSet:
+    """The cached frames of ``split`` for ``purpose`` (the test split only when unsealed)."""
+    from .loop import frames_for
+
+    if split not in SPLITS or purpose not in PURPOSES:
+        raise ConfigError(f"split must be one of {SPLITS} and purpose one of {PURPOSES}")
+    if split == "test" and (purpose != "final" or not _state["test_open"]):
+        raise ConfigError(
+            f"the test split is sealed until the final evaluation (asked for {purpose!r} by "
+            f"run {run!r})"
+        )
+    if purpose == "final" and split != "test":
+        raise ConfigError(f"purpose 'final' reads the test split, not {split!r}")
+    record_event("read", split=split, purpose=purpose, run=run)
+    return frames_for(config, profile, split, cache_dir, workers)
+
+
+def frame_hashes(frames: FrameSet) -> list[str]:
+    """A content hash per frame (its boxes and camera image)."""
+    out = []
+    for i in range(len(frames)):
+        h = hashlib.sha256(np.ascontiguousarray(frames.boxes[i]).tobytes())
+        h.update(np.ascontiguousarray(frames.image[i]).tobytes())
+        out.append(h.hexdigest()[:16])
+    return out
+
+
+def split_manifest(plan: SplitPlan, frames: dict[str, FrameSet]) -> dict[str, Any]:
+    """What each split is (size, seed space, cache key, content digest); raises DataError
+    when a frame appears in two splits."""
+    seen: dict[str, str] = {}
+    out: dict[str, Any] = {"data_seed": plan.data_seed}
+    for split, fs in frames.items():
+        hashes = frame_hashes(fs)
+        for h in hashes:
+            if h in seen and seen[h] != split:
+                raise DataError(f"a frame of split {split!r} also appears in {seen[h]!r}")
+            seen[h] = split
+        out[split] = {
+            "n_frames": len(fs),
+            "seed_space": plan.seed_space(split),
+            "cache_key": fs.meta.get("key"),
+            "n_boxes": int(sum(len(b) for b in fs.boxes)),
+            "digest": hashlib.sha256("".join(hashes).encode()).hexdigest()[:16],
+        }
+    out["disjoint"] = True
+    return out
