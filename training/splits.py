@@ -105,7 +105,7 @@ def load_split(
     workers: int = 1,
 ) -> FrameSet:
     """The cached frames of ``split`` for ``purpose`` (the test split only when unsealed)."""
-    from .loop import frames_for
+    from .selection import frames_for
 
     if split not in SPLITS or purpose not in PURPOSES:
         raise ConfigError(f"split must be one of {SPLITS} and purpose one of {PURPOSES}")

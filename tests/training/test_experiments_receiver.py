@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from deeperradar.training import loop, splits
+from deeperradar.training import loop, selection, splits
 from deeperradar.training.experiments import receiver
 from deeperradar.training.experiments.dumps import ap_of_dump, compact, score_frames, write_dump
 from deeperradar.training.experiments.receiver_plan import Plan
@@ -37,7 +37,7 @@ TINY = Plan(
 def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
     """Every frame read by anyone (the loop included), and every choice, in order."""
     events: list[tuple[str, str]] = []
-    real_frames_for = loop.frames_for
+    real_frames_for = selection.frames_for
     real_save = receiver._save_selection
 
     def frames_for(config: Any, profile: Any, split: str, *args: Any, **kw: Any) -> Any:
@@ -48,7 +48,8 @@ def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
         events.append(("chose", what))
         real_save(dirs, sel, what)
 
-    monkeypatch.setattr(loop, "frames_for", frames_for)
+    monkeypatch.setattr(loop, "frames_for", frames_for)  # the loop's own reads
+    monkeypatch.setattr(selection, "frames_for", frames_for)  # everyone else's
     monkeypatch.setattr(receiver, "_save_selection", save)
     yield events
     splits.seal_test()

@@ -89,7 +89,7 @@ def _profile(plan: Plan) -> Any:
 
 
 def _score(model: Any, frames: Any) -> dict[str, Any]:
-    from ..loop import predict
+    from ..predict import predict
     from .dumps import score_frames
 
     return score_frames(predict(model, frames), frames.boxes)[1]
@@ -249,7 +249,7 @@ def read_off(results: dict[str, dict[str, Any]], n_full: int, tol: float) -> dic
 def final_run(run: Run, dirs: Dirs) -> dict[str, Any]:
     """Score one trained run on the test split: its dump, and the dump's AP in its result."""
     from ..checkpoint import load_checkpoint
-    from ..loop import predict
+    from ..predict import predict
     from .dumps import score_frames, write_dump
     from .provenance import provenance
 
@@ -336,7 +336,7 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
     profile = _profile(plan)
     n_full = int(profile.n_rx)
     cfg0 = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
-    from ..loop import frames_for
+    from ..selection import frames_for
 
     for s in ("train", "val"):  # simulated once here, in parallel, before the runs share them
         frames_for(cfg0, profile, s, dirs.cache, max(1, jobs))

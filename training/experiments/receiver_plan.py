@@ -7,7 +7,7 @@ that validation chose (``receiver.py``). Heuristic layouts are the uniform ones 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from ..splits import SplitPlan
@@ -59,19 +59,22 @@ class Plan:
     n_boot: int = 1000
 
 
+RECEIVER = Plan(
+    SplitPlan(n_train=1200, n_val=400, n_test=600),
+    width=8,
+    max_steps=480,
+    step_every=80,
+    weight_decays=(0.0, 1e-4),
+    lambdas=(3e-3, 1e-2, 3e-2, 1e-1),
+    key_seeds=(0, 1, 2, 3, 4),
+    other_seeds=(0, 1),
+    stack_seeds=(0,),
+)
 PLANS = {
-    # Sized for 2 shared CPU cores in about an hour (docs/experiments.md).
-    "receiver": Plan(
-        SplitPlan(n_train=2000, n_val=400, n_test=600),
-        width=16,
-        max_steps=800,
-        step_every=100,
-        weight_decays=(0.0, 1e-4),
-        lambdas=(3e-3, 1e-2, 3e-2, 1e-1),
-        key_seeds=(0, 1, 2, 3, 4),
-        other_seeds=(0, 1),
-        stack_seeds=(0,),
-    ),
+    # Sized for 2 CPU cores shared with other work, about an hour (docs/experiments.md).
+    "receiver": RECEIVER,
+    # The same with fewer seeds: a rehearsal of the whole pipeline.
+    "rehearsal": replace(RECEIVER, key_seeds=(0, 1), other_seeds=(0,), stack_seeds=()),
     "smoke": Plan(
         SplitPlan(n_train=16, n_val=8, n_test=8),
         width=8,
