@@ -121,7 +121,10 @@ def pilot_curve(plan: Plan, wd: float, dirs: Dirs) -> list[dict[str, Any]]:
         if step % plan.step_every or any(p["step"] == step for p in curve):
             return
         model = load_checkpoint(run_dir / "checkpoint.pt").model
-        curve.append({"step": step, "weight_decay": wd, "val": _score(model, val)["ap3d"]})
+        m = _score(model, val)
+        curve.append(
+            {"step": step, "weight_decay": wd, "val": m[plan.metric], "val_ap3d": m["ap3d"]}
+        )
         write_json(curve_path, curve)
 
     if not any(p["step"] == plan.max_steps for p in curve):
@@ -187,12 +190,12 @@ def train_run(
 
 
 def choose_lambdas(
-    pilots: dict[float, dict[str, Any]], full_val: float, tol: float
+    pilots: dict[float, dict[str, Any]], full_val: float, tol: float, metric: str
 ) -> dict[str, Any]:
     """Two budget weights from validation: the largest lambda within ``tol`` AP of the full
     array, and the largest within ``2 tol`` (a different one; the next larger if they match)."""
     lams = sorted(pilots)
-    val = {lam: pilots[lam]["val"]["ap3d"] for lam in lams}
+    val = {lam: pilots[lam]["val"][metric] for lam in lams}
 
     def largest_within(t: float) -> float:
         ok = [lam for lam in lams if val[lam] >= full_val - t]
@@ -214,7 +217,9 @@ def choose_lambdas(
 
 
 # --------------------------------------------------------------------------- phase 4
-def read_off(results: dict[str, dict[str, Any]], n_full: int, tol: float) -> dict[str, Any]:
+def read_off(
+    results: dict[str, dict[str, Any]], n_full: int, tol: float, metric: str
+) -> dict[str, Any]:
     """n_R* per stack and mode from validation: the smallest n_R whose mean validation AP is
     within ``tol`` of the full array's (same seeds' mean)."""
     import numpy as np
@@ -222,7 +227,7 @@ def read_off(results: dict[str, dict[str, Any]], n_full: int, tol: float) -> dic
     out: dict[str, Any] = {}
     for stack in ("R+C", "R"):
         full = [
-            r["val"]["ap3d"]
+            r["val"][metric]
             for r in results.values()
             if r["run"]["stack"] == stack and r["run"]["n_rx"] == n_full
         ]
@@ -234,7 +239,7 @@ def read_off(results: dict[str, dict[str, Any]], n_full: int, tol: float) -> dic
             for r in results.values():
                 x = r["run"]
                 if x["stack"] == stack and x["mode"] == mode and x["n_rx"] != n_full:
-                    vals.setdefault(x["n_rx"], []).append(r["val"]["ap3d"])
+                    vals.setdefault(x["n_rx"], []).append(r["val"][metric])
             means = {n: float(np.mean(v)) for n, v in sorted(vals.items())}
             ok = [n for n, v in means.items() if v >= ref - tol]
             out[f"{stack} {mode}"] = {
@@ -353,14 +358,14 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
         futs = [pool.submit(train_run, r, plan, choice, dirs, "report", until) for r in runs]
         if "lambdas" not in sel:
             pilots = {lam: f.result() for lam, f in lam_futs.items()}
-            sel["lambdas"] = choose_lambdas(pilots, _full_array_val(sel), plan.tol_ap)
+            sel["lambdas"] = choose_lambdas(pilots, _full_array_val(sel), plan.tol_ap, plan.metric)
             _save_selection(dirs, sel, "lambdas")
         lams = tuple(sel["lambdas"]["lambdas"])
         more = budget_runs(plan, lams) + other_runs(plan, n_full, lams[0])
         futs += [pool.submit(train_run, r, plan, choice, dirs, "report", until) for r in more]
         runs += more
         done = {r.name: rec for r, f in zip(runs, futs, strict=True) if (rec := f.result())}
-    sel["n_rx_star"] = read_off(done, n_full, plan.tol_ap)
+    sel["n_rx_star"] = read_off(done, n_full, plan.tol_ap, plan.metric)
     sel["trained"] = sorted(done)
     sel["not_trained"] = sorted(r.name for r in runs if r.name not in done)
     _save_selection(dirs, sel, "n_rx_star")

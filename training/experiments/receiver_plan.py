@@ -38,8 +38,9 @@ class Plan:
     """The experiment's sizes and the candidates validation chooses among.
 
     ``max_steps`` caps training (what the cores allow); the pilot scores validation every
-    ``step_every`` steps for each of ``weight_decays``. ``tol_ap`` is the validation tolerance
-    of "no loss" (steps, lambda and n_R* read-offs) and the equivalence margin on test.
+    ``step_every`` steps for each of ``weight_decays``. ``metric`` is the AP every choice and
+    comparison is made on; ``tol_ap`` is the validation tolerance of "no loss" (steps, lambda
+    and n_R* read-offs) and the equivalence margin on test.
     """
 
     splits: SplitPlan
@@ -54,6 +55,7 @@ class Plan:
     n_rx_points: tuple[int, ...] = (3, 5, 7)
     pilot_seed: int = 100  # never a reported seed
     n_train_eval: int = 300  # training frames scored for the train AP
+    metric: str = "apbev"  # BEV AP@0.5: what range and azimuth decide (see docs/experiments.md)
     tol_ap: float = 2.0
     batch_size: int = 8
     n_boot: int = 1000
@@ -62,10 +64,10 @@ class Plan:
 RECEIVER = Plan(
     SplitPlan(n_train=1200, n_val=400, n_test=600),
     width=8,
-    max_steps=480,
+    max_steps=400,
     step_every=80,
     weight_decays=(0.0, 1e-4),
-    lambdas=(3e-3, 1e-2, 3e-2, 1e-1),
+    lambdas=(1e-2, 3e-2, 1e-1),
     key_seeds=(0, 1, 2, 3, 4),
     other_seeds=(0, 1),
     stack_seeds=(0,),

@@ -25,7 +25,15 @@ from .receiver_plan import Plan
 
 log = logging.getLogger(__name__)
 
-KEYS = ("ap3d", "ap3d_0_50", "ap3d_50_100")
+SECONDARY = "ap3d"  # the paper's metric, reported beside the primary one
+
+
+def keys_of(metric: str) -> tuple[str, ...]:
+    """The AP keys scored: the primary metric and 3D AP, each overall and by band."""
+    out = [f"{m}{band}" for m in (metric, SECONDARY) for band in ("", "_0_50", "_50_100")]
+    return tuple(dict.fromkeys(out))
+
+
 Cell = tuple[str, str, int | None, float | None]  # stack, mode, n_rx, lambda
 
 
@@ -39,7 +47,7 @@ def load_runs(out: Path) -> dict[str, dict[str, Any]]:
     return recs
 
 
-def draws_of(out: Path, recs: dict[str, Any], n_boot: int) -> dict[str, Any]:
+def draws_of(out: Path, recs: dict[str, Any], n_boot: int, keys: tuple[str, ...]) -> dict[str, Any]:
     """Per run: the AP of its dump and on each frame draw; raises when a dump's AP differs
     from the reported one or the runs were not scored on the same frames."""
     gts0: list[np.ndarray] | None = None
@@ -54,8 +62,8 @@ def draws_of(out: Path, recs: dict[str, Any], n_boot: int) -> dict[str, Any]:
         ):
             raise DataError(f"run {name} was scored on other test frames than the first run")
         assert counts is not None
-        d = frame_draw_aps(preds, gts, counts, KEYS)
-        for k in KEYS:
+        d = frame_draw_aps(preds, gts, counts, keys)
+        for k in keys:
             if d[k][0] != rec["test"][k]:
                 raise DataError(
                     f"run {name}: {k} of its dump {d[k][0]} != reported {rec['test'][k]}"
@@ -82,7 +90,7 @@ def _interval(
 
 
 def summarise(
-    recs: dict[str, Any], draws: dict[str, Any], n_full: int, tol: float
+    recs: dict[str, Any], draws: dict[str, Any], n_full: int, tol: float, metric: str
 ) -> dict[str, Any]:
     """Cells (mean AP with intervals), learned - heuristic, reduced - full array, budgets."""
     by_cell: dict[Cell, dict[int, str]] = {}
@@ -98,11 +106,12 @@ def summarise(
             "lam": cell[3],
             "seeds": sorted(seeds),
         }
-        for k in KEYS:
+        for k in keys_of(metric):
             entry[k] = _interval(names, draws, k)
         for split in ("train", "val"):
-            vals = [recs[n][split]["ap3d"] for n in names if split in recs[n]]
-            entry[f"{split}_ap3d"] = float(np.mean(vals)) if vals else None
+            for k in dict.fromkeys((metric, SECONDARY)):
+                vals = [recs[n][split][k] for n in names if split in recs[n]]
+                entry[f"{split}_{k}"] = float(np.mean(vals)) if vals else None
         entry["n_rx_deployed"] = [recs[n]["mimo"]["n_rx"] for n in names]
         cells.append(entry)
 
@@ -117,34 +126,34 @@ def summarise(
         for n in sorted({c[2] for c in by_cell if c[0] == stack and c[2] and c[2] < n_full}):
             p = paired((stack, "learned", n, None), (stack, "heuristic", n, None))
             if p:
-                iv = {k: _interval(p[0], draws, k, p[1]) for k in KEYS}
+                iv = {k: _interval(p[0], draws, k, p[1]) for k in keys_of(metric)}
                 lvh.append({"stack": stack, "n_rx": n, "seeds": p[2], **iv})
             for mode in ("heuristic", "learned"):
                 p = paired((stack, mode, n, None), full)
                 if p:
-                    iv = _interval(p[0], draws, "ap3d", p[1])
+                    ivs = {k: _interval(p[0], draws, k, p[1]) for k in (metric, SECONDARY)}
                     rvf.append(
                         {
                             "stack": stack,
                             "mode": mode,
                             "n_rx": n,
                             "seeds": p[2],
-                            "ap3d": iv,
-                            "equivalence": equivalence(iv, tol),
+                            **ivs,
+                            "equivalence": equivalence(ivs[metric], tol),
                         }
                     )
         for cell in by_cell:
             if cell[0] == stack and cell[1] == "budget":
                 p = paired(cell, full)
                 if p:
-                    iv = _interval(p[0], draws, "ap3d", p[1])
+                    ivs = {k: _interval(p[0], draws, k, p[1]) for k in (metric, SECONDARY)}
                     bvf.append(
                         {
                             "stack": stack,
                             "lam": cell[3],
                             "seeds": p[2],
-                            "ap3d": iv,
-                            "equivalence": equivalence(iv, tol),
+                            **ivs,
+                            "equivalence": equivalence(ivs[metric], tol),
                         }
                     )
     return {
@@ -176,68 +185,78 @@ def _f(x: float | None) -> str:
     return "—" if x is None else f"{x:.1f}"
 
 
+NAMES = {"apbev": "BEV AP@0.5", "ap3d": "3D AP@0.5"}
+
+
 def markdown(s: dict[str, Any], sel: dict[str, Any], plan: Plan, n_checked: int) -> str:
-    t, sp = sel["training"], plan.splits
+    t, sp, m, m3 = sel["training"], plan.splits, plan.metric, SECONDARY
     lam = sel["lambdas"]
+    name = NAMES.get(m, m)
     lines = [
         f"Splits: {sp.n_train} train / {sp.n_val} validation / {sp.n_test} test frames of "
         f"`mini` (data seed {sp.data_seed}; disjoint seed spaces, `splits.json`). Every run: "
         f"{t['steps']} steps, batch {plan.batch_size}, weight decay {t['weight_decay']:g}, "
-        f"width {plan.width} (chosen on validation: {t['rule']}). Budget weights chosen on "
-        f"validation: {', '.join(f'{x:g}' for x in lam['lambdas'])} ({lam['rule']}).",
+        f"width {plan.width} (chosen on validation {name}: {t['rule']}). Budget weights chosen "
+        f"on validation: {', '.join(f'{x:g}' for x in lam['lambdas'])} ({lam['rule']}).",
         "",
-        "3D AP@0.5 in percent. Brackets: 95 % interval of a bootstrap that resamples seeds "
-        f"and test frames together ({plan.n_boot} draws). The test APs of all {n_checked} runs "
-        "were recomputed from their dumps and equal the reported ones.",
+        f"AP in percent; the primary metric is {name} (every choice and comparison), 3D AP@0.5 "
+        "is beside it. Brackets: 95 % interval of a bootstrap that resamples seeds and test "
+        f"frames together ({plan.n_boot} draws). The test APs of all {n_checked} runs were "
+        "recomputed from their dumps and equal the reported ones.",
         "",
         "**Every cell (mean over seeds)**",
         "",
-        "| stack | design | n_R | seeds | train AP | val AP | test AP [95 %] | 0–50 m | 50–100 m |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"| stack | design | n_R | seeds | train {name} | val {name} | test {name} [95 %] | "
+        "0–50 m | 50–100 m | test 3D AP [95 %] | train / val 3D AP |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in s["cells"]:
         n = c["n_rx"] if c["n_rx"] else "n_R* " + ",".join(str(x) for x in c["n_rx_deployed"])
+        if c["mode"] == "none":
+            n = "— (no radar)"
         design = c["mode"] + (f" λ={c['lam']:g}" if c["lam"] is not None else "")
         lines.append(
-            f"| {c['stack']} | {design} | {n} | {len(c['seeds'])} | {_f(c['train_ap3d'])} | "
-            f"{_f(c['val_ap3d'])} | {_ci(c['ap3d'])} | {_ci(c['ap3d_0_50'])} | "
-            f"{_ci(c['ap3d_50_100'])} |"
+            f"| {c['stack']} | {design} | {n} | {len(c['seeds'])} | {_f(c[f'train_{m}'])} | "
+            f"{_f(c[f'val_{m}'])} | {_ci(c[m])} | {_ci(c[f'{m}_0_50'])} | "
+            f"{_ci(c[f'{m}_50_100'])} | {_ci(c[m3])} | {_f(c[f'train_{m3}'])} / "
+            f"{_f(c[f'val_{m3}'])} |"
         )
     lines += [
         "",
-        "**Learned − heuristic (paired by seed)**",
+        "**Learned − heuristic (paired by seed and test frames)**",
         "",
-        "| stack | n_R | seeds | 3D AP diff [95 %] | verdict | 0–50 m | 50–100 m |",
-        "|---|---|---|---|---|---|---|",
+        f"| stack | n_R | seeds | {name} diff [95 %] | verdict | 0–50 m | 50–100 m | "
+        "3D AP diff [95 %] | verdict (3D) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for d in s["learned_minus_heuristic"]:
         lines.append(
-            f"| {d['stack']} | {d['n_rx']} | {len(d['seeds'])} | {_dci(d['ap3d'])} | "
-            f"{verdict(d['ap3d'], 'learned', 'heuristic')} | {_dci(d['ap3d_0_50'])} | "
-            f"{_dci(d['ap3d_50_100'])} |"
+            f"| {d['stack']} | {d['n_rx']} | {len(d['seeds'])} | {_dci(d[m])} | "
+            f"{verdict(d[m], 'learned', 'heuristic')} | {_dci(d[f'{m}_0_50'])} | "
+            f"{_dci(d[f'{m}_50_100'])} | {_dci(d[m3])} | {verdict(d[m3], 'learned', 'heuristic')} |"
         )
     lines += [
         "",
-        f"**Reduced n_R − full array (paired by seed; equivalence margin ±{plan.tol_ap:g} "
-        "AP, two one-sided 5 % tests on the 90 % interval)**",
+        f"**Reduced n_R − full array (paired by seed and test frames; equivalence margin "
+        f"±{plan.tol_ap:g} {name}, two one-sided 5 % tests on the 90 % interval)**",
         "",
-        "| stack | design | n_R | seeds | diff [95 %] | 90 % interval | equivalent "
-        f"within ±{plan.tol_ap:g}? | the data bound the loss within |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| stack | design | n_R | seeds | {name} diff [95 %] | 90 % interval | equivalent "
+        f"within ±{plan.tol_ap:g}? | the data bound the difference within | 3D AP diff [95 %] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     rows = [(d, d["mode"], d["n_rx"]) for d in s["reduced_minus_full"]]
     rows += [(d, f"budget λ={d['lam']:g}", "n_R*") for d in s["budget_minus_full"]]
     for d, design, n in rows:
-        iv, eq = d["ap3d"], d["equivalence"]
+        iv, eq = d[m], d["equivalence"]
         lines.append(
             f"| {d['stack']} | {design} | {n} | {len(d['seeds'])} | {_dci(iv)} | "
             f"[{iv['ci90'][0]:+.1f}, {iv['ci90'][1]:+.1f}] | {'yes' if eq['equivalent'] else 'no'}"
-            f" | ±{eq['bound']:.1f} |"
+            f" | ±{eq['bound']:.1f} | {_dci(d[m3])} |"
         )
     lines += [
         "",
-        "**n_R* read off on validation** (smallest n_R within "
-        f"{plan.tol_ap:g} AP of the full array's mean validation AP)",
+        f"**n_R* read off on validation** (smallest n_R within {plan.tol_ap:g} AP of the full "
+        f"array's mean validation {name})",
         "",
     ]
     for k, v in sel.get("n_rx_star", {}).items():
@@ -247,20 +266,13 @@ def markdown(s: dict[str, Any], sel: dict[str, Any], plan: Plan, n_checked: int)
     return "\n".join(lines) + "\n"
 
 
-def plot(s: dict[str, Any], n_full: int, steps: int, n_test: int, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+def _panel(ax: Any, cells: list[dict[str, Any]], key: str, n_full: int) -> None:
     styles = {
         ("R+C", "heuristic"): ("tab:blue", "o", -0.12),
         ("R+C", "learned"): ("tab:orange", "s", 0.12),
         ("R", "heuristic"): ("tab:green", "o", -0.12),
         ("R", "learned"): ("tab:red", "s", 0.12),
     }
-    cells = s["cells"]
     for (stack, mode), (colour, marker, dx) in styles.items():
         pts = [
             c
@@ -273,9 +285,10 @@ def plot(s: dict[str, Any], n_full: int, steps: int, n_test: int, out: Path) -> 
         if not [c for c in pts if c["n_rx"] != n_full]:
             continue
         x = np.array([c["n_rx"] for c in pts]) + dx
-        y = np.array([c["ap3d"]["point"] for c in pts])
-        lo = y - np.array([c["ap3d"]["ci95"][0] for c in pts])
-        hi = np.array([c["ap3d"]["ci95"][1] for c in pts]) - y
+        y = np.array([c[key]["point"] for c in pts])
+        lo = y - np.array([c[key]["ci95"][0] for c in pts])
+        hi = np.array([c[key]["ci95"][1] for c in pts]) - y
+        seeds = min(len(c["seeds"]) for c in pts)
         ax.errorbar(
             x,
             y,
@@ -283,36 +296,42 @@ def plot(s: dict[str, Any], n_full: int, steps: int, n_test: int, out: Path) -> 
             marker=marker,
             capsize=3,
             color=colour,
-            label=f"{stack} {mode} ({len(pts[0]['seeds'])} seeds)",
+            label=f"{stack} {mode} (>= {seeds} seeds)",
         )
     for c in cells:
         if c["mode"] == "budget" and c["stack"] in ("R+C", "R"):
+            nr = np.array(c["n_rx_deployed"], dtype=float)
             ax.errorbar(
-                [np.mean(c["n_rx_deployed"])],
-                [c["ap3d"]["point"]],
-                xerr=[
-                    [np.mean(c["n_rx_deployed"]) - min(c["n_rx_deployed"])],
-                    [max(c["n_rx_deployed"]) - np.mean(c["n_rx_deployed"])],
-                ],
-                yerr=[
-                    [c["ap3d"]["point"] - c["ap3d"]["ci95"][0]],
-                    [c["ap3d"]["ci95"][1] - c["ap3d"]["point"]],
-                ],
+                [nr.mean()],
+                [c[key]["point"]],
+                xerr=[[nr.mean() - nr.min()], [nr.max() - nr.mean()]],
+                yerr=[[c[key]["point"] - c[key]["ci95"][0]], [c[key]["ci95"][1] - c[key]["point"]]],
                 marker="*",
                 markersize=12,
                 linestyle="none",
                 capsize=2,
                 label=f"{c['stack']} learned budget λ={c['lam']:g} (n_R* range)",
             )
-    ax.set_xlabel("n_R (active receivers; 16 = full array)")
-    ax.set_ylabel("test 3D AP@0.5 (%)")
-    ax.set_title(
-        f"every point {steps} training steps; {n_test} test frames;\n"
-        "bars: 95 % interval over seeds and test frames",
-        fontsize=8,
-    )
-    ax.legend(fontsize=6)
+    ax.set_xlabel(f"n_R (active receivers; {n_full} = full array)")
+    ax.set_ylabel(f"test {NAMES.get(key, key)} (%)")
     ax.grid(alpha=0.3)
+
+
+def plot(s: dict[str, Any], n_full: int, steps: int, n_test: int, metric: str, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.2))
+    for ax, key in zip(axes, (metric, SECONDARY), strict=True):
+        _panel(ax, s["cells"], key, n_full)
+    axes[0].legend(fontsize=6)
+    fig.suptitle(
+        f"every point {steps} training steps; {n_test} test frames; "
+        "bars: 95 % interval over seeds and test frames",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(out / "ap_vs_nrx.png", dpi=130)
     plt.close(fig)
@@ -329,8 +348,8 @@ def report(plan: Plan, dirs: Any) -> dict[str, Any]:
     if not recs:
         raise DataError(f"no finished runs under {dirs.out / 'runs'}")
     n_full = int(_profile(plan).n_rx)
-    draws = draws_of(dirs.out, recs, plan.n_boot)
-    summary = summarise(recs, draws, n_full, plan.tol_ap)
+    draws = draws_of(dirs.out, recs, plan.n_boot, keys_of(plan.metric))
+    summary = summarise(recs, draws, n_full, plan.tol_ap, plan.metric)
     result = {
         "provenance": provenance(),
         "selection": sel,
@@ -344,5 +363,5 @@ def report(plan: Plan, dirs: Any) -> dict[str, Any]:
     }
     write_json(dirs.out / "results.json", result)
     (dirs.out / "table.md").write_text(markdown(summary, sel, plan, len(recs)))
-    plot(summary, n_full, sel["training"]["steps"], plan.splits.n_test, dirs.out)
+    plot(summary, n_full, sel["training"]["steps"], plan.splits.n_test, plan.metric, dirs.out)
     return result
