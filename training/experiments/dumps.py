@@ -1,7 +1,8 @@
 """A run's test predictions as a small, exact dump: the AP it reports is the AP of the dump.
 
-Predictions are cut to those scoring above ``MIN_SCORE`` and every number is rounded to
-``DECIMALS`` (metres, radians, score) before anything is scored, so the file written by
+Predictions are cut to those scoring above ``MIN_SCORE``, scores are rounded to
+``SCORE_DECIMALS`` and boxes to ``DECIMALS`` (millimetres, milliradians) before
+anything is scored, so the file written by
 :func:`write_dump` (gzip JSON lines, ``training.eval.preds``) holds exactly what was scored and
 :func:`ap_of_dump` recomputes the reported AP to the last digit.
 """
@@ -18,7 +19,10 @@ import numpy.typing as npt
 from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.eval.preds import FramePredictions, read_predictions, write_predictions
 
-MIN_SCORE = 0.02  # below it a box changes an AP by far less than its rounding
+# On validation (150 frames, the pilot at 240 steps) cutting at 0.2 instead of 0.02 left every
+# AP unchanged to 0.01 points; 0.15 keeps a margin for better-trained runs.
+MIN_SCORE = 0.15
+SCORE_DECIMALS = 3
 DECIMALS = 3
 _MIN_SIZE = 10.0**-DECIMALS  # a rounded size stays positive
 
@@ -26,7 +30,8 @@ _MIN_SIZE = 10.0**-DECIMALS  # a rounded size stays positive
 def compact(pred: npt.ArrayLike, gt: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """One frame's predictions (P, 8) above MIN_SCORE and ground truth (G, 7), rounded."""
     p = np.asarray(pred, dtype=np.float64).reshape(-1, 8)
-    p = np.round(p[p[:, 0] > MIN_SCORE], DECIMALS)
+    p = p[p[:, 0] > MIN_SCORE]
+    p = np.column_stack([np.round(p[:, :1], SCORE_DECIMALS), np.round(p[:, 1:], DECIMALS)])
     p[:, 4:7] = np.maximum(p[:, 4:7], _MIN_SIZE)
     g = np.round(np.asarray(gt, dtype=np.float64).reshape(-1, 7), DECIMALS)
     g[:, 3:6] = np.maximum(g[:, 3:6], _MIN_SIZE)
