@@ -76,6 +76,9 @@ def test_test_split_is_read_only_after_every_choice(
 
     sel = json.loads(dirs.selection.read_text())
     assert sel["training"]["steps"] in (1, 2) and len(sel["lambdas"]["lambdas"]) == 2
+    curve = sel["training"]["curves"][0]
+    assert [p["step"] for p in curve] == [1, 2]
+    assert all(p["checkpoint_step"] == p["step"] for p in curve)  # each step's own model
     assert sorted(sel["trained"]) == ["RC-heuristic-16-s0", "RC-heuristic-3-s0", "RC-learned-3-s0"]
     for name in sel["trained"]:
         rec = json.loads((dirs.out / "runs" / name / "run.json").read_text())
@@ -106,3 +109,18 @@ def test_a_dump_holds_exactly_what_was_scored(tmp_path: Path) -> None:
     path = tmp_path / "d.jsonl.gz"
     assert write_dump(path, frames) == 6
     assert ap_of_dump(path) == metrics
+
+
+RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "receiver"
+
+
+def test_committed_runs_recompute_from_their_dumps() -> None:
+    results = json.loads((RESULTS / "results.json").read_text())
+    runs = results["runs"]
+    assert results["n_runs_recomputed_from_dumps"] == len(runs)
+    names = sorted(runs)
+    for name in names[:: max(1, len(names) // 4)][:4]:  # a few, spread over the sweep
+        got = ap_of_dump(RESULTS / "runs" / name / "test.jsonl.gz")
+        assert got["n_frames"] == results["selection"]["plan"]["splits"]["n_test"] >= 500
+        for key in ("apbev", "apbev_0_50", "apbev_50_100", "ap3d"):
+            assert got[key] == runs[name]["test"][key], (name, key)

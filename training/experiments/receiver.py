@@ -117,20 +117,29 @@ def pilot_curve(plan: Plan, wd: float, dirs: Dirs) -> list[dict[str, Any]]:
     curve: list[dict[str, Any]] = read_json(curve_path) or []
     val = splits.load_split(cfg, profile, "val", "select", dirs.cache, run=f"pilot-wd{wd:g}")
 
-    def score_at(step: int) -> None:
-        if step % plan.step_every or any(p["step"] == step for p in curve):
+    def score_at(step: int, final: bool = False) -> None:
+        # The loop saves the last step's checkpoint after its last on_step call: score it then.
+        if step % plan.step_every or (step == plan.max_steps and not final):
             return
-        model = load_checkpoint(run_dir / "checkpoint.pt").model
-        m = _score(model, val)
+        if any(p["step"] == step for p in curve):
+            return
+        ck = load_checkpoint(run_dir / "checkpoint.pt")
+        m = _score(ck.model, val)
         curve.append(
-            {"step": step, "weight_decay": wd, "val": m[plan.metric], "val_ap3d": m["ap3d"]}
+            {
+                "step": step,
+                "checkpoint_step": ck.step,  # the model scored is the one of that step
+                "weight_decay": wd,
+                "val": m[plan.metric],
+                "val_ap3d": m["ap3d"],
+            }
         )
         write_json(curve_path, curve)
 
     if not any(p["step"] == plan.max_steps for p in curve):
         splits.record_event("read", split="train", purpose="train", run=f"pilot-wd{wd:g}")
         train(cfg, run_dir, dirs.cache, resume=True, evaluate_at_end=False, on_step=score_at)
-        score_at(plan.max_steps)
+        score_at(plan.max_steps, final=True)
     return sorted(curve, key=lambda p: p["step"])
 
 
