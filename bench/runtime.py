@@ -36,7 +36,6 @@ import contextlib
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -47,10 +46,13 @@ from typing import Any
 
 import numpy as np
 
+from deeperradar.hwconfig.can_options import DEFAULT_CHANNELS
+from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
+
 RESULTS = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parent.parent
-GROUP = "239.74.163.2"
-PORT = 4098
+GROUP = DEFAULT_CHANNELS["udp_multicast"]
+PORT = DEFAULT_UDP_PORT
 # A starved receiver on an overloaded machine stalls for seconds: let the case finish and
 # count its drops rather than end it at the runtime's default 5 s stall budget.
 STALL_BUDGET_S = 30.0
@@ -106,7 +108,7 @@ def replay(work: Path, export_dir: Path, n_frames: int) -> Path:
     """Simulated frames of the export's Rx (+ camera sidecar for C stacks), cached."""
     from deeperradar.hwconfig import load_profile
     from deeperradar.hwconfig.adc import pack_frame, quantize
-    from deeperradar.hwconfig.adc_sources import ReplayWriter
+    from deeperradar.hwconfig.emu.adc_sources import ReplayWriter
     from deeperradar.runtime.manifest import IMAGE_INPUT, Manifest, uses
     from deeperradar.runtime.sensor_replay import SensorReplayWriter
     from deeperradar.training.data.synthetic import SyntheticDataset
@@ -153,29 +155,15 @@ def netns() -> Iterator[str]:
 
 @contextlib.contextmanager
 def emulator(ns: str, profile: str, source: Path) -> Iterator[subprocess.Popen[str]]:
-    cmd = [
-        "ip", "netns", "exec", ns, sys.executable, "-m", "deeperradar.hwconfig.cli_emulator",
+    from deeperradar.hwconfig.emu.process import emulator_process
+
+    args = [
         "--profile", profile, "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-dest", f"127.0.0.1:{PORT}", "--source", str(source), "--log-level", "WARNING",
     ]  # fmt: skip
-    emu = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=KEY_ENV
-    )
-    try:
-        assert emu.stdout is not None
-        ready = emu.stdout.readline()
-        if not ready.startswith("radar-emu ready"):
-            raise SystemExit(
-                f"emulator did not start: {ready!r} {emu.stderr.read() if emu.stderr else ''}"
-            )
+    prefix = ["ip", "netns", "exec", ns]
+    with emulator_process(args, env=KEY_ENV, prefix=prefix, stop_timeout_s=20) as emu:
         yield emu
-    finally:
-        emu.send_signal(signal.SIGTERM)
-        try:
-            emu.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            emu.kill()
-            emu.wait(timeout=5)
 
 
 def _vm_mib(pid: int) -> tuple[float, float] | None:

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import torch
 
+from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
 from .config import DATA_SOURCES, DEVICES, DataConfig, TrainConfig
 from .data.camera import CameraConfig
@@ -31,7 +33,7 @@ DEFAULTS = TrainConfig()
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="deeperradar-train", description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="mini", help="radar profile name or TOML path")
+    ap.add_argument("--profile", default=DEFAULT_PROFILE, help="radar profile name or TOML path")
     ap.add_argument("--stack", default="R+C", choices=STACKS)
     ap.add_argument("--mode", default="budget", choices=MODES, help="design module mode")
     ap.add_argument(
@@ -72,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--cache-dir", type=Path, default=None, help="frame cache (default OUT/cache)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --out")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    return ap
+    return add_version_flag(ap)
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
@@ -143,11 +145,9 @@ def main(argv: list[str] | None = None) -> int:
             workers=args.workers,
         )
     except DeeperRadarError as err:
-        print(f"deeperradar-train: error: {err}", file=sys.stderr)
-        return 2
+        return fail("deeperradar-train", err)
     except KeyboardInterrupt:
-        print("deeperradar-train: interrupted; resume with --resume", file=sys.stderr)
-        return 130
+        return interrupted("deeperradar-train", "resume with --resume")
     m = result.metrics
     summary = {"checkpoint": str(result.checkpoint), "mimo": m.get("mimo")}
     if "test" in m:

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import gzip
 import json
-import os
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import DataError
+from deeperradar.hwconfig.files import write_atomic
 from deeperradar.training.eval.ap import PRED_DIM, evaluate
 from deeperradar.training.eval.boxes3d import BOX_DIM, check_boxes
 
@@ -68,25 +67,13 @@ def write_predictions(path: str | Path, frames: Iterable[FramePredictions]) -> i
         seen.add(fp.frame)
         record = {"frame": fp.frame, "pred": fp.pred.tolist(), "gt": fp.gt.tolist()}
         lines.append(json.dumps(record, allow_nan=False) + "\n")
-    directory = target.parent if str(target.parent) else Path(".")
+    data = "".join(lines).encode("utf-8")
+    if target.suffix == ".gz":
+        data = gzip.compress(data, mtime=0)  # mtime 0: the same predictions give the same bytes
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+        write_atomic(target, data, fsync=True, unique=True)
     except OSError as err:
         raise DataError(f"cannot write predictions to {target}: {err}") from err
-    try:
-        with os.fdopen(fd, "wb") as f:
-            data = "".join(lines).encode("utf-8")
-            # mtime 0: the same predictions give the same bytes
-            f.write(gzip.compress(data, mtime=0) if target.suffix == ".gz" else data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except OSError as err:
-        Path(tmp).unlink(missing_ok=True)
-        raise DataError(f"cannot write predictions to {target}: {err}") from err
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return len(lines)
 
 

@@ -27,9 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
-import tempfile
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, replace
@@ -37,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from deeperradar.hwconfig.errors import DeeperRadarError
+from deeperradar.hwconfig.files import write_atomic
 
 from .. import splits
 from .receiver_plan import PLANS, Plan, Run, budget_runs, key_runs, other_runs, train_config
@@ -45,12 +44,9 @@ log = logging.getLogger(__name__)
 
 
 def write_json(path: Path, obj: Any) -> None:
-    """Write JSON atomically (a temporary file renamed into place)."""
+    """Write JSON atomically (``hwconfig.files.write_atomic``)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(obj, indent=1), unique=True)
 
 
 def read_json(path: Path) -> Any:
