@@ -25,6 +25,7 @@ TINY = Plan(
     weight_decays=(0.0,),
     lambdas=(1e-2, 1e-1),
     key_seeds=(0,),
+    budget_seeds=(),
     other_seeds=(),
     stack_seeds=(),
     n_rx_points=(3,),

@@ -350,7 +350,8 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
 
     for s in ("train", "val"):  # simulated once here, in parallel, before the runs share them
         frames_for(cfg0, profile, s, dirs.cache, max(1, jobs))
-    sel: dict[str, Any] = read_json(dirs.selection) or {"plan": asdict(plan)}
+    sel: dict[str, Any] = read_json(dirs.selection) or {}
+    sel["plan"] = asdict(plan)  # the plan of the latest call: the runs it lists
     with _pool(jobs) as pool:
         _choose(plan, dirs, pool, sel)
         choice = sel["training"]

@@ -50,7 +50,8 @@ class Plan:
     weight_decays: tuple[float, ...]
     lambdas: tuple[float, ...]
     key_seeds: tuple[int, ...]  # R+C at n_R 3, 5 and the full array
-    other_seeds: tuple[int, ...]  # the learned budgets, R, n_R 7
+    budget_seeds: tuple[int, ...]  # the R+C learned budgets
+    other_seeds: tuple[int, ...]  # R, and n_R 7
     stack_seeds: tuple[int, ...]  # the other stacks at their budget
     n_rx_points: tuple[int, ...] = (3, 5, 7)
     pilot_seed: int = 100  # never a reported seed
@@ -69,14 +70,17 @@ RECEIVER = Plan(
     weight_decays=(0.0, 1e-4),
     lambdas=(1e-2, 3e-2, 1e-1),
     key_seeds=(0, 1, 2, 3, 4),
-    other_seeds=(0, 1),
+    budget_seeds=(0, 1, 2, 3, 4),
+    other_seeds=(0, 1, 2),
     stack_seeds=(0,),
 )
 PLANS = {
     # Sized for 2 CPU cores shared with other work, about an hour (docs/experiments.md).
     "receiver": RECEIVER,
     # The same with fewer seeds: a rehearsal of the whole pipeline.
-    "rehearsal": replace(RECEIVER, key_seeds=(0, 1), other_seeds=(0,), stack_seeds=()),
+    "rehearsal": replace(
+        RECEIVER, key_seeds=(0, 1), budget_seeds=(0,), other_seeds=(0,), stack_seeds=()
+    ),
     "smoke": Plan(
         SplitPlan(n_train=16, n_val=8, n_test=8),
         width=8,
@@ -85,6 +89,7 @@ PLANS = {
         weight_decays=(0.0, 1e-4),
         lambdas=(1e-2, 1e-1),
         key_seeds=(0, 1),
+        budget_seeds=(0,),
         other_seeds=(0,),
         stack_seeds=(0,),
         n_rx_points=(3,),
@@ -106,7 +111,7 @@ def key_runs(plan: Plan, n_full: int) -> list[Run]:
 
 def budget_runs(plan: Plan, lambdas: tuple[float, ...]) -> list[Run]:
     """Priority (b): the R+C learned budget at the validation-chosen weights."""
-    return [Run("R+C", "budget", None, s, lam) for s in plan.other_seeds for lam in lambdas]
+    return [Run("R+C", "budget", None, s, lam) for s in plan.budget_seeds for lam in lambdas]
 
 
 def other_runs(plan: Plan, n_full: int, lam: float) -> list[Run]:
