@@ -39,11 +39,16 @@ def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
     """Every frame read by anyone (the loop included), and every choice, in order."""
     events: list[tuple[str, str]] = []
     real_frames_for = selection.frames_for
+    real_dataset_for = selection.dataset_for
     real_save = receiver._save_selection
 
     def frames_for(config: Any, profile: Any, split: str, *args: Any, **kw: Any) -> Any:
         events.append(("read", split))
         return real_frames_for(config, profile, split, *args, **kw)
+
+    def dataset_for(config: Any, profile: Any, split: str) -> Any:
+        events.append(("read", split))  # the simulator itself, e.g. for the ignore flags
+        return real_dataset_for(config, profile, split)
 
     def save(dirs: Any, sel: dict[str, Any], what: str) -> None:
         events.append(("chose", what))
@@ -51,6 +56,7 @@ def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
 
     monkeypatch.setattr(loop, "frames_for", frames_for)  # the loop's own reads
     monkeypatch.setattr(selection, "frames_for", frames_for)  # everyone else's
+    monkeypatch.setattr(selection, "dataset_for", dataset_for)
     monkeypatch.setattr(receiver, "_save_selection", save)
     yield events
     splits.seal_test()
@@ -86,6 +92,9 @@ def test_test_split_is_read_only_after_every_choice(
         dump = dirs.out / "runs" / name / "test.jsonl.gz"
         assert gzip.decompress(dump.read_bytes())  # a real gzip file
         assert ap_of_dump(dump)["ap3d"] == rec["test"]["ap3d"]
+        assert rec["test_protocol"] == "dontcare"  # the simulator flags unobservable cars
+        first = json.loads(gzip.decompress(dump.read_bytes()).splitlines()[0])
+        assert len(first["ignore"]) == len(first["gt"])
         assert {"val", "train", "test", "mimo", "train_metrics"} <= set(rec)
         assert rec["config"]["steps"] == sel["training"]["steps"]  # one training length
     assert json.loads((dirs.out / "splits.json").read_text())["disjoint"] is True
@@ -110,6 +119,11 @@ def test_a_dump_holds_exactly_what_was_scored(tmp_path: Path) -> None:
     path = tmp_path / "d.jsonl.gz"
     assert write_dump(path, frames) == 6
     assert ap_of_dump(path) == metrics
+    # With a car flagged unobservable, the dump keeps the flag and its AP honours it.
+    flags = [np.array([i == 0]) for i in range(6)]
+    frames, flagged = score_frames(preds, gts, flags)
+    write_dump(path, frames)
+    assert ap_of_dump(path) == flagged and flagged["n_ignored"] == 1 and flagged["n_gt"] == 5
 
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "receiver"

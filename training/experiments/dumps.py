@@ -17,7 +17,12 @@ import numpy as np
 import numpy.typing as npt
 
 from deeperradar.training.eval.ap import evaluate
-from deeperradar.training.eval.preds import FramePredictions, read_predictions, write_predictions
+from deeperradar.training.eval.preds import (
+    FramePredictions,
+    ap_from_dump,
+    read_predictions,
+    write_predictions,
+)
 
 # On validation (150 frames, the pilot at 240 steps) cutting at 0.2 instead of 0.02 left every
 # AP unchanged to 0.01 points; 0.15 keeps a margin for better-trained runs.
@@ -39,13 +44,22 @@ def compact(pred: npt.ArrayLike, gt: npt.ArrayLike) -> tuple[np.ndarray, np.ndar
 
 
 def score_frames(
-    preds: Sequence[npt.ArrayLike], gts: Sequence[npt.ArrayLike]
+    preds: Sequence[npt.ArrayLike],
+    gts: Sequence[npt.ArrayLike],
+    ignore: Sequence[npt.ArrayLike] | None = None,
 ) -> tuple[list[FramePredictions], dict[str, Any]]:
-    """The compacted frames and their AP metrics (``training.eval.ap.evaluate``)."""
+    """The compacted frames (with the ground truth's ignore flags, if given) and their AP
+    metrics (``training.eval.ap.evaluate``: ignored boxes are DontCare)."""
+    flags = [None] * len(gts) if ignore is None else list(ignore)
     frames = [
-        FramePredictions(i, *compact(p, g)) for i, (p, g) in enumerate(zip(preds, gts, strict=True))
+        FramePredictions(i, *compact(p, g), None if f is None else np.asarray(f, dtype=bool))
+        for i, (p, g, f) in enumerate(zip(preds, gts, flags, strict=True))
     ]
-    metrics = evaluate([f.pred for f in frames], [f.gt for f in frames])
+    metrics = evaluate(
+        [f.pred for f in frames],
+        [f.gt for f in frames],
+        ignore=None if ignore is None else [np.asarray(f.ignore, dtype=bool) for f in frames],
+    )
     return frames, metrics
 
 
@@ -54,13 +68,14 @@ def write_dump(path: Path, frames: Sequence[FramePredictions]) -> int:
     return write_predictions(path, frames)
 
 
-def read_dump(path: Path) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Predictions and ground truth per frame of a dump, in frame order."""
+def read_dump(path: Path) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray] | None]:
+    """Predictions, ground truth and (if the dump has them) ignore flags per frame."""
     frames = read_predictions(path)
-    return [f.pred for f in frames], [f.gt for f in frames]
+    has = any(f.ignore is not None for f in frames)
+    ignore = [f.ignore if f.ignore is not None else np.zeros(len(f.gt), bool) for f in frames]
+    return [f.pred for f in frames], [f.gt for f in frames], ignore if has else None
 
 
 def ap_of_dump(path: Path) -> dict[str, Any]:
-    """The AP metrics recomputed from a dump."""
-    preds, gts = read_dump(path)
-    return evaluate(preds, gts)
+    """The AP metrics recomputed from a dump (its ignore flags honoured)."""
+    return ap_from_dump(path)

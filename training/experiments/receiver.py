@@ -34,6 +34,8 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.files import write_atomic
 
@@ -60,6 +62,7 @@ class Dirs:
         self.out, self.work, self.cache = out, work, cache
         self.access_log = out / "access.jsonl"
         self.selection = out / "selection.json"
+        self.test_ignore = work / "test_ignore.json"  # the test frames' ignore flags
 
     def result(self, run: Run) -> Path:
         return self.out / "runs" / run.name / "run.json"
@@ -257,25 +260,54 @@ def read_off(
 
 # --------------------------------------------------------------------------- phase 5
 def final_run(run: Run, dirs: Dirs) -> dict[str, Any]:
-    """Score one trained run on the test split: its dump, and the dump's AP in its result."""
+    """Score one trained run on the test split: its dump, and the dump's AP in its result
+    (unobservable cars DontCare where the frames carry ignore flags; ``test_miss`` counts
+    them as misses, the protocol of the validation and training APs)."""
     from ..checkpoint import load_checkpoint
+    from ..eval.ap import evaluate
     from ..predict import predict
     from .dumps import score_frames, write_dump
     from .provenance import provenance
 
     rec = dict(read_json(dirs.result(run)))
-    if "test" in rec and dirs.dump(run).exists():
+    ignore = read_json(dirs.test_ignore)
+    protocol = "miss" if ignore is None else "dontcare"
+    if rec.get("test_protocol") == protocol and dirs.dump(run).exists():
         return rec
     _setup_worker(dirs)
     splits.unseal_test()
     ck = load_checkpoint(dirs.ckpt_dir(run) / "checkpoint.pt")
     test = splits.load_split(ck.config, ck.profile, "test", "final", dirs.cache, run=run.name)
-    frames, metrics = score_frames(predict(ck.model, test), test.boxes)
+    frames, metrics = score_frames(predict(ck.model, test), test.boxes, ignore)
     write_dump(dirs.dump(run), frames)
     rec["test"] = metrics
+    rec["test_protocol"] = protocol
+    rec["test_miss"] = evaluate([f.pred for f in frames], [f.gt for f in frames])
     rec["test_provenance"] = provenance()
     write_json(dirs.result(run), rec)
     return rec
+
+
+def ignore_chunk(plan: Plan, dirs: Dirs, indices: list[int]) -> list[list[bool]] | None:
+    """The ignore flags of test frames ``indices``, re-simulated (None if the simulator has
+    none); raises if a re-simulated frame's boxes differ from the cached test frame's."""
+    from ..selection import dataset_for
+
+    _setup_worker(dirs)
+    splits.unseal_test()
+    cfg = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
+    profile = _profile(plan)
+    test = splits.load_split(cfg, profile, "test", "final", dirs.cache, run="ignore-flags")
+    ds = dataset_for(cfg, profile, "test")
+    out = []
+    for i in indices:
+        sample = ds[i]
+        if getattr(sample, "ignore", None) is None:
+            return None
+        if not np.array_equal(np.asarray(sample.boxes, np.float32).reshape(-1, 7), test.boxes[i]):
+            raise DeeperRadarError(f"test frame {i} re-simulated differs from its cached frame")
+        out.append([bool(v) for v in sample.ignore])
+    return out
 
 
 def manifest(plan: Plan, dirs: Dirs) -> dict[str, Any]:
@@ -380,6 +412,12 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
     splits.load_split(cfg0, profile, "test", "final", dirs.cache, run="build", workers=jobs)
     finished = [r for r in runs if r.name in done]
     with _pool(jobs) as pool:
+        if not dirs.test_ignore.exists():
+            n = plan.splits.n_test
+            chunks = [c.tolist() for c in np.array_split(np.arange(n), max(1, jobs))]
+            parts = [f.result() for f in [pool.submit(ignore_chunk, plan, dirs, c) for c in chunks]]
+            flags = None if any(p is None for p in parts) else [f for p in parts for f in p or []]
+            write_json(dirs.test_ignore, flags)
         m = pool.submit(manifest, plan, dirs)
         for f in [pool.submit(final_run, r, dirs) for r in finished]:
             f.result()

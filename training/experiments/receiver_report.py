@@ -47,22 +47,33 @@ def load_runs(out: Path) -> dict[str, dict[str, Any]]:
     return recs
 
 
+def _same_frames(
+    gts: list[np.ndarray], ign: list[np.ndarray] | None, gts0: Any, ign0: list[np.ndarray] | None
+) -> bool:
+    """Whether two dumps hold the same ground truth and ignore flags."""
+    if len(gts) != len(gts0) or (ign is None) != (ign0 is None):
+        return False
+    same = all(np.array_equal(a, b) for a, b in zip(gts, gts0, strict=True))
+    if ign is not None and ign0 is not None:
+        same = same and all(np.array_equal(a, b) for a, b in zip(ign, ign0, strict=True))
+    return same
+
+
 def draws_of(out: Path, recs: dict[str, Any], n_boot: int, keys: tuple[str, ...]) -> dict[str, Any]:
     """Per run: the AP of its dump and on each frame draw; raises when a dump's AP differs
     from the reported one or the runs were not scored on the same frames."""
     gts0: list[np.ndarray] | None = None
+    ign0: list[np.ndarray] | None = None
     counts = None
     res = {}
     for name, rec in recs.items():
-        preds, gts = read_dump(out / "runs" / name / "test.jsonl.gz")
+        preds, gts, ignore = read_dump(out / "runs" / name / "test.jsonl.gz")
         if gts0 is None:
-            gts0, counts = gts, resample_counts(len(gts), n_boot, seed=0)
-        elif len(gts) != len(gts0) or any(
-            not np.array_equal(a, b) for a, b in zip(gts, gts0, strict=True)
-        ):
+            gts0, ign0, counts = gts, ignore, resample_counts(len(gts), n_boot, seed=0)
+        elif not _same_frames(gts, ignore, gts0, ign0):
             raise DataError(f"run {name} was scored on other test frames than the first run")
         assert counts is not None
-        d = frame_draw_aps(preds, gts, counts, keys)
+        d = frame_draw_aps(preds, gts, counts, keys, ignore=ignore)
         for k in keys:
             if d[k][0] != rec["test"][k]:
                 raise DataError(
@@ -108,7 +119,7 @@ def summarise(
         }
         for k in keys_of(metric):
             entry[k] = _interval(names, draws, k)
-        for split in ("train", "val"):
+        for split in ("train", "val", "test_miss"):
             for k in dict.fromkeys((metric, SECONDARY)):
                 vals = [recs[n][split][k] for n in names if split in recs[n]]
                 entry[f"{split}_{k}"] = float(np.mean(vals)) if vals else None
@@ -188,7 +199,24 @@ def _f(x: float | None) -> str:
 NAMES = {"apbev": "BEV AP@0.5", "ap3d": "3D AP@0.5"}
 
 
-def markdown(s: dict[str, Any], sel: dict[str, Any], plan: Plan, n_checked: int) -> str:
+def _ignored_line(test: dict[str, Any], protocol: str | None) -> str:
+    if protocol != "dontcare":
+        return "Test ground truth carries no ignore flags: every car counts (misses included)."
+    bands = [("all", ""), ("0–50 m", "_0_50"), ("50–100 m", "_50_100")]
+    parts = [
+        f"{b} {test[f'n_ignored{k}']} of {test[f'n_ignored{k}'] + test[f'n_gt{k}']}"
+        for b, k in bands
+    ]
+    return (
+        "Test: unobservable cars (no LiDAR point, no radar line of sight, no visible camera "
+        f"surface) are DontCare: {', '.join(parts)} (ignored of all cars). The train / val / "
+        "test columns marked 'misses counted' score every car, as validation did."
+    )
+
+
+def markdown(
+    s: dict[str, Any], sel: dict[str, Any], plan: Plan, n_checked: int, ignored: str
+) -> str:
     t, sp, m, m3 = sel["training"], plan.splits, plan.metric, SECONDARY
     lam = sel["lambdas"]
     name = NAMES.get(m, m)
@@ -204,11 +232,14 @@ def markdown(s: dict[str, Any], sel: dict[str, Any], plan: Plan, n_checked: int)
         f"frames together ({plan.n_boot} draws). The test APs of all {n_checked} runs were "
         "recomputed from their dumps and equal the reported ones.",
         "",
+        ignored,
+        "",
         "**Every cell (mean over seeds)**",
         "",
-        f"| stack | design | n_R | seeds | train {name} | val {name} | test {name} [95 %] | "
-        "0–50 m | 50–100 m | test 3D AP [95 %] | train / val 3D AP |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        f"| stack | design | n_R | seeds | train / val / test {name}, misses counted | "
+        f"test {name} [95 %] | 0–50 m | 50–100 m | test 3D AP [95 %] | "
+        "train / val / test 3D AP, misses counted |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in s["cells"]:
         n = c["n_rx"] if c["n_rx"] else "n_R* " + ",".join(str(x) for x in c["n_rx_deployed"])
@@ -216,10 +247,10 @@ def markdown(s: dict[str, Any], sel: dict[str, Any], plan: Plan, n_checked: int)
             n = "— (no radar)"
         design = c["mode"] + (f" λ={c['lam']:g}" if c["lam"] is not None else "")
         lines.append(
-            f"| {c['stack']} | {design} | {n} | {len(c['seeds'])} | {_f(c[f'train_{m}'])} | "
-            f"{_f(c[f'val_{m}'])} | {_ci(c[m])} | {_ci(c[f'{m}_0_50'])} | "
-            f"{_ci(c[f'{m}_50_100'])} | {_ci(c[m3])} | {_f(c[f'train_{m3}'])} / "
-            f"{_f(c[f'val_{m3}'])} |"
+            f"| {c['stack']} | {design} | {n} | {len(c['seeds'])} | {_f(c[f'train_{m}'])} / "
+            f"{_f(c[f'val_{m}'])} / {_f(c[f'test_miss_{m}'])} | {_ci(c[m])} | "
+            f"{_ci(c[f'{m}_0_50'])} | {_ci(c[f'{m}_50_100'])} | {_ci(c[m3])} | "
+            f"{_f(c[f'train_{m3}'])} / {_f(c[f'val_{m3}'])} / {_f(c[f'test_miss_{m3}'])} |"
         )
     lines += [
         "",
@@ -356,12 +387,18 @@ def report(plan: Plan, dirs: Any) -> dict[str, Any]:
         "summary": summary,
         "n_runs_recomputed_from_dumps": len(recs),
         "runs": {
-            n: {k: r[k] for k in ("run", "mimo", "val", "test") if k in r}
+            n: {
+                k: r[k]
+                for k in ("run", "mimo", "val", "test", "test_protocol", "test_miss")
+                if k in r
+            }
             | {"train": r.get("train")}
             for n, r in recs.items()
         },
     }
     write_json(dirs.out / "results.json", result)
-    (dirs.out / "table.md").write_text(markdown(summary, sel, plan, len(recs)))
+    first = next(iter(recs.values()))
+    ignored = _ignored_line(first["test"], first.get("test_protocol"))
+    (dirs.out / "table.md").write_text(markdown(summary, sel, plan, len(recs), ignored))
     plot(summary, n_full, sel["training"]["steps"], plan.splits.n_test, plan.metric, dirs.out)
     return result
