@@ -192,6 +192,11 @@ def verdict(iv: dict[str, Any], a: str, b: str) -> str:
     return f"not resolved (smallest detectable: {iv['mde80']:.1f} AP)"
 
 
+def _seeds(n: int) -> str:
+    """A seed count; one seed is marked: its interval holds the test frames only."""
+    return f"{n} †" if n == 1 else str(n)
+
+
 def _f(x: float | None) -> str:
     return "—" if x is None else f"{x:.1f}"
 
@@ -247,7 +252,8 @@ def markdown(
             n = "— (no radar)"
         design = c["mode"] + (f" λ={c['lam']:g}" if c["lam"] is not None else "")
         lines.append(
-            f"| {c['stack']} | {design} | {n} | {len(c['seeds'])} | {_f(c[f'train_{m}'])} / "
+            f"| {c['stack']} | {design} | {n} | {_seeds(len(c['seeds']))} | "
+            f"{_f(c[f'train_{m}'])} / "
             f"{_f(c[f'val_{m}'])} / {_f(c[f'test_miss_{m}'])} | {_ci(c[m])} | "
             f"{_ci(c[f'{m}_0_50'])} | {_ci(c[f'{m}_50_100'])} | {_ci(c[m3])} | "
             f"{_f(c[f'train_{m3}'])} / {_f(c[f'val_{m3}'])} / {_f(c[f'test_miss_{m3}'])} |"
@@ -262,7 +268,7 @@ def markdown(
     ]
     for d in s["learned_minus_heuristic"]:
         lines.append(
-            f"| {d['stack']} | {d['n_rx']} | {len(d['seeds'])} | {_dci(d[m])} | "
+            f"| {d['stack']} | {d['n_rx']} | {_seeds(len(d['seeds']))} | {_dci(d[m])} | "
             f"{verdict(d[m], 'learned', 'heuristic')} | {_dci(d[f'{m}_0_50'])} | "
             f"{_dci(d[f'{m}_50_100'])} | {_dci(d[m3])} | {verdict(d[m3], 'learned', 'heuristic')} |"
         )
@@ -280,7 +286,7 @@ def markdown(
     for d, design, n in rows:
         iv, eq = d[m], d["equivalence"]
         lines.append(
-            f"| {d['stack']} | {design} | {n} | {len(d['seeds'])} | {_dci(iv)} | "
+            f"| {d['stack']} | {design} | {n} | {_seeds(len(d['seeds']))} | {_dci(iv)} | "
             f"[{iv['ci90'][0]:+.1f}, {iv['ci90'][1]:+.1f}] | {'yes' if eq['equivalent'] else 'no'}"
             f" | ±{eq['bound']:.1f} | {_dci(d[m3])} |"
         )
@@ -292,6 +298,12 @@ def markdown(
     ]
     for k, v in sel.get("n_rx_star", {}).items():
         lines.append(f"- {k}: n_R* = {v['n_rx_star']}")
+    lines += [
+        "",
+        "† one seed: the interval holds the test frames only, not the seed-to-seed spread "
+        "(2–3 seeds also understate it: the seed bootstrap of a mean of S seeds is narrow by "
+        "about √((S−1)/S)).",
+    ]
     if sel.get("not_trained"):
         lines += ["", f"Not trained (cut by the clock): {', '.join(sel['not_trained'])}."]
     return "\n".join(lines) + "\n"
@@ -329,6 +341,7 @@ def _panel(ax: Any, cells: list[dict[str, Any]], key: str, n_full: int) -> None:
             color=colour,
             label=f"{stack} {mode} (>= {seeds} seeds)",
         )
+    star = iter(("black", "tab:purple", "tab:brown", "tab:pink", "tab:olive"))
     for c in cells:
         if c["mode"] == "budget" and c["stack"] in ("R+C", "R"):
             nr = np.array(c["n_rx_deployed"], dtype=float)
@@ -339,6 +352,7 @@ def _panel(ax: Any, cells: list[dict[str, Any]], key: str, n_full: int) -> None:
                 yerr=[[c[key]["point"] - c[key]["ci95"][0]], [c[key]["ci95"][1] - c[key]["point"]]],
                 marker="*",
                 markersize=12,
+                color=next(star, "grey"),
                 linestyle="none",
                 capsize=2,
                 label=f"{c['stack']} learned budget λ={c['lam']:g} (n_R* range)",
