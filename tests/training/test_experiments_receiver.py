@@ -139,3 +139,12 @@ def test_committed_runs_recompute_from_their_dumps() -> None:
         assert got["n_frames"] == results["selection"]["plan"]["splits"]["n_test"] >= 500
         for key in ("apbev", "apbev_0_50", "apbev_50_100", "ap3d"):
             assert got[key] == runs[name]["test"][key], (name, key)
+
+
+def test_committed_access_log_reads_test_only_after_every_choice() -> None:
+    events = splits.read_access_log(RESULTS / "access.jsonl")
+    tests = [i for i, e in enumerate(events) if e.get("split") == "test"]
+    chose = [i for i, e in enumerate(events) if e["event"] == "chose"]
+    assert {events[i]["what"] for i in chose} == {"training", "lambdas", "n_rx_star"}
+    assert tests and min(tests) > max(chose)
+    assert all(events[i]["purpose"] == "final" for i in tests)

@@ -355,7 +355,8 @@ def _panel(ax: Any, cells: list[dict[str, Any]], key: str, n_full: int) -> None:
                 color=next(star, "grey"),
                 linestyle="none",
                 capsize=2,
-                label=f"{c['stack']} learned budget λ={c['lam']:g} (n_R* range)",
+                label=f"{c['stack']} learned budget λ={c['lam']:g} "
+                f"({len(c['seeds'])} seeds; bar: n_R* range)",
             )
     ax.set_xlabel(f"n_R (active receivers; {n_full} = full array)")
     ax.set_ylabel(f"test {NAMES.get(key, key)} (%)")
