@@ -86,11 +86,11 @@ def write_predictions(path: str | Path, frames: Iterable[FramePredictions]) -> i
         if fp.ignore is not None:
             record["ignore"] = fp.ignore.tolist()
         lines.append(json.dumps(record, allow_nan=False) + "\n")
+    data = "".join(lines).encode("utf-8")
+    if target.suffix == ".gz":
+        data = gzip.compress(data, mtime=0)  # mtime 0: the same predictions give the same bytes
     try:
-        data = "".join(lines).encode("utf-8")
-        # mtime 0: the same predictions give the same bytes
-        blob = gzip.compress(data, mtime=0) if target.suffix == ".gz" else data
-        write_atomic(target, blob, fsync=True, unique=True)
+        write_atomic(target, data, fsync=True, unique=True)
     except OSError as err:
         raise DataError(f"cannot write predictions to {target}: {err}") from err
     return len(lines)
