@@ -18,6 +18,7 @@ from .profile import Profile
 
 FloatArray = npt.NDArray[np.float64]
 ComplexArray = npt.NDArray[np.complex64]
+TxList = Sequence[int] | npt.NDArray[np.integer] | None
 
 
 def _half_wave_m(profile: Profile) -> float:
@@ -54,12 +55,26 @@ def validate_rx(profile: Profile, rx: Sequence[int] | npt.NDArray[np.integer] | 
     return out
 
 
+def validate_tx(profile: Profile, tx: TxList) -> list[int]:
+    """Return a checked, ascending list of Tx indices (all Tx when ``tx`` is None)."""
+    if tx is None:
+        return list(range(profile.n_tx))
+    out = [int(t) for t in tx]
+    if not out:
+        raise ConfigError("Tx list is empty: at least one transmitter is needed")
+    if any(t < 0 or t >= profile.n_tx for t in out):
+        raise ConfigError(f"Tx indices must lie in 0..{profile.n_tx - 1}, got {out}")
+    if len(set(out)) != len(out) or out != sorted(out):
+        raise ConfigError(f"Tx indices must be distinct and ascending, got {out}")
+    return out
+
+
 def virtual_positions_m(
     profile: Profile, rx: Sequence[int] | None = None, tx: Sequence[int] | None = None
 ) -> FloatArray:
     """Virtual-channel positions p_t + p_r, shape (n_tx_sel * n_rx_sel, 2), Tx-major."""
     rx_idx = validate_rx(profile, rx)
-    tx_idx = list(range(profile.n_tx)) if tx is None else [int(t) for t in tx]
+    tx_idx = validate_tx(profile, tx)
     pt = tx_positions_m(profile)[tx_idx]  # (T, 2)
     pr = rx_positions_m(profile)[rx_idx]  # (R, 2)
     return (pt[:, None, :] + pr[None, :, :]).reshape(-1, 2)  # (T*R, 2)
@@ -85,15 +100,17 @@ def steering_matrix(
     profile: Profile,
     angles: FloatArray | None = None,
     rx: Sequence[int] | None = None,
+    tx: Sequence[int] | None = None,
 ) -> ComplexArray:
-    """Azimuth steering matrix S, shape (n_angle, n_tx * n_rx_sel), complex64.
+    """Azimuth steering matrix S, shape (n_angle, n_tx_sel * n_rx_sel), complex64.
 
     Row i is ``conj(a(theta_i))`` with ``a_v(theta) = exp(j 2 pi p_v sin(theta) / lambda)``
-    over the virtual channels of the selected Rx (Tx-major), so ``S @ x`` beamforms a
-    virtual-channel snapshot x. ``angles`` defaults to the profile's grid.
+    over the virtual channels of the selected Tx and Rx (Tx-major, all Tx when ``tx`` is
+    None), so ``S @ x`` beamforms a virtual-channel snapshot x. ``angles`` defaults to the
+    profile's grid.
     """
     theta = profile.angles if angles is None else np.asarray(angles, dtype=np.float64)
-    p_az = virtual_positions_m(profile, rx)[:, 0]  # (D,)
+    p_az = virtual_positions_m(profile, rx, tx)[:, 0]  # (D,)
     phase = 2.0 * np.pi * np.sin(theta)[:, None] * p_az[None, :] / profile.wavelength_m
     s: ComplexArray = np.exp(-1j * phase).astype(np.complex64)  # (n_angle, D)
     return s

@@ -14,6 +14,7 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
+from deeperradar.hwconfig.ddm_code import empty_slots
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.geometry import steering_matrix
 from deeperradar.hwconfig.profile import Profile
@@ -27,12 +28,16 @@ IntArray = npt.NDArray[np.int64]
 
 @dataclass(frozen=True)
 class ChainConstants:
-    """Everything the chain precomputes for one (profile, Rx subset, window); read-only.
+    """Everything the chain precomputes for one (profile, Rx subset, window, Tx subset).
+
+    Read-only. ``tx`` lists the Tx that transmitted (all for training data); ``empty_slots``
+    are the slots none of them uses, the gap the decoder tests (``hwconfig.ddm_code``).
 
     window (n_chirp, n_sample, 1) float32 is the Doppler x range window (each sum-normalised);
     dc_bins (B,) the range bins DC removal changes and dc_spectrum (B,) complex64 the window's
     spectrum there (the chain removes DC after the range FFT, at those bins only);
-    steering_t (n_tx * n_rx_sel, n_angle) complex64 is S^T; tx_offsets (n_tx,) Doppler bins.
+    steering_t (n_tx_sel * n_rx_sel, n_angle) complex64 is S^T; tx_offsets (n_tx_sel,) Doppler
+    bins of the listed Tx.
     """
 
     rx: tuple[int, ...]
@@ -43,6 +48,8 @@ class ChainConstants:
     dc_spectrum: Complex64Array
     steering_t: Complex64Array
     tx_offsets: IntArray
+    tx: tuple[int, ...] = ()
+    empty_slots: tuple[int, ...] = ()
 
 
 def _dc_terms(range_window: Float32Array) -> tuple[IntArray, Complex64Array]:
@@ -53,10 +60,14 @@ def _dc_terms(range_window: Float32Array) -> tuple[IntArray, Complex64Array]:
 
 
 @lru_cache(maxsize=64)
-def chain_constants(profile: Profile, rx: tuple[int, ...], window: str) -> ChainConstants:
-    """Build (once per key, LRU-cached) the constants for ``rx`` (ascending profile indices)."""
-    s_t = np.ascontiguousarray(steering_matrix(profile, rx=list(rx)).T)  # (T*R, A)
-    offs = np.asarray(profile.tx_offsets, dtype=np.int64).copy()
+def chain_constants(
+    profile: Profile, rx: tuple[int, ...], window: str, tx: tuple[int, ...] | None = None
+) -> ChainConstants:
+    """Build (once per key, LRU-cached) the constants for ``rx`` and ``tx`` (ascending profile
+    indices; ``tx`` None: all Tx)."""
+    tx_t = tuple(range(profile.n_tx)) if tx is None else tx
+    s_t = np.ascontiguousarray(steering_matrix(profile, rx=list(rx), tx=list(tx_t)).T)  # (T*R, A)
+    offs = np.asarray(profile.tx_offsets, dtype=np.int64)[list(tx_t)].copy()
     w_r = fft_window(window, profile.n_sample)
     w_d = fft_window(window, profile.n_chirp)
     w2 = (w_d[:, None] * w_r[None, :])[:, :, None].astype(np.float32)
@@ -72,19 +83,21 @@ def chain_constants(profile: Profile, rx: tuple[int, ...], window: str) -> Chain
         dc_spectrum=spec,
         steering_t=s_t,
         tx_offsets=offs,
+        tx=tx_t,
+        empty_slots=empty_slots(profile, tx_t),
     )
 
 
 def with_steering(
     consts: ChainConstants, profile: Profile, steering: npt.ArrayLike
 ) -> ChainConstants:
-    """``consts`` with another Tx-major steering matrix (n_angle, n_tx * len(consts.rx)), e.g.
-    one calibrated for a radar's channel errors (``hwconfig.array_errors``)."""
+    """``consts`` with another Tx-major steering matrix (n_angle, n_tx_sel * len(consts.rx)),
+    e.g. one calibrated for a radar's channel errors (``hwconfig.array_errors``)."""
     s = np.asarray(steering)
-    expected = (profile.n_angle, profile.n_tx * len(consts.rx))
+    expected = (profile.n_angle, len(consts.tx) * len(consts.rx))
     if s.shape != expected or not np.iscomplexobj(s):
         raise ConfigError(
-            f"steering must be complex (n_angle, n_tx * n_rx_sel) = {expected}, "
+            f"steering must be complex (n_angle, n_tx_sel * n_rx_sel) = {expected}, "
             f"got {s.dtype} {s.shape}"
         )
     s_t = np.ascontiguousarray(s.astype(np.complex64).T)

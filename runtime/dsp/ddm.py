@@ -62,21 +62,27 @@ def full_tx0_bins(n_range: int, n_chirp: int) -> IntArray:
     return np.broadcast_to(np.arange(n_chirp, dtype=np.int64), (n_range, n_chirp))
 
 
-def gap_tx0_bins(power: Float32Array, profile: Profile) -> IntArray:
+def gap_tx0_bins(
+    power: Float32Array, profile: Profile, empty_slots: tuple[int, ...] | None = None
+) -> IntArray:
     """Tx0 Doppler bin per (range bin, reduced bin q) by the empty-slot test, (n_range, W).
 
     ``power`` is (n_chirp, n_range) from ``doppler_power``; W = profile.slot_width. Entry
     [i, q] is s * W + q for the slot s in 0..n_slots-1 minimising
-    ``sum_{e in profile.empty_slots} power[((s + e) mod n_slots) * W + q, i]``.
-    Ties (e.g. an all-zero range bin) go to the lowest slot.
+    ``sum_{e in empty_slots} power[((s + e) mod n_slots) * W + q, i]``, with ``empty_slots``
+    the slots no transmitting Tx uses (``hwconfig.ddm_code.empty_slots``; the profile's, for
+    all 12 Tx, when None). Ties (e.g. an all-zero range bin) go to the lowest slot.
     """
+    empty = profile.empty_slots if empty_slots is None else empty_slots
+    if not empty:
+        raise ConfigError("the gap test needs at least one empty slot")
     n_chirp, n_range = power.shape
     if n_chirp != profile.n_chirp:
         raise FrameError(f"power must have {profile.n_chirp} Doppler bins, got {n_chirp}")
     n_slots, w = profile.n_slots, profile.slot_width
     p3 = power.reshape(n_slots, w, n_range)  # (slot, q, range)
     gap = np.zeros_like(p3)
-    for e in profile.empty_slots:
+    for e in empty:
         # gap[s] += p3[(s + e) % n_slots]: the energy e slots after candidate slot s
         gap += np.roll(p3, -e, axis=0)
     slot = np.argmin(gap, axis=0)  # (W, n_range)

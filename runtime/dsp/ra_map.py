@@ -13,29 +13,34 @@ that axis order throughout (docs/frontend.md: the RD cube is (Doppler, range, Rx
    reference), then the virtual-channel gather of whole Rx rows (see ``ddm``);
 5. beamforming ``y = S (m ⊙ x)`` with the (sub)steering matrix of the selected Rx, one
    complex64 matmul;
+   With a Tx subset (``tx``), only those Tx transmitted: their offsets are gathered and
+   every slot they leave free joins the gap the test uses (``hwconfig.ddm_code``).
 6. ``RA[theta, range] = (D / sum(m ⊙ 1)) * mean_c |y|`` over the method's candidates c,
-   with D = n_tx * n_rx (the full array) and m the Rx mask repeated per Tx.
+   with D = n_tx * n_rx (the full array) and m the virtual mask, m[t * n_rx + r] = m_t * m_r.
 
-Normalisation: a Rx subset of n_R receivers is a 0/1 mask with sum(m ⊙ 1) = n_tx * n_R,
-so its map is scaled by n_rx / n_R; masking the full array with that 0/1 mask gives the
-same map (to float32 rounding), and a point target's peak stays on one scale for every
-n_R (coherent gain restored; the noise floor rises as sqrt(n_rx / n_R)). The mean runs
-over the candidates the method beamforms (slot_width for ``gap``, n_chirp for ``full``),
-so the two methods' maps are not on one scale: for a lone point target with 16 Rx the
-``full`` peak is about 2.5x lower than ``gap``'s (it averages over n_slots times more
-candidates, but the Tx-mixing ones add part of the target's energy back, as smear).
+Normalisation: a subset of n_T transmitters and n_R receivers is a 0/1 mask with
+sum(m ⊙ 1) = n_T * n_R, so its map is scaled by D / (n_T * n_R); masking the full array
+with that 0/1 mask gives the same map (to float32 rounding), and a point target's peak
+stays on one scale for every n_T, n_R (coherent gain restored; the noise floor rises as
+sqrt(D / (n_T * n_R))). The mean runs over the candidates the method beamforms
+(slot_width for ``gap``, n_chirp for ``full``), so the two methods' maps are not on one
+scale: for a lone point target with 16 Rx the ``full`` peak is about 2.5x lower than
+``gap``'s (it averages over n_slots times more candidates, but the Tx-mixing ones add part
+of the target's energy back, as smear).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
 
+from deeperradar.hwconfig.ddm_code import check_decodable
 from deeperradar.hwconfig.errors import ConfigError, FrameError
-from deeperradar.hwconfig.geometry import validate_rx
+from deeperradar.hwconfig.geometry import TxList, validate_rx
 from deeperradar.hwconfig.profile import Profile
 
 from .beamform import (
@@ -122,19 +127,25 @@ def _ra_core(
     weights: Float32Array | None,
     method: str,
     times: dict[str, float] | None,
+    tx_weights: Float32Array | None = None,
 ) -> Float32Array:
     rd = _range_doppler(adc, consts, times)  # (C, n_range, R)
     s_t = consts.steering_t  # (T*R, A), row t*R + r
-    if weights is not None:
-        # m ⊙ x folded into the steering: the smallest operand of the largest product
-        s_t = s_t * np.tile(weights, profile.n_tx)[:, None].astype(np.complex64)
     n_chirp, n_range, n_rx_sel = rd.shape
-    sum_m = float(n_rx_sel if weights is None else weights.sum())
-    norm = np.float32(profile.n_rx / sum_m)  # D / sum(m ⊙ 1); the n_tx factor cancels
+    n_tx_sel = len(consts.tx)
+    if weights is not None or tx_weights is not None:
+        # m ⊙ x folded into the steering: the smallest operand of the largest product
+        w_r = np.ones(n_rx_sel, np.float32) if weights is None else weights
+        w_t = np.ones(n_tx_sel, np.float32) if tx_weights is None else tx_weights
+        s_t = s_t * np.outer(w_t, w_r).reshape(-1)[:, None].astype(np.complex64)
+    sum_r = float(n_rx_sel if weights is None else weights.sum())
+    sum_t = float(n_tx_sel if tx_weights is None else tx_weights.sum())
+    norm = np.float32(profile.n_virtual / (sum_t * sum_r))  # D / sum(m ⊙ 1)
     t_ddm = t_bf = 0.0
     if method == "gap":
         t0 = time.perf_counter()
-        bins = gap_tx0_bins(doppler_power(rd, weights), profile)  # (n_range, W)
+        power = doppler_power(rd, weights)
+        bins = gap_tx0_bins(power, profile, consts.empty_slots)  # (n_range, W)
         x = ddm_decode(rd, consts.tx_offsets, bins)  # (n_range, W, T, R)
         t1 = time.perf_counter()
         ra = mean_magnitude(beamform_t(x, s_t))  # (A, n_range)
@@ -165,6 +176,7 @@ def range_azimuth(
     window: str | None = None,
     stage_times: dict[str, float] | None = None,
     steering: npt.ArrayLike | None = None,
+    tx: TxList = None,
 ) -> Float32Array:
     """Normalised RA map of one frame from the ADC of the listed Rx, float32 (n_angle, n_range).
 
@@ -175,15 +187,20 @@ def range_azimuth(
     Scale: see the module docstring (linear magnitude, ADC counts). When
     ``stage_times`` is a dict it is filled with seconds per stage (range_fft,
     doppler_fft, ddm_decode, beamform) for benchmarks. ``steering``: a Tx-major steering
-    matrix (n_angle, n_tx * len(rx)) to beamform with instead of the ideal geometry's, e.g.
+    matrix (n_angle, len(tx) * len(rx)) to beamform with instead of the ideal geometry's, e.g.
     ``hwconfig.array_errors.calibrated_steering_matrix`` for a radar with known errors.
-    Raises ConfigError for bad ``rx``/``method``/``window`` and FrameError for an ADC of
-    the wrong type, shape or dtype.
+    ``tx``: the Tx that transmitted (ascending; all when None) -- the radar ran with
+    ``TX_EN_MASK`` set to them, so their slots carry signal and every other slot is part of
+    the gap the decoder tests; a set whose slot pattern repeats is refused
+    (``hwconfig.ddm_code.check_decodable``).
+    Raises ConfigError for bad ``rx``/``tx``/``method``/``window`` and FrameError for an
+    ADC of the wrong type, shape or dtype.
     """
     rx_idx = validate_rx(profile, rx)
+    tx_idx = None if tx is None else tuple(check_decodable(profile, tx))
     win = _check_options(profile, method, window)
     _check_adc(adc, profile, len(rx_idx))
-    consts = chain_constants(profile, tuple(rx_idx), win)
+    consts = chain_constants(profile, tuple(rx_idx), win, tx_idx)
     if steering is not None:
         consts = with_steering(consts, profile, steering)
     return _ra_core(adc, profile, consts, None, method, stage_times)
@@ -195,27 +212,47 @@ def range_azimuth_masked(
     mask: Sequence[float] | npt.NDArray[np.floating],
     method: str = "gap",
     window: str | None = None,
+    tx_mask: Sequence[float] | npt.NDArray[np.floating] | None = None,
 ) -> Float32Array:
     """RA map of the full array under a soft Rx mask m in [0, 1]^n_rx, float32 (n_angle, n_range).
 
-    ``adc``: complex64 (n_chirp, n_sample, n_rx), all Rx. Computes
-    ``(D / sum(m ⊙ 1)) * mean_c |S (m ⊙ x)|`` with m repeated per Tx; the gap test weighs
-    each Rx's power by m_r^2. Rx with m_r = 0 are skipped entirely, so a 0/1 mask equals
-    ``range_azimuth(adc[..., rx], profile, rx)`` for the Rx it keeps.
+    ``adc``: complex64 (n_chirp, n_sample, n_rx), all Rx, with all Tx transmitting (the
+    training data). Computes ``(D / sum(m ⊙ 1)) * mean_c |S (m ⊙ x)|`` with the virtual
+    mask ``m[t * n_rx + r] = tx_mask[t] * mask[r]`` (``tx_mask`` all 1 when None); the gap
+    test weighs each Rx's power by m_r^2 and tests the profile's empty slots, because every Tx
+    transmitted. Rx and Tx with weight 0 are skipped entirely, so a 0/1 Rx mask equals
+    ``range_azimuth(adc[..., rx], profile, rx)`` for the Rx it keeps; a 0/1 Tx mask is what
+    the training twin computes for the Tx it keeps (the deployed radar, which transmits only
+    those, is ``range_azimuth(..., tx=kept)``: the same map where the gap test chooses alike).
     """
-    m = np.asarray(mask, dtype=np.float64)
-    if m.shape != (profile.n_rx,):
-        raise ConfigError(f"mask must have shape ({profile.n_rx},), got {m.shape}")
-    if not np.all(np.isfinite(m)) or np.any(m < 0) or np.any(m > 1):
-        raise ConfigError(f"mask values must lie in [0, 1], got {m.tolist()}")
+    m = _unit_weights(mask, profile.n_rx, "mask")
     active = [int(r) for r in np.flatnonzero(m > 0)]
     if not active:
         raise ConfigError("mask is all zero: at least one receiver must be kept")
+    mt = np.ones(profile.n_tx)
+    if tx_mask is not None:
+        mt = _unit_weights(tx_mask, profile.n_tx, "tx_mask")
+    tx_active = tuple(int(t) for t in np.flatnonzero(mt > 0))
+    if not tx_active:
+        raise ConfigError("tx_mask is all zero: at least one transmitter must be kept")
     win = _check_options(profile, method, window)
     _check_adc(adc, profile, profile.n_rx)
-    consts = chain_constants(profile, tuple(active), win)
+    # every Tx transmitted: the gap is the profile's, whatever the weights keep
+    consts = replace(
+        chain_constants(profile, tuple(active), win, tx_active), empty_slots=profile.empty_slots
+    )
     weights = m[active].astype(np.float32)
-    return _ra_core(adc[:, :, active], profile, consts, weights, method, None)
+    tx_w = None if tx_mask is None else mt[list(tx_active)].astype(np.float32)
+    return _ra_core(adc[:, :, active], profile, consts, weights, method, None, tx_w)
+
+
+def _unit_weights(values: object, n: int, name: str) -> npt.NDArray[np.float64]:
+    w = np.asarray(values, dtype=np.float64)
+    if w.shape != (n,):
+        raise ConfigError(f"{name} must have shape ({n},), got {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0) or np.any(w > 1):
+        raise ConfigError(f"{name} values must lie in [0, 1], got {w.tolist()}")
+    return w
 
 
 def ceiling_db(profile: Profile) -> float:

@@ -1,0 +1,107 @@
+"""The DDM code of a Tx subset: which slots carry a Tx, which stay empty, what velocity follows.
+
+Under Doppler-division MIMO every enabled Tx t transmits at once, shifted by its fixed
+offset ``o_t = tx_slots[t] * W`` Doppler bins (W = slot width). Disabling a Tx silences it and
+changes nothing else: the remaining Tx keep their offsets (the radar's phase code per Tx is
+fixed, so ``TX_EN_MASK`` is all the radar needs), and the disabled Tx's slot joins the empty
+ones. Offsets stay measured from slot 0, Tx0's slot, whether Tx0 transmits or not: the decoder's
+"Tx0 bin" k is a reference bin, and Tx t is read at ``(k + o_t) mod n_chirp``.
+
+The gap test (``runtime.dsp.ddm``) picks, per range bin and reduced bin q, the slot s whose
+empty slots ``s + e`` hold the least energy. With the enabled slots O and the empty ones
+E = complement(O), a wrong slot ``s0 + d`` passes the test as well as the true ``s0`` exactly
+when ``E + d = E`` (mod n_slots), i.e. when O repeats every d slots. So:
+
+* the Tx0 bin, hence the target's Doppler, is unambiguous over ``P * W`` bins, where P is the
+  smallest cyclic period of O (n_slots when O does not repeat): ``+- P * W / 2`` bins of
+  ``profile.velocity_bin_mps``;
+* a set with P < n_slots decodes some targets with their Tx copies permuted (a wrong virtual
+  array, a wrong angle), so `check_decodable` refuses it rather than let the radar run it.
+
+The full 12-Tx code of the shipped profiles (slots 0, 5..15) does not repeat: P = 16, the full
+``+- n_chirp / 2`` bins of ``profile.max_velocity_mps``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from .errors import ConfigError
+from .geometry import TxList, validate_tx
+from .profile import Profile
+
+
+def occupied_slots(profile: Profile, tx: TxList = None) -> tuple[int, ...]:
+    """Slots (ascending) that carry an enabled Tx."""
+    return tuple(sorted(profile.tx_slots[t] for t in validate_tx(profile, tx)))
+
+
+def empty_slots(profile: Profile, tx: TxList = None) -> tuple[int, ...]:
+    """Slots (relative to slot 0) that no enabled Tx uses: the gap the decoder tests.
+
+    For all Tx this is ``profile.empty_slots``; every disabled Tx adds its slot.
+    """
+    used = set(occupied_slots(profile, tx))
+    return tuple(s for s in range(profile.n_slots) if s not in used)
+
+
+def period_slots(profile: Profile, tx: TxList = None) -> int:
+    """Smallest d in 1..n_slots with (occupied + d) mod n_slots == occupied."""
+    used = set(occupied_slots(profile, tx))
+    n = profile.n_slots
+    for d in range(1, n):
+        if n % d == 0 and {(s + d) % n for s in used} == used:
+            return d
+    return n
+
+
+def unambiguous_bins(profile: Profile, tx: TxList = None) -> int:
+    """Doppler span (bins) over which the gap test identifies the Tx0 bin: period * W."""
+    return period_slots(profile, tx) * profile.slot_width
+
+
+def max_velocity_mps(profile: Profile, tx: TxList = None) -> float:
+    """Unambiguous radial velocity of the Tx subset: +- unambiguous_bins / 2 Doppler bins."""
+    return profile.velocity_bin_mps * unambiguous_bins(profile, tx) / 2.0
+
+
+def is_decodable(profile: Profile, tx: TxList = None) -> bool:
+    """True when the gap test identifies the Tx0 bin over all n_chirp bins (no repeat)."""
+    return period_slots(profile, tx) == profile.n_slots and bool(empty_slots(profile, tx))
+
+
+def check_decodable(profile: Profile, tx: TxList = None) -> list[int]:
+    """Validate ``tx`` and refuse a subset whose slot pattern repeats; returns the Tx list."""
+    tx_idx = validate_tx(profile, tx)
+    period = period_slots(profile, tx_idx)
+    if period < profile.n_slots:
+        v = max_velocity_mps(profile, tx_idx)
+        raise ConfigError(
+            f"Tx {tx_idx} occupy DDM slots {list(occupied_slots(profile, tx_idx))}, a pattern "
+            f"that repeats every {period} of {profile.n_slots} slots: the gap test cannot tell "
+            f"which copy is which Tx beyond +-{v:.2f} m/s; choose a subset that does not repeat"
+        )
+    return tx_idx
+
+
+def decodable_subsets_in_order(profile: Profile, ranked: Sequence[int], n_tx: int) -> list[int]:
+    """The first ``n_tx`` Tx of ``ranked`` (best first) that form a decodable set.
+
+    Greedy: walk the ranking, keep a Tx unless the set of ``n_tx`` it completes repeats; used
+    by the design module's hard mask so a learned set is always one the radar can run.
+    """
+    order = [int(t) for t in ranked]
+    if sorted(order) != list(range(profile.n_tx)):
+        raise ConfigError(f"ranking must be a permutation of 0..{profile.n_tx - 1}, got {order}")
+    if not 1 <= n_tx <= profile.n_tx:
+        raise ConfigError(f"n_tx must lie in 1..{profile.n_tx}, got {n_tx}")
+    chosen = order[:n_tx]
+    if is_decodable(profile, sorted(chosen)):
+        return sorted(chosen)
+    # replace the lowest-ranked member by the next candidate until the pattern stops repeating
+    for swap_out in range(n_tx - 1, -1, -1):
+        for cand in order[n_tx:]:
+            trial = [*chosen[:swap_out], *chosen[swap_out + 1 :], cand]
+            if is_decodable(profile, sorted(trial)):
+                return sorted(trial)
+    raise ConfigError(f"no decodable set of {n_tx} Tx in profile {profile.name!r}")
