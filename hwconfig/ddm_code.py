@@ -24,8 +24,6 @@ The full 12-Tx code of the shipped profiles (slots 0, 5..15) does not repeat: P 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 from .errors import ConfigError
 from .geometry import TxList, validate_tx
 from .profile import Profile
@@ -82,26 +80,3 @@ def check_decodable(profile: Profile, tx: TxList = None) -> list[int]:
             f"which copy is which Tx beyond +-{v:.2f} m/s; choose a subset that does not repeat"
         )
     return tx_idx
-
-
-def decodable_subsets_in_order(profile: Profile, ranked: Sequence[int], n_tx: int) -> list[int]:
-    """The first ``n_tx`` Tx of ``ranked`` (best first) that form a decodable set.
-
-    Greedy: walk the ranking, keep a Tx unless the set of ``n_tx`` it completes repeats; used
-    by the design module's hard mask so a learned set is always one the radar can run.
-    """
-    order = [int(t) for t in ranked]
-    if sorted(order) != list(range(profile.n_tx)):
-        raise ConfigError(f"ranking must be a permutation of 0..{profile.n_tx - 1}, got {order}")
-    if not 1 <= n_tx <= profile.n_tx:
-        raise ConfigError(f"n_tx must lie in 1..{profile.n_tx}, got {n_tx}")
-    chosen = order[:n_tx]
-    if is_decodable(profile, sorted(chosen)):
-        return sorted(chosen)
-    # replace the lowest-ranked member by the next candidate until the pattern stops repeating
-    for swap_out in range(n_tx - 1, -1, -1):
-        for cand in order[n_tx:]:
-            trial = [*chosen[:swap_out], *chosen[swap_out + 1 :], cand]
-            if is_decodable(profile, sorted(trial)):
-                return sorted(trial)
-    raise ConfigError(f"no decodable set of {n_tx} Tx in profile {profile.name!r}")

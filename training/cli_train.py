@@ -43,6 +43,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--layout", type=int, default=0, help="heuristic pool index 0..8")
     ap.add_argument("--lam", type=float, default=5e-4, help="lambda of the lambda * kappa term")
     ap.add_argument("--straight-through", action="store_true")
+    ap.add_argument(
+        "--tx-mode",
+        default="all",
+        choices=("all", *MODES),
+        help="Tx design module mode (all: every Tx transmits, no Tx design)",
+    )
+    ap.add_argument(
+        "--n-tx", type=int, default=None, help="fixed n_T (heuristic, learned); budget: initial"
+    )
+    ap.add_argument("--tx-layout", type=int, default=0, help="heuristic Tx pool index 0..8")
+    ap.add_argument("--tx-lam", type=float, default=5e-4, help="lambda of the Tx budget term")
     ap.add_argument("--width", type=int, default=16, help="detector feature width")
     ap.add_argument("--method", default="gap", choices=METHODS, help="DDM decoding")
     ap.add_argument("--data", default="synthetic", choices=DATA_SOURCES)
@@ -93,6 +104,20 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         lam=args.lam,
         straight_through=args.straight_through,
     )
+    mimo_tx = None
+    if args.tx_mode != "all":
+        if args.tx_mode != "budget" and args.n_tx is None:
+            raise DeeperRadarError(f"--tx-mode {args.tx_mode} needs --n-tx")
+        mimo_tx = MimoConfig(
+            mode=args.tx_mode,
+            n_active=args.n_tx,
+            layout=args.tx_layout,
+            lam=args.tx_lam,
+            kappa_min=1.0,
+            straight_through=args.straight_through,
+        )
+    elif args.n_tx is not None:
+        raise DeeperRadarError("--n-tx needs --tx-mode heuristic, learned or budget")
     camera = CameraConfig()
     model = ModelConfig(
         detector=DetectorConfig(
@@ -101,6 +126,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         mimo=mimo,
         frontend=FrontendConfig(method=args.method),
         camera=camera,
+        mimo_tx=mimo_tx,
     )
     data = DataConfig(
         source=args.data,

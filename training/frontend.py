@@ -18,6 +18,7 @@ Shapes: ``B`` batch, ``C`` chirps, ``N`` samples (= range bins), ``R`` physical 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,8 @@ import numpy.typing as npt
 import torch
 from torch import Tensor, nn
 
+from deeperradar.hwconfig.ddm_code import check_decodable
+from deeperradar.hwconfig.ddm_code import empty_slots as ddm_empty_slots
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import steering_matrix
 from deeperradar.hwconfig.profile import Profile
@@ -181,15 +184,35 @@ class RadarFrontend(nn.Module):
         adc = adc.to(torch.complex64)
         return range_doppler(remove_dc(adc), self.win_range, self.win_doppler)
 
-    def virtual_snapshots(self, rd: Tensor, mask: Tensor) -> Tensor:
-        """DDM decoding: rd (B, C, N, R), mask (B, R) -> (B, N, K, D), K = C or slot width."""
+    def virtual_snapshots(
+        self, rd: Tensor, mask: Tensor, transmitted: Sequence[int] | None = None
+    ) -> Tensor:
+        """DDM decoding: rd (B, C, N, R), mask (B, R) -> (B, N, K, D), K = C or slot width.
+
+        ``transmitted``: the Tx the radar ran (all when None, as in the simulated training
+        data); the gap test then uses every slot they leave free (``hwconfig.ddm_code``).
+        """
         if self.config.method == "full":
             return ddm_full(rd, self.tx_offsets)
-        k0 = gap_candidates(rd, self.profile.slot_width, self.profile.empty_slots, mask)
+        empty = self.profile.empty_slots
+        if transmitted is not None:
+            empty = ddm_empty_slots(self.profile, check_decodable(self.profile, transmitted))
+        k0 = gap_candidates(rd, self.profile.slot_width, empty, mask)
         return ddm_gap(rd, k0, self.tx_offsets)
 
-    def ra_from_rd(self, rd: Tensor, mask: Tensor) -> Tensor:
-        """Masked, normalised RA map from range-Doppler: (B, C, N, R), (B, R) -> (B, A, N)."""
+    def ra_from_rd(
+        self,
+        rd: Tensor,
+        mask: Tensor,
+        tx_mask: Tensor | None = None,
+        transmitted: Sequence[int] | None = None,
+    ) -> Tensor:
+        """Masked, normalised RA map from range-Doppler: (B, C, N, R), (B, R) -> (B, A, N).
+
+        ``tx_mask`` (B, T) or (T,) weighs each Tx's virtual channels (all 1 when None): the
+        virtual mask is ``m[t * R + r] = tx_mask[t] * mask[r]``. ``transmitted``: see
+        ``virtual_snapshots`` (a deployed radar that ran only the kept Tx).
+        """
         p = self.profile
         if rd.dim() != 4 or tuple(rd.shape[1:]) != (p.n_chirp, p.n_sample, p.n_rx):
             raise FrameError(
@@ -198,8 +221,12 @@ class RadarFrontend(nn.Module):
                 "layout must be rebuilt)"
             )
         mask = self._check_mask(mask, rd.shape[0])
-        x = self.virtual_snapshots(rd, mask)  # (B, N, K, D)
-        mask_v = mask.repeat(1, self.profile.n_tx)  # (B, D) Tx-major: v = t*R + r
+        x = self.virtual_snapshots(rd, mask, transmitted)  # (B, N, K, D)
+        if tx_mask is None:
+            mask_v = mask.repeat(1, self.profile.n_tx)  # (B, D) Tx-major: v = t*R + r
+        else:
+            t_m = self._check_mask(tx_mask, rd.shape[0], self.profile.n_tx, "tx_mask")
+            mask_v = (t_m[:, :, None] * mask[:, None, :]).reshape(rd.shape[0], -1)
         return beamform_ra(x, self.steering, mask_v)
 
     def forward(self, adc: Tensor, mask: Tensor | None = None) -> Tensor:
@@ -212,11 +239,12 @@ class RadarFrontend(nn.Module):
         ra = self.ra_from_rd(self.range_doppler(adc), mask)
         return ra[0] if squeeze else ra
 
-    def _check_mask(self, mask: Tensor, batch: int) -> Tensor:
+    def _check_mask(
+        self, mask: Tensor, batch: int, n: int | None = None, name: str = "mask"
+    ) -> Tensor:
+        n = self.profile.n_rx if n is None else n
         if mask.dim() == 1:
             mask = mask[None].expand(batch, -1)
-        if mask.shape != (batch, self.profile.n_rx):
-            raise ConfigError(
-                f"mask must have shape ({batch}, {self.profile.n_rx}), got {tuple(mask.shape)}"
-            )
+        if mask.shape != (batch, n):
+            raise ConfigError(f"{name} must have shape ({batch}, {n}), got {tuple(mask.shape)}")
         return mask.to(torch.float32)

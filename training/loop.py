@@ -41,7 +41,7 @@ from .dist import (
     shutdown,
 )
 from .experiments.provenance import provenance
-from .mimo import temperature_at
+from .mimo import MimoDesign, temperature_at
 from .model import DeeperRadarModel
 from .predict import evaluate_model
 from .progress import Progress, progress_for
@@ -66,20 +66,34 @@ class TrainStep(nn.Module):
     ) -> tuple[Tensor, Tensor, Tensor]:
         feats = [x for x in (rd, image, lidar) if x is not None]
         b = feats[0].shape[0]
-        mask = self.model.mimo(1).expand(b, -1) if self.model.frontend is not None else None
-        heat, reg = self.model(rd, image, lidar, mask)
-        return heat, reg, self.model.mimo.budget_loss()
+        radar = self.model.frontend is not None
+        mask = self.model.mimo(1).expand(b, -1) if radar else None
+        tx_mask = self.model.tx_mask(b) if radar else None
+        heat, reg = self.model(rd, image, lidar, mask, tx_mask)
+        return heat, reg, self.model.budget_loss()
 
 
 def mimo_summary(model: DeeperRadarModel) -> dict[str, Any]:
-    m = model.mimo
+    """The Rx design's state (mode, kappa, kept Rx, scores), with the Tx design's under "tx"
+    when the model has one."""
+    out = _design_summary(model.mimo, "n_rx", "rx")
+    if model.mimo_tx is not None:
+        out["tx"] = _design_summary(model.mimo_tx, "n_tx", "tx")
+    return out
+
+
+def _design_summary(m: MimoDesign, n_key: str, list_key: str) -> dict[str, Any]:
     return {
         "mode": m.config.mode,
         "kappa": float(m.kappa().detach()),
-        "n_rx": m.n_deploy() if m.learned else len(m.selected_rx()),
-        "rx": m.selected_rx(),
+        n_key: m.n_deploy() if m.learned else len(m.selected_rx()),
+        list_key: m.selected_rx(),
         "log_alpha": [round(float(v), 4) for v in m.log_alpha.detach()],
     }
+
+
+def _designs(model: DeeperRadarModel) -> list[MimoDesign]:
+    return [d for d in (model.mimo, model.mimo_tx) if d is not None]
 
 
 # --------------------------------------------------------------------------- training
@@ -171,16 +185,16 @@ def _train(
     check_stack_data(config, train_frames)
     torch.manual_seed(config.seed)
     model = DeeperRadarModel(profile, config.model).to(device)
-    if model.frontend is None:  # no radar: the design module has nothing to learn from
-        for p in model.mimo.parameters():
-            p.requires_grad_(False)
+    if model.frontend is None:  # no radar: the design modules have nothing to learn from
+        for design in _designs(model):
+            for p in design.parameters():
+                p.requires_grad_(False)
     step_module: nn.Module = TrainStep(model)
     if ctx.enabled:
         step_module = nn.parallel.DistributedDataParallel(step_module)
-    det_params = [
-        p for n, p in model.named_parameters() if not n.startswith("mimo.") and p.requires_grad
-    ]
-    mimo_params = [p for p in model.mimo.parameters() if p.requires_grad]
+    design_ids = {id(p) for d in _designs(model) for p in d.parameters()}
+    det_params = [p for p in model.parameters() if id(p) not in design_ids and p.requires_grad]
+    mimo_params = [p for d in _designs(model) for p in d.parameters() if p.requires_grad]
     groups: list[dict[str, Any]] = [{"params": det_params, "lr": config.lr}]
     if mimo_params:
         groups.append({"params": mimo_params, "lr": config.lr_mimo})
@@ -217,7 +231,8 @@ def _train(
     t0, frames_seen = time.perf_counter(), 0
     for step in range(start_step, config.steps):
         model.train()
-        model.mimo.tau = temperature_at(step, config.steps, config.tau_start, config.tau_end)
+        for design in _designs(model):
+            design.tau = temperature_at(step, config.steps, config.tau_start, config.tau_end)
         idx = batch_order(config.seed, step, config.batch_size, len(train_frames))
         n_pos = float(train_frames.regmask[np.sort(idx)].sum())  # centres in the global batch
         b = to_tensors(train_frames, idx[ctx.rank :: ctx.world], model, device)
@@ -226,7 +241,8 @@ def _train(
         terms = {"focal": focal_sum(heat, b["heat"]), "l1": l1_sum(reg, b["reg"], b["regmask"])}
         # DDP averages gradients over ranks: scale the local share so the sum is the global loss.
         task = total_loss(terms, n_pos, config.reg_weight) * ctx.world
-        loss = task + (budget if model.mimo.config.mode == "budget" else 0.0 * budget)
+        in_budget = any(d.config.mode == "budget" for d in _designs(model))
+        loss = task + (budget if in_budget else 0.0 * budget)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
@@ -247,6 +263,11 @@ def _train(
                     "loss": float(vals[0]),
                     "kappa": float(model.mimo.kappa().detach()),
                     "n_rx": mimo_summary(model)["n_rx"],
+                    **(
+                        {}
+                        if model.mimo_tx is None
+                        else {"n_tx": float(model.mimo_tx.kappa().detach())}
+                    ),
                     "tau": model.mimo.tau,
                     "frames_per_s": frames_seen / max(time.perf_counter() - t0, 1e-9),
                     "elapsed_s": time.perf_counter() - t0,

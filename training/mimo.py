@@ -19,7 +19,7 @@ receivers by learned score ``log alpha``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +35,10 @@ POOL_SIZE = 9
 N_UNIFORM = 3
 SOBOL_SEED_BASE = 7000  # the Sobol layouts for n_R use seed SOBOL_SEED_BASE + n_R
 _FLOAT32_EPS = float(np.finfo(np.float32).eps)
+
+# Which subsets the hardware can run (None: all). The Tx design uses the DDM decodability of
+# ``hwconfig.ddm_code``: a Tx set whose slot pattern repeats cannot be decoded.
+Admissible = Callable[[tuple[int, ...]], bool]
 
 
 @dataclass(frozen=True)
@@ -159,20 +163,33 @@ def _distinct_subsets_in_order(
     return out
 
 
-def heuristic_pool(rx_az: Sequence[float], n_active: int) -> list[tuple[int, ...]]:
-    """The fixed pool of 9 layouts for ``n_active`` Rx: 3 uniform, then 6 Sobol.
+def heuristic_pool(
+    rx_az: Sequence[float], n_active: int, admissible: Admissible | None = None
+) -> list[tuple[int, ...]]:
+    """The fixed pool of 9 layouts for ``n_active`` elements: 3 uniform, then 6 Sobol.
 
     All 9 are distinct whenever 9 subsets of that size exist (every 2 <= n_R < N_R on the
     16-Rx array); otherwise (n_R = N_R: only the full array) the distinct ones repeat in order.
+    With ``admissible``, a layout the hardware cannot run is dropped and the Sobol draw fills
+    its place (a uniform one that fails moves the next uniform up).
     """
     n_rx = len(rx_az)
     if not 1 <= n_active <= n_rx:
         raise ConfigError(f"n_active must be in 1..{n_rx}, got {n_active}")
     uniform = uniform_layouts(rx_az, n_active)
+    if admissible is not None:
+        uniform = [u for u in uniform if admissible(u)]
     pool = list(dict.fromkeys(uniform))
-    pool += sobol_layouts(n_rx, n_active, POOL_SIZE - len(pool), exclude=pool)
+    if admissible is None:
+        pool += sobol_layouts(n_rx, n_active, POOL_SIZE - len(pool), exclude=pool)
+    else:  # draw spares for the layouts the rule drops
+        drawn = sobol_layouts(n_rx, n_active, 4 * POOL_SIZE, exclude=pool)
+        pool += [d for d in drawn if admissible(d)][: POOL_SIZE - len(pool)]
+    if not pool:
+        raise ConfigError(f"no admissible layout of {n_active} of {n_rx} elements")
+    uniform = uniform or pool[:1]
     if len(pool) < POOL_SIZE:  # fewer distinct subsets than slots: the 3 uniform, then cycle
-        pool = uniform + [pool[i % len(pool)] for i in range(POOL_SIZE - N_UNIFORM)]
+        pool = uniform + [pool[i % len(pool)] for i in range(POOL_SIZE - len(uniform))]
     return pool
 
 
@@ -223,6 +240,29 @@ def relaxed_topk(scores: Tensor, kappa: Tensor, tau: float, eps: float) -> Tenso
     return m.clamp(0.0, 1.0)
 
 
+def admissible_topk(scores: Tensor, k: int, admissible: Admissible) -> Tensor:
+    """0/1 mask of the best-scoring admissible k-subset found greedily, (N,).
+
+    The top k by score when admissible; else the lowest-ranked members are swapped, one at a
+    time, for the next candidates in score order until the subset is admissible.
+    """
+    order = [int(i) for i in torch.argsort(-scores.detach(), stable=True)]
+    chosen = order[:k]
+    best: list[int] | None = chosen if admissible(tuple(sorted(chosen))) else None
+    for out_pos in range(k - 1, -1, -1):
+        for cand in order[k:]:
+            if best is not None:
+                break
+            trial = [*chosen[:out_pos], *chosen[out_pos + 1 :], cand]
+            if admissible(tuple(sorted(trial))):
+                best = trial
+    if best is None:
+        raise ConfigError(f"no admissible subset of {k} among {len(order)} elements")
+    mask = torch.zeros(len(order))
+    mask[best] = 1.0
+    return mask
+
+
 def hard_topk(scores: Tensor, k: int) -> Tensor:
     """0/1 mask (..., N) with exactly ``k`` ones at the largest ``scores``."""
     idx = torch.topk(scores, k, dim=-1).indices  # (..., k)
@@ -250,9 +290,12 @@ class MimoDesign(nn.Module):
     used to order the uniform heuristic layouts along the aperture.
     """
 
-    def __init__(self, rx_az: Sequence[float], config: MimoConfig) -> None:
+    def __init__(
+        self, rx_az: Sequence[float], config: MimoConfig, admissible: Admissible | None = None
+    ) -> None:
         super().__init__()
         self.config = config
+        self.admissible = admissible
         self.n_rx = len(rx_az)
         self.kappa_min = float(config.kappa_min)
         self.kappa_max = float(config.kappa_max if config.kappa_max is not None else self.n_rx)
@@ -266,7 +309,7 @@ class MimoDesign(nn.Module):
                 )
         self.tau = config.tau
         self.layout = (
-            heuristic_pool(rx_az, int(config.n_active or 0))[config.layout]
+            heuristic_pool(rx_az, int(config.n_active or 0), admissible)[config.layout]
             if config.mode == "heuristic"
             else None
         )
@@ -343,11 +386,14 @@ class MimoDesign(nn.Module):
         return (soft - soft.detach()) + hard  # exactly hard forward, soft gradient
 
     def hard_mask(self) -> Tensor:
-        """Deploy-time 0/1 mask (N_R,): the layout, or top-round(kappa) by log alpha."""
+        """Deploy-time 0/1 mask (N_R,): the layout, or top-round(kappa) by log alpha (the best
+        admissible subset of that size when the module has an ``admissible`` rule)."""
         if self.layout is not None:
             mask = torch.zeros(self.n_rx)
             mask[list(self.layout)] = 1.0
             return mask
+        if self.admissible is not None:
+            return admissible_topk(self.log_alpha.detach(), self.n_deploy(), self.admissible)
         return hard_topk(self.log_alpha.detach(), self.n_deploy())
 
     def selected_rx(self) -> list[int]:

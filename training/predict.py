@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from deeperradar.hwconfig.errors import DataError
+
 from .eval.ap import evaluate
 from .frames import FrameSet
 from .model import DeeperRadarModel
@@ -17,18 +19,41 @@ from .selection import to_tensors
 def predict(
     model: DeeperRadarModel, frames: FrameSet, batch_size: int = 16, device: str = "cpu"
 ) -> list[np.ndarray]:
-    """Deploy-time predictions (hard mask) per frame: a list of (K, 8) arrays."""
+    """Deploy-time predictions (hard masks) per frame: a list of (K, 8) arrays.
+
+    Frames simulated with only some Tx transmitting (``frames.meta["tx"]``, what a deployed
+    radar delivers) are decoded as the radar's runtime decodes them (the gap of the silent
+    slots); they must be the model's own Tx set. Frames of all Tx use the training decoding.
+    """
     model.eval()
     dev = torch.device(device)
     out: list[np.ndarray] = []
     hard = model.mimo.hard_mask().to(dev)
+    transmitted = transmitted_tx(model, frames)
+    tx_hard = None if model.mimo_tx is None else model.mimo_tx.hard_mask().to(dev)
     for start in range(0, len(frames), batch_size):
         idx = np.arange(start, min(start + batch_size, len(frames)))
         b = to_tensors(frames, idx, model, dev)
-        mask = hard[None].expand(len(idx), -1) if model.frontend is not None else None
-        boxes = model.predict(b["rd"], b["image"], b["lidar"], mask)  # (B, K, 8)
+        radar = model.frontend is not None
+        mask = hard[None].expand(len(idx), -1) if radar else None
+        tx_mask = tx_hard[None].expand(len(idx), -1) if radar and tx_hard is not None else None
+        boxes = model.predict(b["rd"], b["image"], b["lidar"], mask, tx_mask, transmitted)
         out.extend(boxes.cpu().numpy().astype(np.float32))
     return out
+
+
+def transmitted_tx(model: DeeperRadarModel, frames: FrameSet) -> list[int] | None:
+    """The Tx the frames' radar ran (None: all), checked against the model's Tx set."""
+    tx = frames.meta.get("tx")
+    if tx is None or model.frontend is None:
+        return None
+    tx = [int(t) for t in tx]
+    if tx != model.selected_tx():
+        raise DataError(
+            f"frames were simulated with Tx {tx} transmitting, the model runs Tx "
+            f"{model.selected_tx()}: evaluate it on frames of its own Tx set"
+        )
+    return tx
 
 
 def evaluate_model(

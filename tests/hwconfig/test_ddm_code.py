@@ -59,11 +59,3 @@ def test_check_decodable_refuses_a_repeating_set(mini: Profile) -> None:
         ddm.check_decodable(mini, [5, 0])
     with pytest.raises(ConfigError, match="empty"):
         ddm.check_decodable(mini, [])
-
-
-def test_decodable_ranking_skips_a_repeating_set(mini: Profile) -> None:
-    order = [0, 4, 7, 1, 2, 3, 5, 6, 8, 9, 10, 11]
-    assert ddm.decodable_subsets_in_order(mini, order, 3) == [0, 4, 7]  # odd: kept as ranked
-    assert ddm.decodable_subsets_in_order(mini, order, 2) == [0, 7]  # (0, 4) repeats: swap 4
-    with pytest.raises(ConfigError, match="permutation"):
-        ddm.decodable_subsets_in_order(mini, [0, 1], 2)
