@@ -6,6 +6,12 @@ ground truth in the radar frame and its ignore flags, so anyone can recompute th
 either protocol (``training.eval.preds.ap_from_dump``). Cars that no sensor could observe
 (``Sample.ignore``) are scored as KITTI's DontCare by default; ``--ignored miss`` is the
 earlier protocol, where every car counts. RADIal's recordings carry no flags (all False).
+
+A checkpoint with a Tx design (``--tx-mode`` other than ``all``) deploys to a radar that
+transmits only its kept Tx, so by default it is evaluated on frames simulated with only those
+Tx (decoded as the runtime decodes them); ``--tx-frames all`` evaluates it on frames of every
+Tx instead (the training data, its hard Tx mask applied). RADIal's recordings had every Tx
+transmitting: a Tx-design checkpoint on RADIal needs ``--tx-frames all``.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import logging
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from deeperradar.hwconfig.cli_common import add_version_flag, fail, guarded
 from deeperradar.hwconfig.errors import DeeperRadarError
@@ -42,6 +49,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dump-preds", type=Path, default=None, help="predictions JSONL")
     ap.add_argument("--cache-dir", type=Path, default=None, help="frame cache directory")
     ap.add_argument("--profile", default=None, help="refuse a checkpoint of another profile")
+    ap.add_argument(
+        "--tx-frames",
+        default="kept",
+        choices=("kept", "all"),
+        help="a checkpoint with a Tx design: evaluate on frames where only its kept Tx "
+        "transmit (kept; default, what its radar delivers) or where every Tx does (all); "
+        "a checkpoint without one always sees every Tx",
+    )
     return add_version_flag(ap)
 
 
@@ -66,7 +81,13 @@ def _evaluate(args: argparse.Namespace) -> int:
             key = {"train": "n_train", "val": "n_val", "test": "n_test"}[args.split]
             cfg = replace(cfg, data=replace(cfg.data, **{key: args.n_frames}))
         cache = args.cache_dir or args.checkpoint.parent / "cache"
-        frames = frames_for(cfg, ck.profile, args.split, cache)
+        tx = ck.model.selected_tx() if uses_tx_subset(ck.model, args.tx_frames) else None
+        if tx is not None and cfg.data.source != "synthetic":
+            raise DeeperRadarError(
+                f"the checkpoint runs Tx {tx}, and {cfg.data.source} recordings had every Tx "
+                "transmitting: pass --tx-frames all to evaluate it on them"
+            )
+        frames = frames_for(cfg, ck.profile, args.split, cache, tx=tx)
         metrics, preds = evaluate_model(
             ck.model, frames, protocol=args.protocol, ignored=args.ignored
         )
@@ -75,6 +96,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             checkpoint=str(args.checkpoint),
             split=args.split,
             step=ck.step,
+            tx=frames.meta.get("tx"),  # the Tx the frames' radar ran (None: all)
             dataset=None if spec is None else spec.to_json(),  # what rescoring regenerates
         )
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -94,6 +116,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     keys = ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev", "ignored", "n_ignored")
     print(json.dumps({k: metrics[k] for k in keys}))
     return 0
+
+
+def uses_tx_subset(model: Any, tx_frames: str) -> bool:
+    """Whether the evaluation frames transmit only the model's kept Tx (``--tx-frames``)."""
+    return tx_frames == "kept" and model.mimo_tx is not None and model.frontend is not None
 
 
 if __name__ == "__main__":

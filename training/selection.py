@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from deeperradar.hwconfig.ddm_code import check_decodable
 from deeperradar.hwconfig.errors import ConfigError, DataError
 from deeperradar.hwconfig.profile import Profile
 
@@ -26,13 +27,24 @@ from .frames import FrameSet, build_frames
 from .model import DeeperRadarModel
 
 
-def dataset_for(config: TrainConfig, profile: Profile, split: str) -> Any:
-    """The map-style dataset of a split: the simulator, or RADIal recordings."""
+def dataset_for(
+    config: TrainConfig, profile: Profile, split: str, tx: Sequence[int] | None = None
+) -> Any:
+    """The map-style dataset of a split: the simulator, or RADIal recordings.
+
+    ``tx``: the Tx that transmit in the simulated radar (None: all); recordings cannot be
+    transmitted again with other Tx, so RADIal refuses a Tx subset.
+    """
     data = config.data
     size = {"train": data.n_train, "val": data.n_val, "test": data.n_test}[split]
     if data.source == "synthetic":
         scene = SceneConfig(use_radial_labels=data.radial_layouts)
-        return SyntheticDataset(profile, split, seed=data.data_seed, size=size, config=scene)
+        return SyntheticDataset(profile, split, seed=data.data_seed, size=size, config=scene, tx=tx)
+    if tx is not None:
+        raise ConfigError(
+            f"frames with Tx {list(tx)} transmitting need the simulator: RADIal's recordings "
+            "had every Tx transmitting and cannot be recorded again with a Tx subset"
+        )
     from .data.radial import RadialDataset  # the real recordings, read on demand
 
     assert data.radial_root is not None and data.radial_labels is not None  # DataConfig checks
@@ -72,9 +84,19 @@ def frames_for(
     split: str,
     cache_dir: Path | None,
     workers: int = 1,
+    tx: Sequence[int] | None = None,
 ) -> FrameSet:
-    """Cached frames of a split (every sensor, so every stack shares one cache)."""
-    ds = dataset_for(config, profile, split)
+    """Cached frames of a split (every sensor, so every stack shares one cache).
+
+    ``tx``: the Tx that transmit (ascending, a DDM-decodable set; None: all, the training
+    data). Frames of a subset are what a deployed radar running only those Tx delivers, the
+    data to evaluate a Tx-subset model on; their description, hence cache key, and
+    ``meta["tx"]`` name the list (absent for all Tx, so the caches of all-Tx frames stay).
+    """
+    tx_list = None if tx is None else check_decodable(profile, tx)
+    if tx_list == list(range(profile.n_tx)):
+        tx_list = None  # every Tx transmitting is the all-Tx radar: the same frames
+    ds = dataset_for(config, profile, split, tx_list)
     if len(ds) == 0:
         raise DataError(f"split {split!r} has no frames")
     description = {
@@ -86,6 +108,8 @@ def frames_for(
         "bev_stride": config.model.detector.bev_stride,
         "modalities": list(dataset_modalities(ds)),
     }
+    if tx_list is not None:
+        description["tx"] = tx_list
     grid = PolarGrid.for_profile(profile, config.model.detector.bev_stride)
     return build_frames(ds, profile, grid, description, cache_dir, workers)
 

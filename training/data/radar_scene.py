@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -379,13 +380,16 @@ def simulate_radar(
     config: RadarSceneConfig,
     weather: Weather,
     errors: ArrayErrors | None = None,
+    tx: Sequence[int] | None = None,
 ) -> tuple[ComplexArray, int]:
     """The radar's frame for a scene: complex64 (n_chirp, n_sample, n_rx) in ADC counts, after
     int16 quantisation, and the number of I/Q values that saturated. ``errors``: the radar
-    instance's channel errors (None: a perfect array)."""
+    instance's channel errors (None: a perfect array); ``tx``: the Tx that transmit (None:
+    all). A Tx subset sees the same scatterers and the same noise draws (the noise does not
+    depend on which Tx transmit), so only the Tx's echoes change."""
     scatterers = scene_scatterers(scene, profile, rng, config, weather)
     adc = simulate_adc(
-        profile, scatterers, noise_std=config.noise_std(profile), rng=rng, errors=errors
+        profile, scatterers, tx=tx, noise_std=config.noise_std(profile), rng=rng, errors=errors
     )  # (C, N, R)
     iq, stats = quantize_with_stats(adc, profile)  # (C, N, R, 2) int16
     if stats.saturated:

@@ -11,6 +11,7 @@ frame sets (blocks of consecutive frames, see ``scenes.split_of_frame``).
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from deeperradar.hwconfig.array_errors import (
     draw_array_errors,
 )
 from deeperradar.hwconfig.errors import ConfigError, DataError
+from deeperradar.hwconfig.geometry import validate_tx
 from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .camera import CameraConfig, render_image
@@ -155,7 +157,12 @@ class Sample:
 
 
 class SyntheticDataset:
-    """Map-style dataset of simulated frames; ``len(ds)`` and ``ds[i] -> Sample``."""
+    """Map-style dataset of simulated frames; ``len(ds)`` and ``ds[i] -> Sample``.
+
+    ``tx`` lists the Tx that transmit (ascending; None: all 12, the training data): a
+    deployed radar with a Tx subset records the same scenes, camera images and LiDAR scans,
+    and the same radar noise, with only those Tx's echoes in its ADC.
+    """
 
     def __init__(
         self,
@@ -164,6 +171,7 @@ class SyntheticDataset:
         seed: int = 0,
         size: int | None = None,
         config: SceneConfig | None = None,
+        tx: Sequence[int] | None = None,
     ) -> None:
         if split not in SPLIT_IDS:
             raise ConfigError(f"split must be one of {SPLITS}, got {split!r}")
@@ -173,6 +181,9 @@ class SyntheticDataset:
         self.split = split
         self.seed = int(seed)
         self.config = config if config is not None else SceneConfig()
+        # The Tx that transmit (None: all). Kept out of SceneConfig: the scenes, camera and
+        # LiDAR are the same whichever Tx the radar runs, and the config names the caches.
+        self.tx = None if tx is None else validate_tx(self.profile, tx)
         self._fov = float(np.max(np.abs(self.profile.angles)))
         self._frames: dict[int, npt.NDArray[np.float64]] = {}
         self._order = np.zeros(0, dtype=np.int64)
@@ -273,7 +284,7 @@ class SyntheticDataset:
         weather = cfg.weather
         if "radar" in cfg.modalities:
             adc, saturated = simulate_radar(
-                scene, p, rng_radar, cfg.radar_config(), weather, self.array_errors
+                scene, p, rng_radar, cfg.radar_config(), weather, self.array_errors, self.tx
             )
         else:
             adc, saturated = np.zeros((p.n_chirp, p.n_sample, p.n_rx), np.complex64), 0
