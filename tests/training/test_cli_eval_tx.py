@@ -45,7 +45,8 @@ def test_eval_uses_frames_of_the_checkpoints_own_tx(run: Path, tmp_path: Path) -
     assert own_m["n_frames"] == every_m["n_frames"] == 2
     # the frame caches beside the checkpoint: the all-Tx one training built, and the kept one
     metas = [json.loads(p.read_text()) for p in (run / "cache").glob("frames-*/meta.json")]
-    assert sorted(str(m.get("tx")) for m in metas if m["split"] == "test") == sorted([str(kept), "None"])
+    tests = sorted(str(m.get("tx")) for m in metas if m["split"] == "test")
+    assert tests == sorted([str(kept), "None"])
 
 
 def test_eval_help_says_which_frames() -> None:
