@@ -1,4 +1,5 @@
-"""``deeperradar-export CHECKPOINT --out DIR [--n-rx N | --rx 0,3,...] [--int8] [--sign-key K]``.
+"""``deeperradar-export CHECKPOINT --out DIR [--n-rx N | --rx 0,3,...] [--n-tx N | --tx 0,3,...]
+[--int8] [--sign-key K]``.
 
 Parses the flags into an ``ExportConfig`` and calls ``run_export``; a project error is one
 line on stderr and exit status 2, never a traceback. The exporter (torch, onnx) is imported
@@ -29,6 +30,16 @@ def build_parser() -> argparse.ArgumentParser:
     pick = ap.add_mutually_exclusive_group()
     pick.add_argument("--n-rx", type=int, help="keep the top-N receivers by learned score")
     pick.add_argument("--rx", help="keep exactly these receivers, e.g. 0,3,7")
+    pick_tx = ap.add_mutually_exclusive_group()
+    pick_tx.add_argument(
+        "--n-tx",
+        type=int,
+        help="keep the top-N transmitters by learned score, as a DDM-decodable set "
+        "(default: the checkpoint's Tx design; every Tx for a checkpoint without one)",
+    )
+    pick_tx.add_argument(
+        "--tx", help="keep exactly these transmitters, e.g. 0,3,7 (refused if not decodable)"
+    )
     ap.add_argument("--stack", choices=STACKS, help="the stack to export (must be the model's)")
     ap.add_argument("--int8", action="store_true", help="INT8 static quantisation")
     ap.add_argument("--force", action="store_true", help="replace a non-empty --out")
@@ -75,6 +86,8 @@ def _export(args: argparse.Namespace) -> int:
         out=args.out,
         n_rx=args.n_rx,
         rx=None if args.rx is None else tuple(parse_rx_list(args.rx)),
+        n_tx=args.n_tx,
+        tx=None if args.tx is None else tuple(parse_rx_list(args.tx, "--tx")),
         stack=args.stack,
         int8=args.int8,
         force=args.force,
@@ -93,6 +106,9 @@ def _export(args: argparse.Namespace) -> int:
         "out": str(result.out),
         "stack": man.stack,
         "rx": list(man.active_rx),
+        "tx": list(man.channels.tx),
+        "n_tx": len(man.channels.tx),
+        "max_velocity_mps": m["tx_choice"]["max_velocity_mps"],  # of the Tx set's DDM code
         "precision": man.precision,
         "sha256": man.onnx.sha256,
         "signed": args.sign_key is not None,

@@ -1,11 +1,15 @@
-"""The export, end to end: checkpoint + chosen Rx -> verified ONNX graph, manifest, channels.
+"""The export, end to end: checkpoint + chosen Rx and Tx -> verified ONNX graph, manifest,
+channels.
 
 ``run_export(ExportConfig(...))`` loads the checkpoint weights-only, picks and validates the
-receivers, builds the deploy model (design module stripped, mask folded into the steering),
-exports it with the dynamo exporter, checks the graph (``onnx.checker`` full check, no
-design-module operators, the radar input has n_R receivers), runs it in ONNX Runtime against
-the PyTorch source model on held-out simulated frames (every box field within tolerance,
-paired one to one: ``export.verify``; AP within 0.1 points), optionally quantises it to INT8
+receivers and the transmitters (``export.select``), builds the deploy model (design modules
+stripped, masks folded into the steering and the DDM decoding), exports it with the dynamo
+exporter, checks the graph (``onnx.checker`` full check, no design-module operators, the radar
+input has n_R receivers), runs it in ONNX Runtime against the PyTorch source model on held-out
+frames simulated with only the kept Tx transmitting, as the deployed radar delivers them (every
+box field within tolerance, paired one to one: ``export.verify``; AP within 0.1 points; the
+torch reference decodes them with the hard Tx mask and ``transmitted``), optionally quantises
+it to INT8
 and gates that against the fp32 graph (``export.int8_gate``), and only then writes
 ``DIR/model.onnx``, ``DIR/manifest.json`` and ``DIR/channels.json`` in one atomic rename;
 with ``sign_key`` also ``DIR/signature.json`` (Ed25519 over the three files' hashes,
@@ -60,7 +64,7 @@ from .onnx_io import (
     write_dir,
 )
 from .quantize import quantize_int8
-from .select import RxChoice, choose_rx
+from .select import RxChoice, TxChoice, choose_rx, choose_tx
 from .signing import load_signing_key, sign_files
 from .verify import AP_TOL, ap_gap, ap_summary, compare_boxes, session
 
@@ -79,6 +83,8 @@ class ExportConfig:
     out: Path
     n_rx: int | None = None
     rx: tuple[int, ...] | None = None
+    n_tx: int | None = None
+    tx: tuple[int, ...] | None = None
     stack: str | None = None
     int8: bool = False
     force: bool = False
@@ -92,8 +98,9 @@ class ExportConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "checkpoint", Path(self.checkpoint))
         object.__setattr__(self, "out", Path(self.out))
-        if self.rx is not None:
-            object.__setattr__(self, "rx", tuple(self.rx))
+        for name in ("rx", "tx"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, tuple(getattr(self, name)))
         for name in ("verify_frames", "ap_frames", "calib_frames", "threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -116,6 +123,7 @@ class ExportResult:
     manifest: Manifest
     choice: RxChoice
     metrics: dict[str, Any] = field(default_factory=dict)
+    tx_choice: TxChoice | None = None  # None only for results made before Tx selection
 
 
 def _plain(value: Any) -> Any:
@@ -131,9 +139,16 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def held_out_frames(ckpt: Checkpoint, split: str, count: int) -> list[Frame]:
-    """The first ``count`` frames of ``split`` of the checkpoint's own data configuration."""
-    ds = dataset_for(ckpt.config, ckpt.profile, split)
+def held_out_frames(
+    ckpt: Checkpoint, split: str, count: int, tx: tuple[int, ...] | None = None
+) -> list[Frame]:
+    """The first ``count`` frames of ``split`` of the checkpoint's own data configuration.
+
+    ``tx``: the Tx that transmit (None or all: every Tx); a subset gives what the deployed
+    radar delivers (same scenes, only those Tx's echoes), which needs the simulator.
+    """
+    subset = None if tx is None or tx == tuple(range(ckpt.profile.n_tx)) else list(tx)
+    ds = dataset_for(ckpt.config, ckpt.profile, split, subset)
     n = min(count, len(ds))
     if n < 1:
         raise ExportError(f"the checkpoint's data configuration has no {split!r} frames")
@@ -205,7 +220,7 @@ def _quantize_and_gate(
     The metrics returned describe the INT8 graph; the fp32 graph's own figures, which the
     gate compares against, move under ``fp32_reference``.
     """
-    calib = held_out_frames(ckpt, CALIBRATION_SPLIT, config.calib_frames)
+    calib = held_out_frames(ckpt, CALIBRATION_SPLIT, config.calib_frames, deploy.tx)
     calib_feeds = [deploy_feeds(deploy, f.iq, f.image, f.lidar) for f in calib]
     final = onnx.load_from_string(quantize_int8(fp32, calib_feeds))
     check_model(final)
@@ -247,15 +262,22 @@ def run_export(config: ExportConfig) -> ExportResult:
             f"{config.stack!r} model to export"
         )
     choice = choose_rx(model.mimo, config.n_rx, config.rx)
-    channels = ChannelConfig.for_profile(ckpt.profile, choice.rx)
-    deploy = DeployModel(model, choice.rx).eval()
+    tx_choice = choose_tx(model.mimo_tx, ckpt.profile, config.n_tx, config.tx)
+    channels = ChannelConfig.for_profile(ckpt.profile, choice.rx, tx_choice.tx)
+    deploy = DeployModel(model, choice.rx, tx_choice.tx).eval()
     log.info("export: stack %s, %d Rx %s (%s)", deploy.stack, choice.n_rx, choice.rx, choice.how)
+    log.info(
+        "export: %d Tx %s (%s), unambiguous velocity +-%.2f m/s",
+        tx_choice.n_tx, tx_choice.tx, tx_choice.how, tx_choice.max_velocity_mps,
+    )  # fmt: skip
 
     n_frames = max(config.verify_frames, config.ap_frames)
     log.info("export: simulating %d held-out %s frames", n_frames, VERIFY_SPLIT)
-    frames = held_out_frames(ckpt, VERIFY_SPLIT, n_frames)
+    frames = held_out_frames(ckpt, VERIFY_SPLIT, n_frames, tx_choice.tx)
     feeds = [deploy_feeds(deploy, f.iq, f.image, f.lidar) for f in frames]
-    torch_boxes = [source_boxes(model, choice.rx, f.iq, f.image, f.lidar) for f in frames]
+    torch_boxes = [
+        source_boxes(model, choice.rx, f.iq, f.image, f.lidar, tx_choice.tx) for f in frames
+    ]
 
     log.info("export: tracing the deploy model to ONNX")
     fp32 = export_onnx(deploy, feeds[0])
@@ -291,6 +313,7 @@ def run_export(config: ExportConfig) -> ExportResult:
         "ms_per_frame_fp32": _ms_per_frame(sess, feeds[:nv]),
         "threads": config.threads,
         "rx_choice": {"how": choice.how, "scores": choice.scores},
+        "tx_choice": tx_choice.to_dict(),  # n_T, the Tx and their unambiguous velocity
     }
     final, precision = fp32, "fp32"
     metrics["ap_onnx"] = ap_onnx  # the shipped graph's AP, whatever its precision
@@ -312,4 +335,4 @@ def run_export(config: ExportConfig) -> ExportResult:
     if signer is not None:
         files[SIGNATURE_FILE] = sign_files(signer, files)
     out = write_dir(config.out, files, config.force)
-    return ExportResult(out, manifest, choice, metrics)
+    return ExportResult(out, manifest, choice, metrics, tx_choice)

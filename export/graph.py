@@ -2,10 +2,12 @@
 
 Inputs are what the vehicle delivers, with no batch axis: ``radar_adc`` int16 ``(n_chirp, n_R,
 n_sample, 2)`` in the ``hwconfig.adc`` wire layout of the active Rx, ``image`` uint8 ``(H, W,
-3)``, ``lidar_grid`` float32 ``(4, A, N)`` -- only those the stack uses. The design module is
-gone: its hard mask lives on as the choice of Rx, folded into the front-end's steering
-(``frontend_graph.RadarFrontendGraph``). The detector and its box decoding are the trained
-ones, shared (not copied) with the source model. Output: ``boxes`` float32 ``(K, 8)``.
+3)``, ``lidar_grid`` float32 ``(4, A, N)`` -- only those the stack uses. The design modules are
+gone: their hard masks live on as the choice of Rx and of Tx, folded into the front-end's
+steering and DDM decoding (``frontend_graph.RadarFrontendGraph``): the radar transmits only the
+kept Tx (``TX_EN_MASK``), so the graph decodes with the gap they leave. The detector and its
+box decoding are the trained ones, shared (not copied) with the source model. Output:
+``boxes`` float32 ``(K, 8)``.
 """
 
 from __future__ import annotations
@@ -25,13 +27,20 @@ from .frontend_graph import RadarFrontendGraph
 
 
 class DeployModel(nn.Module):
-    """Active-Rx ADC (+ image, LiDAR grid) -> boxes (K, 8): front-end, detector, decode."""
+    """Active-Rx ADC (+ image, LiDAR grid) -> boxes (K, 8): front-end, detector, decode.
 
-    def __init__(self, model: DeeperRadarModel, rx: Sequence[int]) -> None:
+    ``tx``: the Tx the radar transmits (ascending; None: all of them).
+    """
+
+    def __init__(
+        self, model: DeeperRadarModel, rx: Sequence[int], tx: Sequence[int] | None = None
+    ) -> None:
         super().__init__()
         cfg = model.config
         self.stack = model.stack
         self.rx = tuple(int(r) for r in rx)
+        every_tx = tuple(range(model.profile.n_tx))
+        self.tx = every_tx if tx is None else tuple(int(t) for t in tx)
         self.has_radar = cfg.detector.has_radar
         self.has_camera = cfg.detector.has_camera
         self.has_lidar = cfg.detector.has_lidar
@@ -42,8 +51,12 @@ class DeployModel(nn.Module):
                     f"the model was trained with the {cfg.frontend.method!r} DDM decoding; the "
                     "deploy front-end implements the 'gap' method only"
                 )
-            self.frontend = RadarFrontendGraph(
-                model.profile, self.rx, cfg.detector.floor_db, cfg.frontend.window
+            args = (model.profile, self.rx, cfg.detector.floor_db, cfg.frontend.window)
+            # every Tx: the graph's default (and the front-end before it took a Tx subset)
+            self.frontend = (
+                RadarFrontendGraph(*args)
+                if self.tx == every_tx
+                else RadarFrontendGraph(*args, tx=self.tx)  # type: ignore[call-arg]
             )
         self.detector = model.detector
         self.profile = model.profile
@@ -124,19 +137,31 @@ def source_boxes(
     iq: np.ndarray | None,
     image: np.ndarray | None,
     lidar: np.ndarray | None,
+    tx: Sequence[int] | None = None,
 ) -> np.ndarray:
     """What the source (training) model predicts for one frame with the deploy mask, (K, 8).
 
     The reference the export is verified against: the torch front-end on all 16 Rx under the
-    hard 0/1 mask of ``rx``, the detector and its decoding.
+    hard 0/1 mask of ``rx``, the detector and its decoding. ``tx``: the Tx that transmitted
+    ``iq`` (None: all): the torch twin then weighs the virtual array by their hard 0/1 Tx mask
+    and decodes as the deployed radar does (``transmitted``, the gap they leave). A model
+    without a Tx design on all Tx is decoded exactly as in training.
     """
     cfg = model.config.detector
+    p = model.profile
     radar = img = lid = None
-    if cfg.has_radar and iq is not None:
-        mask = torch.zeros(1, model.profile.n_rx)
+    if cfg.has_radar and iq is not None and model.frontend is not None:
+        mask = torch.zeros(1, p.n_rx)
         mask[0, list(rx)] = 1.0
+        subset = tx is not None and tuple(tx) != tuple(range(p.n_tx))
+        tx_mask = None
+        if subset or model.mimo_tx is not None:
+            tx_mask = torch.zeros(1, p.n_tx)
+            tx_mask[0, list(range(p.n_tx)) if tx is None else list(tx)] = 1.0
+        transmitted = [int(t) for t in tx] if subset and tx is not None else None
         adc = torch.from_numpy(to_complex(iq))[None]  # (1, C, N, 16) complex64
-        radar = model.radar_input(adc, mask)  # (1, A, N)
+        rd = model.frontend.range_doppler(adc)  # the range-Doppler cube of all 16 Rx
+        radar = model.radar_input_rd(rd, mask, tx_mask, transmitted)  # (1, A, N)
     if cfg.has_camera and image is not None:
         img = model.image_input(torch.from_numpy(np.ascontiguousarray(image))[None])
     if cfg.has_lidar and lidar is not None:

@@ -1,22 +1,28 @@
-"""Which receivers an export keeps: the learned budget, the top-N by learned score, or a list.
+"""Which receivers and transmitters an export keeps: the learned budget, the top-N by learned
+score, or a list.
 
-The choice is made once, from the design module of a checkpoint, and validated here so that
+The choice is made once, from the design modules of a checkpoint, and validated here so that
 every later stage (folding, graph, manifest, CAN) sees a checked, ascending tuple of profile
-Rx indices with ``MIN_ACTIVE_RX <= n_R <= n_rx``.
+Rx indices with ``MIN_ACTIVE_RX <= n_R <= n_rx``, and of Tx indices that the radar's DDM code
+can decode (``hwconfig.ddm_code.check_decodable``: the slots they occupy do not repeat).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import torch
 
 from deeperradar.hwconfig.channels import MIN_ACTIVE_RX
+from deeperradar.hwconfig.ddm_code import check_decodable, is_decodable, max_velocity_mps
 from deeperradar.hwconfig.errors import ConfigError
-from deeperradar.training.mimo import MimoDesign
+from deeperradar.hwconfig.profile import Profile
+from deeperradar.training.mimo import MimoDesign, admissible_topk
 
 HOW = ("budget", "top-n", "explicit")
+TX_HOW = ("all", "budget", "top-n", "explicit")  # "all": the checkpoint has no Tx design
 
 
 @dataclass(frozen=True)
@@ -57,14 +63,14 @@ def check_count(n: int, n_rx: int) -> None:
         raise ConfigError(f"n_R must be in {MIN_ACTIVE_RX}..{n_rx}, got {n}")
 
 
-def parse_rx_list(text: str) -> list[int]:
-    """``"0,3,7"`` -> ``[0, 3, 7]`` (the CLI's ``--rx``); ConfigError for anything else."""
+def parse_rx_list(text: str, flag: str = "--rx") -> list[int]:
+    """``"0,3,7"`` -> ``[0, 3, 7]`` (the CLI's ``--rx``, ``--tx``); ConfigError otherwise."""
     parts = [s.strip() for s in text.split(",")]
     try:
         return [int(s) for s in parts]
     except ValueError as err:
         raise ConfigError(
-            f"--rx must be comma-separated integers like 0,3,7, got {text!r}"
+            f"{flag} must be comma-separated integers like 0,3,7, got {text!r}"
         ) from err
 
 
@@ -98,3 +104,97 @@ def choose_rx(
     chosen = tuple(mimo.selected_rx())
     check_count(len(chosen), total)
     return RxChoice(chosen, "budget", scores)
+
+
+@dataclass(frozen=True)
+class TxChoice:
+    """The kept transmitters (ascending profile indices), how they were chosen, what follows.
+
+    ``scores``: the Tx design module's learned ``log alpha`` of every Tx (None without a
+    learned Tx design); ``max_velocity_mps``: the unambiguous radial velocity of their DDM
+    code (``hwconfig.ddm_code.max_velocity_mps``).
+    """
+
+    tx: tuple[int, ...]
+    how: str
+    scores: tuple[float, ...] | None
+    max_velocity_mps: float
+
+    @property
+    def n_tx(self) -> int:
+        return len(self.tx)
+
+    def to_dict(self) -> dict[str, object]:
+        """The summary's and manifest metrics' record of the choice (JSON-ready)."""
+        return {
+            "tx": list(self.tx),
+            "n_tx": self.n_tx,
+            "how": self.how,
+            "max_velocity_mps": self.max_velocity_mps,
+            "scores": None if self.scores is None else list(self.scores),
+        }
+
+
+def check_tx_list(profile: Profile, tx: Sequence[int]) -> tuple[int, ...]:
+    """Validate an explicit Tx list (any order): known, distinct, decodable; ascending."""
+    values = list(tx)
+    if not all(isinstance(t, int) and not isinstance(t, bool) for t in values):
+        raise ConfigError(f"Tx indices must be integers, got {values}")
+    dup = sorted({t for t in values if values.count(t) > 1})
+    if dup:
+        raise ConfigError(f"Tx {dup} listed more than once in {values}")
+    unknown = [t for t in values if not 0 <= t < profile.n_tx]
+    if unknown:
+        raise ConfigError(
+            f"unknown Tx {unknown}: the profile's transmitters are 0..{profile.n_tx - 1}"
+        )
+    return tuple(check_decodable(profile, sorted(values)))
+
+
+def choose_tx(
+    mimo_tx: MimoDesign | None,
+    profile: Profile,
+    n_tx: int | None = None,
+    tx: Sequence[int] | None = None,
+) -> TxChoice:
+    """Pick the transmitters: ``tx`` as given, the top ``n_tx`` by learned score, or the design.
+
+    Default (both None): the Tx design module's deploy mask (its learned budget, its top-K or
+    its heuristic layout), every Tx for a checkpoint without a Tx design. Top-N ranks by
+    ``log alpha`` and keeps a decodable set (a repeating one swaps its lowest-ranked Tx for
+    the next, as the design module's own hard mask does); it needs learned scores. Every
+    choice is refused with ``check_decodable``'s message when its DDM slots repeat.
+    """
+    learned = mimo_tx is not None and mimo_tx.learned
+    scores = None if mimo_tx is None or not learned else _scores(mimo_tx)
+    if n_tx is not None and tx is not None:
+        raise ConfigError("give the number of transmitters or their list, not both")
+    if tx is not None:
+        return _tx_choice(profile, check_tx_list(profile, tx), "explicit", scores)
+    if n_tx is not None:
+        if isinstance(n_tx, bool) or not isinstance(n_tx, int):
+            raise ConfigError(f"n_T must be an integer, got {n_tx!r}")
+        if not 1 <= n_tx <= profile.n_tx:
+            raise ConfigError(f"n_T must be in 1..{profile.n_tx}, got {n_tx}")
+        if mimo_tx is None or scores is None:
+            what = "no Tx design" if mimo_tx is None else "a fixed heuristic Tx layout"
+            raise ConfigError(
+                f"this checkpoint has {what}, with no learned Tx scores to rank: pass the Tx list"
+            )
+        mask = admissible_topk(mimo_tx.log_alpha, n_tx, partial(is_decodable, profile))
+        kept = tuple(int(i) for i in torch.nonzero(mask).flatten())
+        return _tx_choice(profile, tuple(check_decodable(profile, kept)), "top-n", scores)
+    if mimo_tx is None:
+        return _tx_choice(profile, tuple(range(profile.n_tx)), "all", None)
+    kept = tuple(check_decodable(profile, mimo_tx.selected_rx()))
+    return _tx_choice(profile, kept, "budget", scores)
+
+
+def _scores(mimo: MimoDesign) -> tuple[float, ...]:
+    return tuple(float(v) for v in mimo.log_alpha.detach())
+
+
+def _tx_choice(
+    profile: Profile, tx: tuple[int, ...], how: str, scores: tuple[float, ...] | None
+) -> TxChoice:
+    return TxChoice(tx, how, scores, max_velocity_mps(profile, tx))
