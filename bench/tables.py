@@ -12,6 +12,9 @@ Sources:
   from the same rows as its JSON in the same run;
 - ``bench/results/demo.json``, ``bench/results/first_run.json``: rendered from the JSON by
   that bench's own ``table`` function;
+- ``docs/results/EXPERIMENT/table.md#N``: the N-th table an experiment's report wrote
+  (``python -m deeperradar.training.experiments.EXPERIMENT --report-only`` rewrites it from
+  the committed dumps);
 - ``demo-flags``: the flag table of ``deeperradar-demo``, from its argparse parser.
 
 ``python bench/tables.py`` rewrites every marked table; ``--check`` changes nothing and exits
@@ -51,8 +54,8 @@ def md_tables(text: str) -> list[str]:
     return tables
 
 
-def _bench_md(root: Path, name: str, index: int) -> str:
-    path = root / "bench" / "results" / name
+def _bench_md(root: Path, name: str, index: int, folder: str = "bench/results") -> str:
+    path = root / folder / name
     tables = md_tables(path.read_text(encoding="utf-8"))
     if not 1 <= index <= len(tables):
         raise ValueError(f"{path} has {len(tables)} tables, not a table #{index}")
@@ -100,6 +103,9 @@ def render(source: str, root: Path = ROOT) -> str:
     m = re.fullmatch(r"bench/results/((demo|first_run)(_\w+)?)\.json", source)
     if m is not None:  # e.g. first_run_nocache.json: bench/first_run.py --name first_run_nocache
         return bench_json(root, m.group(2), m.group(1))
+    m = re.fullmatch(r"docs/results/(\w+)/table\.md#(\d+)", source)
+    if m is not None:
+        return _bench_md(root, "table.md", int(m.group(2)), f"docs/results/{m.group(1)}")
     m = re.fullmatch(r"bench/results/([\w.-]+\.md)#(\d+)", source)
     if m is None:
         raise ValueError(f"unknown table source {source!r}")

@@ -20,6 +20,7 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -103,8 +104,10 @@ def load_split(
     cache_dir: Path | None,
     run: str = "",
     workers: int = 1,
+    tx: Sequence[int] | None = None,
 ) -> FrameSet:
-    """The cached frames of ``split`` for ``purpose`` (the test split only when unsealed)."""
+    """The cached frames of ``split`` for ``purpose`` (the test split only when unsealed);
+    ``tx``: frames where only those Tx transmitted (``selection.frames_for``)."""
     from .selection import frames_for
 
     if split not in SPLITS or purpose not in PURPOSES:
@@ -116,8 +119,9 @@ def load_split(
         )
     if purpose == "final" and split != "test":
         raise ConfigError(f"purpose 'final' reads the test split, not {split!r}")
-    record_event("read", split=split, purpose=purpose, run=run)
-    return frames_for(config, profile, split, cache_dir, workers)
+    extra = {} if tx is None else {"tx": [int(t) for t in tx]}
+    record_event("read", split=split, purpose=purpose, run=run, **extra)
+    return frames_for(config, profile, split, cache_dir, workers, tx)
 
 
 def frame_hashes(frames: FrameSet) -> list[str]:
