@@ -178,6 +178,14 @@ def _verdict(c: dict[str, Any], metric: str) -> str:
     return f"not resolved (smallest detectable {iv['mde80']:.1f})"
 
 
+def _label(cell: list[Any]) -> str:
+    """``R+C, Tx heuristic 3, Rx heuristic 16`` (``budget`` for a learned budget)."""
+    stack, tx_mode, n_tx, rx_mode, n_rx = cell
+    tx = "all Tx" if tx_mode == "all" else f"Tx {tx_mode}" + ("" if n_tx is None else f" {n_tx}")
+    rx = f"Rx {rx_mode}" + ("" if n_rx is None else f" {n_rx}")
+    return f"{stack}, {tx}, {rx}"
+
+
 def markdown(s: dict[str, Any], plan: TxPlan, steps: int) -> str:
     m = plan.metric
     name = "BEV AP@0.5" if m == "apbev" else m
@@ -195,7 +203,7 @@ def markdown(s: dict[str, Any], plan: TxPlan, steps: int) -> str:
     ]
     for c in s["cells"]:
         twin = _ci(c["twin_" + m]) if "twin_" + m in c else "= deploy"
-        nt = c["n_tx"] if c["n_tx"] is not None else "b"
+        nt = 12 if c["tx_mode"] == "all" else (c["n_tx"] if c["n_tx"] is not None else "b")
         nr = c["n_rx"] if c["n_rx"] is not None else "b"
         val = "" if c[f"val_{m}"] is None else f"{c[f'val_{m}']:.1f}"
         tr = "" if c[f"train_{m}"] is None else f"{c[f'train_{m}']:.1f}"
@@ -216,8 +224,7 @@ def markdown(s: dict[str, Any], plan: TxPlan, steps: int) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for c in s["comparisons"]:
-        a = " ".join(str(x) for x in c["a"])
-        b = " ".join(str(x) for x in c["b"])
+        a, b = _label(c["a"]), _label(c["b"])
         lines.append(
             f"| {c['kind']} | {a} | {b} | {len(c['seeds'])} | {_ci(c[m], '+')} | "
             f"{_ci(c['ap3d'], '+')} | {_verdict(c, m)} |"

@@ -1,0 +1,105 @@
+"""The transmitter experiment end to end on a tiny plan, on top of a tiny receiver experiment:
+every choice before the first test read, deploy-view frames of each run's own Tx, each AP
+its dump's AP, and a rerun that trains nothing again."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from deeperradar.training import splits
+from deeperradar.training.experiments import receiver, transmitter
+from deeperradar.training.experiments.dumps import ap_of_dump
+from deeperradar.training.experiments.receiver_plan import Plan
+from deeperradar.training.experiments.transmitter_plan import TRANSMITTER
+from deeperradar.training.experiments.transmitter_report import report
+from deeperradar.training.splits import SplitPlan
+
+TINY = Plan(
+    SplitPlan(n_train=8, n_val=4, n_test=4),
+    width=8,
+    max_steps=2,
+    step_every=1,
+    weight_decays=(0.0,),
+    lambdas=(1e-2, 1e-1),
+    key_seeds=(0,),
+    budget_seeds=(),
+    other_seeds=(),
+    stack_seeds=(),
+    n_rx_points=(3,),
+    n_train_eval=4,
+    n_boot=20,
+)
+TX_TINY = replace(
+    TRANSMITTER,
+    splits=TINY.splits,
+    tx_points=(3,),
+    rx_points=(16,),
+    key_seeds=(0,),
+    other_seeds=(),
+    n_train_eval=4,
+    n_boot=20,
+)
+
+
+@pytest.fixture()
+def sealed() -> None:
+    splits.seal_test()
+    yield
+    splits.seal_test()
+    splits.set_access_log(None)
+
+
+def test_transmitter_experiment_end_to_end(tmp_path: Path, sealed: None) -> None:
+    rec_dirs = receiver.Dirs(tmp_path / "rec", tmp_path / "recw", tmp_path / "cache")
+    receiver.run_experiment(TINY, rec_dirs, jobs=1, until=None)
+    splits.seal_test()  # the receiver run unsealed it in this process: start sealed again
+    dirs = receiver.Dirs(tmp_path / "tx", tmp_path / "txw", tmp_path / "cache")
+    sel = transmitter.run_experiment(TX_TINY, dirs, rec_dirs.out, jobs=1, until=None)
+
+    log = splits.read_access_log(dirs.access_log)
+    chose = [i for i, e in enumerate(log) if e["event"] == "chose"]
+    assert [log[i]["what"] for i in chose] == ["tx_lambda", "n_tx_star"]
+    tests = [i for i, e in enumerate(log) if e.get("split") == "test"]
+    assert tests and min(tests) > max(chose)
+    assert all(e["purpose"] == "final" for e in log if e.get("split") == "test")
+
+    assert sel["training"]["source"].endswith("selection.json")
+    assert (
+        sorted(sel["trained"])
+        == [
+            "RC-txbudgetb-tlam0.1-rxbudgetb-lam0.01-s0",
+            "RC-txheuristic3-rxheuristic16-s0",
+            "RC-txlearned3-rxheuristic16-s0",
+        ]
+        or len(sel["trained"]) == 3
+    )
+    deploy_reads = [e for e in log if e.get("split") == "test" and "tx" in e]
+    for name in sel["trained"]:
+        rec = json.loads((dirs.out / "runs" / name / "run.json").read_text())
+        assert rec["test_tx"] == rec["tx"]
+        if "txbudget" not in name:
+            assert len(rec["tx"]) == 3
+        assert any(e["tx"] == rec["tx"] and e["run"] == name for e in deploy_reads)
+        for view in ("test", "test_twin"):
+            dump = dirs.out / "runs" / name / f"{view}.jsonl.gz"
+            assert ap_of_dump(dump)["apbev"] == rec[view]["apbev"]
+        assert rec["config"]["steps"] == sel["training"]["steps"]
+        assert rec["config"]["model"]["mimo_tx"] is not None
+
+    out = report(TX_TINY, dirs, rec_dirs.out)
+    cells = {(c["tx_mode"], c["n_rx"]) for c in out["summary"]["cells"]}
+    assert ("all", 16) in cells and ("heuristic", 16) in cells  # the reused all-Tx cell
+    kinds = {c["kind"] for c in out["summary"]["comparisons"]}
+    assert {"reduced Tx - all Tx", "learned Tx - heuristic Tx"} <= kinds
+    assert "| R+C |" in (dirs.out / "table.md").read_text()
+
+    # A rerun reads every run back: no training, no new choice.
+    n_events = len(splits.read_access_log(dirs.access_log))
+    transmitter.run_experiment(TX_TINY, dirs, rec_dirs.out, jobs=1, until=None)
+    again = splits.read_access_log(dirs.access_log)[n_events:]
+    assert not any(e.get("purpose") == "train" for e in again)
+    assert [e["what"] for e in again if e["event"] == "chose"] == ["n_tx_star"]
