@@ -46,9 +46,9 @@ def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
         events.append(("read", split))
         return real_frames_for(config, profile, split, *args, **kw)
 
-    def dataset_for(config: Any, profile: Any, split: str) -> Any:
+    def dataset_for(config: Any, profile: Any, split: str, *args: Any, **kw: Any) -> Any:
         events.append(("read", split))  # the simulator itself, e.g. for the ignore flags
-        return real_dataset_for(config, profile, split)
+        return real_dataset_for(config, profile, split, *args, **kw)
 
     def save(dirs: Any, sel: dict[str, Any], what: str) -> None:
         events.append(("chose", what))
