@@ -8,8 +8,13 @@ DDM decoding and one MatMul for the beamformer. The layout (docs/frontend.md) ke
 pair beside the digit each stage contracts, so the only permutation on the whole frame is the
 first one, on the int16 input.
 
+With ``tx`` (the Tx the radar transmits, ``TX_EN_MASK``) the graph decodes a frame in which
+only those Tx transmitted, as ``range_azimuth(..., tx=tx)`` does: the gap test uses every slot
+they leave free, the gather reads only their slots and the beamformer's steering is the
+Tx x Rx subset's, normalised by D / (n_T * n_R).
+
 Shapes: C = W * S chirps (slot width W, S slots), N = Na * Nb samples (= range bins), R active
-Rx, T Tx, A angles, B range bins that DC removal changes.
+Rx, T enabled Tx, A angles, B range bins that DC removal changes.
 """
 
 from __future__ import annotations
@@ -44,12 +49,14 @@ class RadarFrontendGraph(nn.Module):
         rx: tuple[int, ...],
         floor_db: float,
         window: str | None = None,
+        tx: tuple[int, ...] | None = None,
         log_scale: bool = True,
     ) -> None:
         super().__init__()
-        consts = graph_constants(profile, tuple(rx), window)
+        consts = graph_constants(profile, tuple(rx), window, None if tx is None else tuple(tx))
         self.profile = profile
         self.rx = consts.rx
+        self.tx = consts.tx
         self.range_split = consts.range_split
         self.log_scale = log_scale
         self.tiny, self.log_a, self.log_b = log_affine(profile, floor_db)

@@ -18,7 +18,13 @@ changes the range bins where the window's spectrum is non-zero) is computed exac
 bins by a dense side product (``dc_bins``, ``dc_range``) whose map columns replace the main
 path's.
 
-Shapes: C chirps, N samples, R active Rx, T Tx, A angles, W slot width, S slots.
+With a Tx subset (``tx``) the radar transmitted only those Tx (``TX_EN_MASK``): the gap
+matrix tests every slot they leave free (``hwconfig.ddm_code.empty_slots``), the gather reads
+only their slots (offsets still counted from slot 0, the reference "Tx0" slot, whether Tx0
+transmits or not), and the steering covers the Tx x Rx subset with the normalisation
+D / (n_T * n_R) of ``runtime.dsp.range_azimuth(..., tx=)``, so the graph computes that chain.
+
+Shapes: C chirps, N samples, R active Rx, T enabled Tx, A angles, W slot width, S slots.
 """
 
 from __future__ import annotations
@@ -30,8 +36,9 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
+from deeperradar.hwconfig.ddm_code import check_decodable, empty_slots
 from deeperradar.hwconfig.errors import ConfigError
-from deeperradar.hwconfig.geometry import steering_matrix, validate_rx
+from deeperradar.hwconfig.geometry import TxList, steering_matrix, validate_rx
 from deeperradar.hwconfig.profile import Profile
 
 from .spectra import fft_window, window_name
@@ -89,7 +96,8 @@ def _stage_pair(n_outer: int, n_inner: int) -> tuple[ComplexArray, ComplexArray]
 
 @dataclass(frozen=True)
 class GraphConstants:
-    """The graph's constant tensors for one (profile, active Rx, window); float32, read-only.
+    """The graph's constant tensors for one (profile, active Rx, window, enabled Tx); float32,
+    read-only.
 
     window (C, 1, N, 2): Doppler x range window on the wire frame (C, R, N, re/im);
     doppler_first (2W, 2W): over (re/im, ch) -> (q, re/im);
@@ -100,12 +108,14 @@ class GraphConstants:
     spectrum (DC removal, range window, DFT) from one interleaved (n, re/im) wire line;
     doppler_dense (2C, 2C): window and DFT for the side path, rows (k, re/im) with k in
     (q, s) order, columns (chirp, re/im);
-    gap (S, S) 0/1: row s sums the empty slots of candidate slot s;
-    steering (T * 2R, 2A): rows (t, re/im, r), columns (re/im, angle), with the normalisation
-    n_rx / R and the 1/W of the mean over candidates folded in; tx_slots (T,) int64.
+    gap (S, S) 0/1: row s sums the slots no enabled Tx uses, counted from candidate slot s;
+    steering (T * 2R, 2A): rows (t, re/im, r) over the enabled Tx, columns (re/im, angle), with
+    the normalisation D / (T * R) and the 1/W of the mean over candidates folded in;
+    tx_slots (T,) int64: the slot of each enabled Tx.
     """
 
     rx: tuple[int, ...]
+    tx: tuple[int, ...]
     range_split: tuple[int, int]
     window: Float32Array
     doppler_first: Float32Array
@@ -131,12 +141,16 @@ def _dc_side(profile: Profile, w_range: Float64Array) -> tuple[IntArray, Float64
     return bins, block.T  # (2n, 2B): a wire line (n, iq) @ it
 
 
-def stacked_steering(profile: Profile, rx: Sequence[int]) -> Float64Array:
-    """Steering of the active Rx as a real (T * 2R, 2A) matrix: rows (t, re/im, r)."""
+def stacked_steering(profile: Profile, rx: Sequence[int], tx: TxList = None) -> Float64Array:
+    """Steering of the Tx x Rx subset as a real (T * 2R, 2A) matrix: rows (t, re/im, r).
+
+    Scaled by D / (T * R) (D = profile.n_virtual: one scale for every subset) and by 1 / W
+    (the mean over the W candidates becomes the graph's sum)."""
     rx_idx = validate_rx(profile, rx)
-    n_r, n_t, n_a = len(rx_idx), profile.n_tx, profile.n_angle
-    s = steering_matrix(profile, rx=rx_idx).astype(np.complex128)  # (A, T*R) Tx-major
-    s = s.reshape(n_a, n_t, n_r) * (profile.n_rx / (n_r * profile.slot_width))
+    tx_idx = check_decodable(profile, tx)
+    n_r, n_t, n_a = len(rx_idx), len(tx_idx), profile.n_angle
+    s = steering_matrix(profile, rx=rx_idx, tx=tx_idx).astype(np.complex128)  # (A, T*R)
+    s = s.reshape(n_a, n_t, n_r) * (profile.n_virtual / (n_t * n_r * profile.slot_width))
     out = np.empty((n_t, 2, n_r, 2, n_a), dtype=np.float64)
     re, im = s.real.transpose(1, 2, 0), s.imag.transpose(1, 2, 0)  # (T, R, A)
     out[:, 0, :, 0], out[:, 1, :, 0] = re, -im  # y_re = Re s x_re - Im s x_im
@@ -144,23 +158,35 @@ def stacked_steering(profile: Profile, rx: Sequence[int]) -> Float64Array:
     return out.reshape(n_t * 2 * n_r, 2 * n_a)
 
 
-def gap_matrix(profile: Profile) -> Float64Array:
-    """(S, S) 0/1: row s sums the empty slots ``(s + e) mod S`` of candidate Tx0 slot s."""
+def gap_matrix(profile: Profile, tx: TxList = None) -> Float64Array:
+    """(S, S) 0/1: row s sums the empty slots ``(s + e) mod S`` of candidate Tx0 slot s.
+
+    ``e`` runs over the slots no enabled Tx uses (``hwconfig.ddm_code.empty_slots``): with
+    all Tx the profile's gap, and every disabled Tx adds its slot."""
     s = profile.n_slots
+    gap = empty_slots(profile, check_decodable(profile, tx))
+    if not gap:
+        raise ConfigError("the gap test needs at least one empty slot")
     out = np.zeros((s, s), dtype=np.float64)
     for cand in range(s):
-        for e in profile.empty_slots:
+        for e in gap:
             out[cand, (cand + e) % s] += 1.0
     return out
 
 
 @lru_cache(maxsize=32)
 def graph_constants(
-    profile: Profile, rx: tuple[int, ...], window: str | None = None
+    profile: Profile,
+    rx: tuple[int, ...],
+    window: str | None = None,
+    tx: tuple[int, ...] | None = None,
 ) -> GraphConstants:
-    """Build (LRU-cached, read-only) the constants for the active Rx ``rx`` (ascending)."""
+    """Build (LRU-cached, read-only) the constants for the active Rx ``rx`` (ascending) and
+    the enabled Tx ``tx`` (ascending; all when None). A Tx set whose slot pattern repeats is
+    refused (``hwconfig.ddm_code.check_decodable``): the gap test cannot decode it."""
     name = window_name(profile, window)
     rx_idx = tuple(validate_rx(profile, rx))
+    tx_idx = tuple(check_decodable(profile, tx))
     w, s, n = profile.slot_width, profile.n_slots, profile.n_sample
     if (np.asarray(profile.tx_offsets) % w).any():
         raise ConfigError(f"profile {profile.name!r}: Tx offsets must be whole slots")
@@ -180,13 +206,15 @@ def graph_constants(
         "range_second": np.stack([_iq_first_block(m) for m in r2]),
         "dc_range": dc_range,
         "doppler_dense": _pair_block(dense),
-        "gap": gap_matrix(profile),
-        "steering": stacked_steering(profile, rx_idx),
+        "gap": gap_matrix(profile, tx_idx),
+        "steering": stacked_steering(profile, rx_idx, tx_idx),
     }
     out: dict[str, Float32Array] = {k: v.astype(np.float32) for k, v in arrays.items()}
-    slots: IntArray = (np.asarray(profile.tx_offsets, dtype=np.int64) // w).copy()
+    slots: IntArray = np.asarray(profile.tx_slots, dtype=np.int64)[list(tx_idx)].copy()
     for arr in out.values():
         arr.flags.writeable = False
     dc_bins.flags.writeable = False
     slots.flags.writeable = False
-    return GraphConstants(rx=rx_idx, range_split=(na, nb), dc_bins=dc_bins, tx_slots=slots, **out)
+    return GraphConstants(
+        rx=rx_idx, tx=tx_idx, range_split=(na, nb), dc_bins=dc_bins, tx_slots=slots, **out
+    )

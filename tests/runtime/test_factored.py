@@ -7,6 +7,7 @@ import pytest
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import ConfigError
+from deeperradar.hwconfig.geometry import steering_matrix
 from deeperradar.runtime.dsp import log_compress
 from deeperradar.runtime.dsp.factored import graph_constants, split
 from deeperradar.runtime.dsp.ra_map import log_affine
@@ -81,3 +82,33 @@ def test_bad_inputs_are_clear_errors() -> None:
         graph_constants(p, (3, 1))
     with pytest.raises(ConfigError, match="floor_db"):
         log_affine(p, 500.0)
+
+
+@pytest.mark.parametrize("tx", [(2, 6, 9), (0,), (1, 3, 4, 5, 6, 7, 8, 9, 10, 11)])
+def test_gap_matrix_of_a_tx_subset_sums_every_slot_it_leaves_free(tx: tuple[int, ...]) -> None:
+    p = load_profile("mini")
+    c = graph_constants(p, (0, 4), tx=tx)
+    used = {p.tx_slots[t] for t in tx}
+    free = [s for s in range(p.n_slots) if s not in used]  # slots relative to slot 0
+    assert c.tx == tx and c.tx_slots.tolist() == [p.tx_slots[t] for t in tx]
+    for s in range(p.n_slots):
+        want = sorted((s + e) % p.n_slots for e in free)
+        assert sorted(np.flatnonzero(c.gap[s]).tolist()) == want
+
+
+def test_subset_steering_is_the_geometry_scaled_by_d_over_nt_nr() -> None:
+    """Rows (t, re/im, r) of the enabled Tx only, times D / (n_T n_R) / W."""
+    p = load_profile("mini")
+    rx, tx = (0, 5, 13), (1, 4, 10)
+    c = graph_constants(p, rx, tx=tx)
+    n_t, n_r, n_a = len(tx), len(rx), p.n_angle
+    st = c.steering.astype(np.float64).reshape(n_t, 2, n_r, 2, n_a)
+    s = st[:, 0, :, 0] + 1j * st[:, 0, :, 1]  # re rows: (Re s, Im s) over (re, im) columns
+    want = steering_matrix(p, rx=list(rx), tx=list(tx)).reshape(n_a, n_t, n_r).transpose(1, 2, 0)
+    scale = p.n_virtual / (n_t * n_r * p.slot_width)
+    np.testing.assert_allclose(s, want * scale, rtol=1e-6, atol=1e-6 * scale)
+
+
+def test_a_repeating_tx_set_has_no_graph() -> None:
+    with pytest.raises(ConfigError, match="repeats"):
+        graph_constants(load_profile("mini"), (0, 1), tx=(0, 4))
