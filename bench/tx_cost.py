@@ -259,6 +259,7 @@ def main() -> None:
         (args.out / "tx_cost.md").write_text(md)
         print(md)
         return
+    prov = provenance()  # at the start: the code that ran, whatever changes in the tree later
     torch.set_num_threads(args.threads)
     set_fft_workers(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -278,10 +279,11 @@ def main() -> None:
                 case = run_case(p, n_rx, args.n_tx, repeats, args.threads)
                 case["repeats"], case["wall_s"] = repeats, time.perf_counter() - t0
                 cases.append(case)
-                partial.write_text(json.dumps({"cases": cases, "loadavg_before": load_before}))
+                keep = {"cases": cases, "loadavg_before": load_before, "provenance": prov}
+                partial.write_text(json.dumps(keep))
                 print(f"{name} n_R={n_rx}: {case['wall_s']:.0f} s", flush=True)
     res = {
-        "provenance": provenance(),
+        "provenance": done.get("provenance", prov),
         "threads": args.threads,
         "repeats": sorted({c["repeats"] for c in cases}),
         "fft_backend": FFT_BACKEND,
