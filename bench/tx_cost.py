@@ -247,7 +247,7 @@ def main() -> None:
     ap.add_argument("--profiles", nargs="+", default=["mini", "radial"])
     ap.add_argument("--n-rx", nargs="+", type=int, default=[7, 16])
     ap.add_argument("--n-tx", nargs="+", type=int, default=[1, 2, 3, 6, 9, 12])
-    ap.add_argument("--repeats", type=int, default=None, help="default: 20 mini, 5 radial")
+    ap.add_argument("--repeats", type=int, default=None, help="default: 20 mini, 15 radial")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results"))
     ap.add_argument("--resume", action="store_true", help="keep cases of OUT/tx_cost.partial.json")
@@ -271,7 +271,7 @@ def main() -> None:
     with threadpool_limits(args.threads):
         for name in args.profiles:
             p = load_profile(name)
-            repeats = args.repeats or (20 if name == "mini" else 5)
+            repeats = args.repeats or (20 if name == "mini" else 15)
             for n_rx in args.n_rx:
                 if (name, n_rx) in have:
                     continue
