@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .ddm_code import check_decodable
 from .errors import ConfigError
 from .geometry import rx_chip_bits, tx_chip_bits
 from .profile import Profile
@@ -137,7 +138,10 @@ class ChannelConfig:
     def for_profile(
         cls, profile: Profile, rx: Sequence[int], tx: Sequence[int] | None = None
     ) -> ChannelConfig:
-        """Configuration of ``profile`` with the listed Rx (ascending) and Tx (default all)."""
+        """Configuration of ``profile`` with the listed Rx (ascending) and Tx (default all).
+
+        A Tx set whose DDM slot pattern repeats is refused (``ddm_code.check_decodable``):
+        the decoder could not tell its Tx apart, so no radar should be told to run it."""
         rx_t = tuple(int(r) for r in rx)
         tx_t = tuple(range(profile.n_tx)) if tx is None else tuple(int(t) for t in tx)
         for kind, values, limit in (("rx", rx_t, profile.n_rx), ("tx", tx_t, profile.n_tx)):
@@ -149,6 +153,7 @@ class ChannelConfig:
         # Validate the index lists before the chip tables are indexed with them.
         _check_indices("rx", rx_t, MAX_RX, MIN_ACTIVE_RX)
         _check_indices("tx", tx_t, MAX_TX, 1)
+        check_decodable(profile, tx_t)
         return cls(
             profile.name,
             profile.hash,

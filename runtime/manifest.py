@@ -3,12 +3,13 @@
 Written by the exporter as ``DIR/manifest.json`` beside ``DIR/model.onnx`` (and, without the
 ``onnx.sha256`` field, which a file cannot hold of itself, in the .onnx's
 ``metadata_props``); read by ``deeperradar-run DIR`` before anything is pushed to the radar.
-JSON only, never pickle. Schema version 1::
+JSON only, never pickle. Schema version 2 (version 1 is the same without ``"tx"``)::
 
-    {"schema_version": 1,
+    {"schema_version": 2,
      "profile": {"name": "mini", "hash": "<16 hex>"},
      "stack": "R+C", "n_rx": 3, "active_rx": [0, 5, 9],
      "channels": <hwconfig.channels.ChannelConfig.to_dict()>,
+     "tx": {"active_tx": [3, 7, 11], "n_tx": 3, "n_virtual": 3 * n_rx, "max_velocity_mps": 15.2},
      "steering": {"shape": [A, 12 * n_rx], "full_shape": [A, 12 * 16], "sparsity": 0.81},
      "inputs": [{"name": "radar_adc", "shape": [n_chirp, n_rx, n_sample, 2], "dtype": "int16"},
                 {"name": "image", "shape": [H, W, 3], "dtype": "uint8"},
@@ -22,9 +23,14 @@ JSON only, never pickle. Schema version 1::
 
 ``radar_adc`` is the ``hwconfig.adc`` wire layout (chirp, rx, sample, I/Q) of the active Rx
 exactly as reassembled, with no batch axis; ``image`` is present iff the stack has C,
-``lidar_grid`` iff it has L. Everything here is pure (no files, no torch): `Manifest.validate`
-checks the manifest against itself, `Manifest.check_profile` against the radar profile and
-`Manifest.check_onnx` against the bytes of the model file.
+``lidar_grid`` iff it has L. ``tx`` repeats the channels' Tx set at a glance with what it
+implies: the virtual array n_T * n_R the graph beamforms over (the steering's column count)
+and the unambiguous radial velocity of its DDM code (``hwconfig.ddm_code.max_velocity_mps``),
+which `check_profile` recomputes from the profile. A manifest built with
+``max_velocity_mps`` is version 2, without it version 1; this runtime reads both (a version 1
+export's Tx set is in its channels all the same). Everything here is pure (no files, no
+torch): `Manifest.validate` checks the manifest against itself, `Manifest.check_profile`
+against the radar profile and `Manifest.check_onnx` against the bytes of the model file.
 """
 
 from __future__ import annotations
@@ -32,19 +38,25 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from deeperradar.hwconfig.channels import MAX_RX, MIN_ACTIVE_RX, ChannelConfig
+from deeperradar.hwconfig.ddm_code import max_velocity_mps
 from deeperradar.hwconfig.errors import ConfigError, ExportError
 from deeperradar.hwconfig.profile import Profile
 
-SCHEMA_VERSION = 1
+from .manifest_fields import MIN_OPSET as MIN_OPSET
+from .manifest_fields import OnnxFile as OnnxFile
+from .manifest_fields import Steering as Steering
+from .manifest_fields import TensorSpec as TensorSpec
+from .manifest_fields import is_int, json_object, plain_json
+
+SCHEMA_VERSION = 2  # the newest this runtime writes
+READABLE_SCHEMAS = (1, 2)
 STACKS = ("R", "C", "L", "R+C", "R+L", "R+C+L")
 PRECISIONS = ("fp32", "int8")
-MIN_OPSET = 18
 BOX_COLUMNS = ("score", "x", "y", "z", "w", "l", "h", "yaw")
 RADAR_INPUT = "radar_adc"
 IMAGE_INPUT = "image"
@@ -53,7 +65,6 @@ BOXES_OUTPUT = "boxes"
 MANIFEST_FILE = "manifest.json"
 CHANNELS_FILE = "channels.json"
 LIDAR_CHANNELS = 4  # polar pillar features per (azimuth, range) cell
-_SHA256 = re.compile(r"[0-9a-f]{64}")
 _KEYS = (
     "schema_version",
     "profile",
@@ -71,28 +82,6 @@ _KEYS = (
 )
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _object(raw: object, what: str, keys: Sequence[str], optional: Sequence[str] = ()) -> None:
-    """Raise ExportError unless ``raw`` is a JSON object with exactly ``keys`` (+ optional)."""
-    if not isinstance(raw, Mapping):
-        raise ExportError(f"manifest {what} must be a JSON object, got {raw!r}")
-    missing = [k for k in keys if k not in raw]
-    extra = sorted(set(raw) - set(keys) - set(optional))
-    if missing or extra:
-        raise ExportError(f"manifest {what}: missing keys {missing}, unknown keys {extra}")
-
-
-def _plain_json(value: object, what: str) -> None:
-    """Raise ExportError unless ``value`` is strict JSON (no NaN/inf, string keys)."""
-    try:
-        json.dumps(value, allow_nan=False)
-    except (TypeError, ValueError) as err:
-        raise ExportError(f"manifest {what} must be plain JSON without NaN: {err}") from err
-
-
 def uses(stack: str, modality: str) -> bool:
     """Whether ``stack`` (e.g. "R+C") includes ``modality`` ("R", "C" or "L")."""
     return modality in stack.split("+")
@@ -101,94 +90,6 @@ def uses(stack: str, modality: str) -> bool:
 def sha256_hex(data: bytes | bytearray | memoryview) -> str:
     """Lower-case hex SHA-256 of ``data`` (the manifest's fingerprint of the .onnx)."""
     return hashlib.sha256(data).hexdigest()
-
-
-@dataclass(frozen=True)
-class TensorSpec:
-    """Name, shape (no batch axis) and dtype of one graph input or output."""
-
-    name: str
-    shape: tuple[int, ...]
-    dtype: str
-    columns: tuple[str, ...] | None = None
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise ExportError(f"tensor name must be a non-empty string, got {self.name!r}")
-        if isinstance(self.shape, str) or not isinstance(self.shape, Sequence):
-            raise ExportError(f"{self.name}: shape must be a list of integers, got {self.shape!r}")
-        object.__setattr__(self, "shape", tuple(self.shape))
-        if not self.shape or not all(_is_int(d) and d > 0 for d in self.shape):
-            raise ExportError(f"{self.name}: shape must be positive integers, got {self.shape}")
-        if self.dtype not in ("int16", "uint8", "float32"):
-            raise ExportError(
-                f"{self.name}: dtype must be int16, uint8 or float32, got {self.dtype!r}"
-            )
-        if self.columns is not None:
-            if isinstance(self.columns, str) or not isinstance(self.columns, Sequence):
-                raise ExportError(f"{self.name}: columns must be a list, got {self.columns!r}")
-            object.__setattr__(self, "columns", tuple(self.columns))
-
-    def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"name": self.name, "shape": list(self.shape), "dtype": self.dtype}
-        if self.columns is not None:
-            out["columns"] = list(self.columns)
-        return out
-
-    @classmethod
-    def from_dict(cls, raw: object, what: str) -> TensorSpec:
-        _object(raw, what, ("name", "shape", "dtype"), optional=("columns",))
-        assert isinstance(raw, Mapping)  # narrowed by _object
-        return cls(raw["name"], raw["shape"], raw["dtype"], raw.get("columns"))
-
-
-@dataclass(frozen=True)
-class Steering:
-    """Shape of the folded (active columns only) and the full steering matrix."""
-
-    shape: tuple[int, int]
-    full_shape: tuple[int, int]
-    sparsity: float
-
-    def __post_init__(self) -> None:
-        for name in ("shape", "full_shape"):
-            value = getattr(self, name)
-            if isinstance(value, str) or not isinstance(value, Sequence):
-                raise ExportError(f"steering {name} must be [rows, cols], got {value!r}")
-            value = tuple(value)
-            if len(value) != 2 or not all(_is_int(d) and d > 0 for d in value):
-                raise ExportError(f"steering {name} must be two positive integers, got {value}")
-            object.__setattr__(self, name, value)
-        s = self.sparsity
-        if not isinstance(s, int | float) or isinstance(s, bool) or not 0.0 <= s <= 1.0:
-            raise ExportError(f"steering sparsity must be a number in [0, 1], got {s!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "shape": list(self.shape),
-            "full_shape": list(self.full_shape),
-            "sparsity": self.sparsity,
-        }
-
-
-@dataclass(frozen=True)
-class OnnxFile:
-    """The model file inside the export directory and its fingerprint."""
-
-    file: str
-    sha256: str
-    opset: int
-
-    def __post_init__(self) -> None:
-        f = self.file
-        if not isinstance(f, str) or not f.endswith(".onnx") or "/" in f or "\\" in f:
-            raise ExportError(f"onnx file must be a plain file name ending .onnx, got {f!r}")
-        if f.startswith("."):
-            raise ExportError(f"onnx file must not be hidden or a relative path, got {f!r}")
-        if not isinstance(self.sha256, str) or not _SHA256.fullmatch(self.sha256):
-            raise ExportError(f"onnx sha256 must be 64 lower-case hex digits, got {self.sha256!r}")
-        if not _is_int(self.opset) or self.opset < MIN_OPSET:
-            raise ExportError(f"onnx opset must be an integer >= {MIN_OPSET}, got {self.opset!r}")
 
 
 @dataclass(frozen=True)
@@ -210,9 +111,13 @@ class Manifest:
     precision: str = "fp32"
     source: Mapping[str, Any] = field(default_factory=dict)
     exported_metrics: Mapping[str, Any] = field(default_factory=dict)
-    schema_version: int = SCHEMA_VERSION
+    max_velocity_mps: float | None = None  # of the Tx set's DDM code; None: a version 1 manifest
+    schema_version: int | None = None  # None: 2 with max_velocity_mps, else 1
 
     def __post_init__(self) -> None:
+        if self.schema_version is None:
+            version = 1 if self.max_velocity_mps is None else SCHEMA_VERSION
+            object.__setattr__(self, "schema_version", version)
         object.__setattr__(self, "inputs", tuple(self.inputs))
         object.__setattr__(self, "outputs", tuple(self.outputs))
         object.__setattr__(self, "source", dict(self.source))
@@ -229,6 +134,16 @@ class Manifest:
         return len(self.channels.rx)
 
     @property
+    def active_tx(self) -> tuple[int, ...]:
+        """The Tx the radar must transmit with (``TX_EN_MASK``), ascending."""
+        return self.channels.tx
+
+    @property
+    def n_virtual(self) -> int:
+        """Virtual channels the graph beamforms over: n_T * n_R."""
+        return len(self.channels.tx) * self.n_rx
+
+    @property
     def top_k(self) -> int:
         return self.outputs[0].shape[0]
 
@@ -239,11 +154,12 @@ class Manifest:
     # ------------------------------------------------------------------ checks
     def validate(self) -> None:
         """Raise ExportError unless the manifest is consistent with itself."""
-        if self.schema_version != SCHEMA_VERSION:
+        if self.schema_version not in READABLE_SCHEMAS:
             raise ExportError(
                 f"manifest schema_version {self.schema_version!r}: this runtime reads "
-                f"version {SCHEMA_VERSION}"
+                f"versions {list(READABLE_SCHEMAS)}"
             )
+        self._validate_tx()
         if self.stack not in STACKS:
             raise ExportError(f"manifest stack must be one of {list(STACKS)}, got {self.stack!r}")
         if self.precision not in PRECISIONS:
@@ -280,18 +196,39 @@ class Manifest:
                 f"({self.steering.shape[1]} of {self.steering.full_shape[1]} columns kept: "
                 f"{sparsity:.6f})"
             )
-        _object(self.source, "source", ("checkpoint", "step", "metrics"))
+        json_object(self.source, "source", ("checkpoint", "step", "metrics"))
         if not isinstance(self.source["checkpoint"], str):
             raise ExportError(
                 f"source checkpoint must be a string, got {self.source['checkpoint']!r}"
             )
         step = self.source["step"]
-        if not _is_int(step) or step < 0:
+        if not is_int(step) or step < 0:
             raise ExportError(f"source step must be a non-negative integer, got {step!r}")
         if not isinstance(self.source["metrics"], Mapping):
             raise ExportError(f"source metrics must be an object, got {self.source['metrics']!r}")
-        _plain_json(self.source, "source")
-        _plain_json(self.exported_metrics, "exported_metrics")
+        plain_json(self.source, "source")
+        plain_json(self.exported_metrics, "exported_metrics")
+
+    def _validate_tx(self) -> None:
+        v = self.max_velocity_mps
+        if self.schema_version == 1:
+            if v is not None:
+                raise ExportError("a schema_version 1 manifest has no max_velocity_mps (use 2)")
+            return
+        if not isinstance(v, int | float) or isinstance(v, bool) or not 0.0 < v < math.inf:
+            raise ExportError(
+                f"manifest tx max_velocity_mps must be a positive number (schema_version "
+                f"{self.schema_version}), got {v!r}"
+            )
+
+    def tx_dict(self) -> dict[str, Any]:
+        """The ``"tx"`` block of a version 2 manifest: the Tx set and what it implies."""
+        return {
+            "active_tx": list(self.active_tx),
+            "n_tx": len(self.active_tx),
+            "n_virtual": self.n_virtual,
+            "max_velocity_mps": self.max_velocity_mps,
+        }
 
     def _validate_signature(self) -> None:
         names = [spec.name for spec in self.inputs]
@@ -374,6 +311,12 @@ class Manifest:
                 f"steering full_shape {list(self.steering.full_shape)} does not match profile "
                 f"{profile.name!r}: expected {full}"
             )
+        v, want_v = self.max_velocity_mps, velocity_for(profile, self.channels)
+        if v is not None and not math.isclose(v, want_v, rel_tol=1e-9):
+            raise ExportError(
+                f"manifest tx max_velocity_mps {v} is not what Tx {list(self.active_tx)} give on "
+                f"profile {profile.name!r}: {want_v:.6g} m/s"
+            )
 
     def check_onnx(self, data: bytes | bytearray | memoryview) -> None:
         """Raise ExportError unless ``data`` (the .onnx file's bytes) has the recorded sha256."""
@@ -390,13 +333,17 @@ class Manifest:
         onnx: dict[str, Any] = {"file": self.onnx.file, "opset": self.onnx.opset}
         if with_sha256:
             onnx["sha256"] = self.onnx.sha256
-        return {
+        out: dict[str, Any] = {
             "schema_version": self.schema_version,
             "profile": {"name": self.profile_name, "hash": self.profile_hash},
             "stack": self.stack,
             "n_rx": self.n_rx,
             "active_rx": list(self.active_rx),
             "channels": self.channels.to_dict(),
+        }
+        if self.max_velocity_mps is not None:
+            out["tx"] = self.tx_dict()
+        return out | {
             "steering": self.steering.to_dict(),
             "inputs": [spec.to_dict() for spec in self.inputs],
             "outputs": [spec.to_dict() for spec in self.outputs],
@@ -412,16 +359,22 @@ class Manifest:
     @classmethod
     def from_dict(cls, raw: object) -> Manifest:
         """Rebuild from `to_dict` output; missing, unknown or inconsistent keys are errors."""
-        _object(raw, "", _KEYS)
-        assert isinstance(raw, Mapping)  # narrowed by _object
-        if raw["schema_version"] != SCHEMA_VERSION:
+        if not isinstance(raw, Mapping) or "schema_version" not in raw:
+            json_object(raw, "", _KEYS)  # raises: not an object, or keys missing
+        assert isinstance(raw, Mapping)
+        version = raw.get("schema_version")
+        if version not in READABLE_SCHEMAS:
             raise ExportError(
-                f"manifest schema_version {raw['schema_version']!r}: this runtime reads "
-                f"version {SCHEMA_VERSION}"
+                f"manifest schema_version {version!r}: this runtime reads versions "
+                f"{list(READABLE_SCHEMAS)}"
             )
-        _object(raw["profile"], "profile", ("name", "hash"))
-        _object(raw["steering"], "steering", ("shape", "full_shape", "sparsity"))
-        _object(raw["onnx"], "onnx", ("file", "sha256", "opset"))
+        json_object(raw, "", _KEYS + (("tx",) if version == 2 else ()))
+        tx_block = raw.get("tx")
+        if tx_block is not None:
+            json_object(tx_block, "tx", ("active_tx", "n_tx", "n_virtual", "max_velocity_mps"))
+        json_object(raw["profile"], "profile", ("name", "hash"))
+        json_object(raw["steering"], "steering", ("shape", "full_shape", "sparsity"))
+        json_object(raw["onnx"], "onnx", ("file", "sha256", "opset"))
         for key in ("inputs", "outputs"):
             if not isinstance(raw[key], list):
                 raise ExportError(f"manifest {key} must be a list, got {raw[key]!r}")
@@ -441,6 +394,8 @@ class Manifest:
             precision=raw["precision"],
             source=raw["source"],
             exported_metrics=raw["exported_metrics"],
+            max_velocity_mps=None if tx_block is None else tx_block["max_velocity_mps"],
+            schema_version=version,
         )
         # n_rx and active_rx are redundant with the channels on purpose (a reader sees them
         # at a glance); a hand edit of one but not the others must not go unnoticed.
@@ -448,6 +403,11 @@ class Manifest:
             raise ExportError(
                 f"manifest n_rx={raw['n_rx']!r} active_rx={raw['active_rx']!r} disagree with "
                 f"its channels (rx={list(manifest.active_rx)})"
+            )
+        if tx_block is not None and dict(tx_block) != manifest.tx_dict():
+            raise ExportError(
+                f"manifest tx {dict(tx_block)} disagrees with its channels "
+                f"(tx={list(manifest.active_tx)}: {manifest.tx_dict()})"
             )
         return manifest
 
@@ -482,6 +442,12 @@ def steering_for(profile: Profile, channels: ChannelConfig) -> Steering:
         (profile.n_angle, profile.n_virtual),
         1.0 - n_virtual / profile.n_virtual,
     )
+
+
+def velocity_for(profile: Profile, channels: ChannelConfig) -> float:
+    """Unambiguous radial velocity (m/s) of the channels' Tx set: the manifest's
+    ``max_velocity_mps`` (pass it to `Manifest` to write a version 2 manifest)."""
+    return max_velocity_mps(profile, channels.tx)
 
 
 def finite(value: float) -> float | None:

@@ -312,7 +312,7 @@ class FoxgloveSink:
             self._boxes.log(update, log_time=self._at(BOXES_TOPIC, stamp))
         if self.ra_map:
             adc = to_complex(frame.iq(self.profile))  # (n_chirp, n_sample, n_rx_active)
-            ra = range_azimuth(adc, self.profile, list(frame.rx))  # (A, R)
+            ra = range_azimuth(adc, self.profile, list(frame.rx), tx=frame.tx)  # (A, R)
             image = _rgb(ra_image(ra, min_px=1), stamp, RADAR_FRAME)
             self._ra.log(image, log_time=self._at(RA_TOPIC, stamp))
         if self.sensors is not None and self.sensors.has("image"):

@@ -26,6 +26,7 @@ METADATA_KEY = "deeperradar.manifest"
 _FIELDS = (
     "active_rx",
     "channels",
+    "tx",
     "profile",
     "stack",
     "precision",

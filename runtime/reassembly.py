@@ -14,9 +14,11 @@ back, each packetized on its own 1456-byte grid. The reassembler
   candidate that completes with a good payload CRC is the frame, the others vanish, and a
   frame that no candidate completes is dropped once;
 - passes on a frame only when every byte arrived, the ADC bytes match the header's CRC-32
-  (else ``corrupt``), the header names this profile, and its Rx mask equals the configured
-  one with a length that matches the mask; every other frame comes out as a ``FrameDrop``
-  with a reason (``runtime.stats.DropReason``);
+  (else ``corrupt``), the header names this profile, its Rx mask equals the configured
+  one with a length that matches the mask, and its Tx mask (the Tx that transmitted the
+  frame) equals the configured Tx set (else ``wrong_tx``: a frame of another Tx set is
+  decoded with the wrong DDM gap and the wrong virtual array, so it is never passed on);
+  every other frame comes out as a ``FrameDrop`` with a reason (``runtime.stats.DropReason``);
 - lets only bytes placed in a frame whose header it has seen advance its newest-byte mark,
   so a stray datagram with a byte count far ahead stays an orphan and harms nothing;
 - infers frames whose header never arrived from gaps in the frame counter (``missing``),
@@ -36,7 +38,7 @@ from dataclasses import dataclass
 
 from deeperradar.hwconfig.adc import IqArray, frame_nbytes, unpack_frame
 from deeperradar.hwconfig.errors import FrameError
-from deeperradar.hwconfig.geometry import validate_rx
+from deeperradar.hwconfig.geometry import validate_rx, validate_tx
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.hwconfig.udp_packets import (
     FRAME_HEADER_NBYTES,
@@ -74,6 +76,11 @@ class AssembledFrame:
     @property
     def rx(self) -> tuple[int, ...]:
         return self.header.rx
+
+    @property
+    def tx(self) -> tuple[int, ...]:
+        """The Tx that transmitted the frame (header ``tx_mask``), ascending."""
+        return self.header.tx
 
     @property
     def adc_bytes(self) -> memoryview:
@@ -135,6 +142,7 @@ class Reassembler:
         profile: Profile,
         rx: Sequence[int] | None,
         *,
+        tx: Sequence[int] | None = None,
         reorder_window_bytes: int = 256 * MAX_PAYLOAD,
         timeout_s: float | None = None,
         stats: LinkStats | None = None,
@@ -147,7 +155,8 @@ class Reassembler:
         self.timeout_ns = round(1e9 * (2.0 * period + 0.1 if timeout_s is None else timeout_s))
         self.stats = stats
         self._expected_mask: int | None = None
-        self.set_expected_rx(rx)
+        self._expected_tx_mask = 0
+        self.set_expected(rx, tx)
         self._open: dict[tuple[int, Ident], _Partial] = {}  # (start, ident) -> candidate
         self._orphans: dict[int, tuple[bytes, int]] = {}  # offset -> (payload, ns)
         self._pending: dict[int, tuple[int, int]] = {}  # missing counter -> (deadline, ns)
@@ -164,9 +173,12 @@ class Reassembler:
         }
 
     # ----------------------------------------------------------------- config
-    def set_expected_rx(self, rx: Sequence[int] | None) -> None:
-        """The Rx set frames must carry (the verified configuration); None drops everything."""
+    def set_expected(self, rx: Sequence[int] | None, tx: Sequence[int] | None = None) -> None:
+        """The Rx set frames must carry and the Tx set that must have transmitted them (the
+        verified configuration; ``tx`` None: all of the profile's Tx); ``rx`` None drops
+        everything as not configured."""
         self._expected_mask = None if rx is None else indices_to_mask(validate_rx(self.profile, rx))
+        self._expected_tx_mask = indices_to_mask(validate_tx(self.profile, tx))
 
     # ----------------------------------------------------------------- input
     def push(self, datagram: bytes | bytearray | memoryview, now_ns: int) -> list[Result]:
@@ -292,6 +304,12 @@ class Reassembler:
             return DropReason.WRONG_RX, (
                 f"frame carries Rx {list(h.rx)} (mask {h.rx_mask:#06x}), configured mask "
                 f"{self._expected_mask:#06x}"
+            )
+        if h.tx_mask != self._expected_tx_mask:
+            want = [t for t in range(16) if self._expected_tx_mask >> t & 1]
+            return DropReason.WRONG_TX, (
+                f"frame was transmitted by Tx {list(h.tx)} (mask {h.tx_mask:#05x}), configured "
+                f"Tx {want} (mask {self._expected_tx_mask:#05x})"
             )
         return None, ""
 

@@ -173,6 +173,7 @@ class ModelRunner:
         radar = self.manifest.input(RADAR_INPUT)
         self._radar_shape = None if radar is None else radar.shape
         self._rx = self.manifest.active_rx
+        self._tx = self.manifest.channels.tx
         self.warmup_s = self._warm_up()
 
     def _check_signature(self) -> None:
@@ -195,13 +196,22 @@ class ModelRunner:
             self.session.run([BOXES_OUTPUT], feeds)
         return time.perf_counter() - t0
 
-    def radar_feed(self, frame: AssembledFrame) -> npt.NDArray[np.int16]:
-        """The frame's ADC bytes as the radar input, zero-copy (FrameError on the wrong Rx)."""
+    def check_channels(self, frame: AssembledFrame) -> None:
+        """FrameError unless ``frame`` carries the export's Rx and was sent by its Tx."""
         if frame.rx != self._rx:
             raise FrameError(
                 f"frame {frame.frame_counter} carries Rx {list(frame.rx)}, the model was "
                 f"exported for Rx {list(self._rx)}"
             )
+        if frame.tx != self._tx:
+            raise FrameError(
+                f"frame {frame.frame_counter} was transmitted by Tx {list(frame.tx)}, the model "
+                f"was exported for Tx {list(self._tx)}"
+            )
+
+    def radar_feed(self, frame: AssembledFrame) -> npt.NDArray[np.int16]:
+        """The frame's ADC bytes as the radar input, zero-copy (FrameError on the wrong Rx/Tx)."""
+        self.check_channels(frame)
         assert self._radar_shape is not None  # only called for stacks with R
         try:
             # (n_chirp, n_rx, n_sample, 2): the hwconfig.adc wire layout, a view of the record
@@ -222,13 +232,10 @@ class ModelRunner:
         feeds: dict[str, npt.NDArray[np.generic]] = {}
         if self._radar_shape is not None:
             feeds[RADAR_INPUT] = self.radar_feed(frame)
-        # A camera-only or LiDAR-only stack still checks the Rx set: the radar frame is
-        # the clock, and a misconfigured radar is a fault worth refusing loudly.
-        elif frame.rx != self._rx:
-            raise FrameError(
-                f"frame {frame.frame_counter} carries Rx {list(frame.rx)}, the export runs "
-                f"Rx {list(self._rx)}"
-            )
+        # A camera-only or LiDAR-only stack still checks the Rx and Tx sets: the radar frame
+        # is the clock, and a misconfigured radar is a fault worth refusing loudly.
+        else:
+            self.check_channels(frame)
         for name in (IMAGE_INPUT, LIDAR_INPUT):
             spec = self.manifest.input(name)
             if spec is None:
@@ -249,7 +256,7 @@ class ModelRunner:
 class ModelProcessor:
     """The pipeline's per-frame processor with a model: frame -> `Detections`.
 
-    A frame the model cannot take (wrong Rx set, missing or malformed camera/LiDAR) is
+    A frame the model cannot take (wrong Rx or Tx set, missing or malformed camera/LiDAR) is
     refused with its reason: logged, counted in ``refused`` and answered with None, so
     the run goes on and every delivered frame is either inferred or refused.
     """
@@ -281,7 +288,14 @@ class ModelProcessor:
             infer_s = time.perf_counter() - t0
             cpu_s = time.thread_time() - c0
         except FrameError as err:
-            reason = "wrong_rx" if frame.rx != self.runner.manifest.active_rx else "bad_input"
+            m = self.runner.manifest
+            reason = (
+                "wrong_rx"
+                if frame.rx != m.active_rx
+                else "wrong_tx"
+                if frame.tx != m.channels.tx
+                else "bad_input"
+            )
             self.refused[reason] += 1
             log.warning("frame %d refused by the model (%s): %s", frame.frame_counter, reason, err)
             return None

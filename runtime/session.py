@@ -231,7 +231,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             )
             parts.append(("radar link", link, False))
             took = link.configure()
-            receiver.set_expected_rx(channels.rx)
+            receiver.set_expected(channels.rx, channels.tx)
             started = True  # from here on the radar may be streaming: stop it on the way out
             link.start()
             stats.record_event(f"configured in {took * 1e3:.1f} ms")

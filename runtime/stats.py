@@ -22,6 +22,7 @@ class DropReason(StrEnum):
     INCOMPLETE = "incomplete"  # some of its bytes never arrived (header seen)
     MISSING = "missing"  # not one datagram of its header arrived (frame counter gap)
     WRONG_RX = "wrong_rx"  # Rx mask other than configured, or length disagrees with the mask
+    WRONG_TX = "wrong_tx"  # header's Tx mask (the Tx that transmitted) other than configured
     WRONG_PROFILE = "wrong_profile"  # header names another profile
     QUEUE_OVERFLOW = "queue_overflow"  # consumer too slow: the oldest queued frame went
     NOT_CONFIGURED = "not_configured"  # arrived before the configuration was verified

@@ -23,12 +23,13 @@ from deeperradar.hwconfig.udp_packets import MAX_DATAGRAM
 
 from .frame_queue import FrameQueue
 from .reassembly import AssembledFrame, FrameDrop, Reassembler, Result
-from .stats import LinkStats
+from .stats import DropReason, LinkStats
 
 log = logging.getLogger(__name__)
 
 RMEM_MAX_PATH = "/proc/sys/net/core/rmem_max"
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+_MISCONFIGURED = (DropReason.WRONG_RX, DropReason.WRONG_TX)
 
 
 def kernel_rmem_max() -> int | None:
@@ -67,7 +68,19 @@ def _handle(results: list[Result], queue: FrameQueue[AssembledFrame], stats: Lin
     for res in results:
         if isinstance(res, FrameDrop):
             stats.record_drop(res.reason, res.count)
-            log.debug("frame %s dropped: %s (%s)", res.frame_counter, res.reason, res.detail)
+            # another channel set is a radar that runs what it was not told: say so, but
+            # not at the frame rate (the first, then every 100th)
+            n = stats.drops[res.reason]
+            if res.reason in _MISCONFIGURED and (n == 1 or n % 100 == 0):
+                log.warning(
+                    "frame %s refused (%s, %d so far): %s",
+                    res.frame_counter,
+                    res.reason,
+                    n,
+                    res.detail,
+                )
+            else:
+                log.debug("frame %s dropped: %s (%s)", res.frame_counter, res.reason, res.detail)
         else:
             queue.put(res)
 
@@ -99,7 +112,7 @@ class UdpReceiver:
             self._sock.close()
             raise ConfigError(f"cannot bind the ADC stream socket to {host}:{port}: {err}") from err
         self._sock.settimeout(poll_s)
-        self._lock = threading.Lock()  # guards the reassembler against set_expected_rx
+        self._lock = threading.Lock()  # guards the reassembler against set_expected
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -109,10 +122,13 @@ class UdpReceiver:
         host, port = self._sock.getsockname()[:2]
         return str(host), int(port)
 
-    def set_expected_rx(self, rx: list[int] | tuple[int, ...] | None) -> None:
-        """Frames must carry exactly these Rx from now on (None: drop all as not configured)."""
+    def set_expected(
+        self, rx: list[int] | tuple[int, ...] | None, tx: list[int] | tuple[int, ...] | None = None
+    ) -> None:
+        """Frames must carry exactly these Rx, transmitted by exactly these Tx (None: all of
+        the profile's), from now on (``rx`` None: drop all as not configured)."""
         with self._lock:
-            self.reassembler.set_expected_rx(rx)
+            self.reassembler.set_expected(rx, tx)
 
     def start(self) -> None:
         if self._thread is not None:

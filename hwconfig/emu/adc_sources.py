@@ -1,7 +1,11 @@
 """Where the emulated radar's ADC frames come from: the point-scatterer simulator or a replay.
 
 A source hands the streamer one frame at a time as wire-layout bytes (``hwconfig.adc``) of
-exactly the Rx it is asked for: ``frame(index, rx, tx) -> bytes``.
+exactly the Rx it is asked for: ``frame(index, rx, tx) -> bytes``, and says which Tx those
+bytes were transmitted by: ``transmitters(tx)``. The simulator synthesises only the enabled
+Tx (``hwconfig.physics``), so it is ``tx``; a replay holds what was recorded, whatever the
+radar is told now, and the streamer's frame headers carry that, so a receiver configured for
+another Tx set refuses the frames (``wrong_tx``) instead of decoding them with the wrong gap.
 
 Replay directory format (``deeperradar-adc-replay``, version 1)::
 
@@ -19,7 +23,9 @@ refused). ``ReplayWriter`` writes every file under a temporary name and renames 
 complete, so a full disk never leaves a partial frame or index under its real name.
 
 Replaying with an Rx set that is a subset of the recorded one streams only those Rx (what a
-radar does when told to disable receivers); any other Rx set is an error.
+radar does when told to disable receivers); any other Rx set is an error. A replay cannot
+switch transmitters (the Tx signals are summed in every sample): asked for another Tx set it
+streams the recorded one, says so in every frame header, and logs a warning once.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ import numpy as np
 from ..adc import IqArray, frame_nbytes, pack_frame, unpack_frame
 from ..errors import ConfigError, FrameError
 from ..files import write_atomic
-from ..geometry import validate_rx
+from ..geometry import validate_rx, validate_tx
 from ..physics import Scatterers, simulate_frame_int16
 from ..profile import Profile, load_profile
 
@@ -56,6 +62,10 @@ class AdcSource(Protocol):
 
     def frame(self, index: int, rx: tuple[int, ...], tx: tuple[int, ...]) -> bytes:
         """Wire bytes of frame ``index`` for Rx ``rx`` (ascending) with Tx ``tx`` enabled."""
+        ...
+
+    def transmitters(self, tx: tuple[int, ...]) -> tuple[int, ...]:
+        """The Tx whose signal ``frame(..., tx)`` holds (what the frame header must say)."""
         ...
 
 
@@ -106,6 +116,10 @@ class SimulatedSource:
     @property
     def profile(self) -> Profile:
         return self._profile
+
+    def transmitters(self, tx: tuple[int, ...]) -> tuple[int, ...]:
+        """Exactly ``tx``: only the enabled Tx are synthesised."""
+        return tuple(validate_tx(self._profile, tx))
 
     def ring_size(self, n_rx: int) -> int:
         """Distinct frames cached for an Rx set of ``n_rx`` receivers."""
@@ -194,7 +208,13 @@ class ReplaySource:
                 f"the profile {self._profile.name!r} here has {self._profile.hash}"
             )
         self.rx: tuple[int, ...] = tuple(validate_rx(self._profile, index["rx"]))
-        self.tx: tuple[int, ...] = tuple(index.get("tx", range(self._profile.n_tx)))
+        try:
+            self.tx: tuple[int, ...] = tuple(
+                validate_tx(self._profile, index.get("tx", range(self._profile.n_tx)))
+            )
+        except ConfigError as err:
+            raise FrameError(f"replay {self._dir}: {err}") from err
+        self._warned_tx: tuple[int, ...] | None = None
         self.files = [self._dir / str(name) for name in index["frames"]]
         self._nbytes = frame_nbytes(self._profile, len(self.rx))
 
@@ -210,9 +230,23 @@ class ReplaySource:
         while it is replayed, so the streamer may reuse a frame it has sealed before."""
         return index % len(self.files), tuple(rx)
 
+    def transmitters(self, tx: tuple[int, ...]) -> tuple[int, ...]:
+        """The recorded Tx, whatever ``tx`` asks for (warned once per requested set)."""
+        want = tuple(tx)
+        if want != self.tx and want != self._warned_tx:
+            self._warned_tx = want
+            log.warning(
+                "replay %s was recorded with Tx %s; asked for Tx %s it cannot switch "
+                "transmitters: frames go out marked with the recorded Tx",
+                self._dir,
+                list(self.tx),
+                list(want),
+            )
+        return self.tx
+
     def frame(self, index: int, rx: tuple[int, ...], tx: tuple[int, ...]) -> bytes:
-        """Frame ``index`` (modulo the recording) restricted to ``rx``; ``tx`` is what was
-        recorded (a replay cannot switch transmitters) and is ignored."""
+        """Frame ``index`` (modulo the recording) restricted to ``rx``; it holds the recorded
+        Tx whatever ``tx`` asks for (``transmitters`` says so to the streamer)."""
         path = self.files[index % len(self.files)]
         try:
             raw = path.read_bytes()
@@ -253,7 +287,7 @@ class ReplayWriter:
             raise ConfigError(f"{self._dir} already holds a replay; record into a new directory")
         self._profile = profile
         self.rx = validate_rx(profile, rx)
-        self.tx = list(range(profile.n_tx)) if tx is None else [int(t) for t in tx]
+        self.tx = validate_tx(profile, tx)
         self._frames: list[str] = []
         self._stamps: list[float] = []
 

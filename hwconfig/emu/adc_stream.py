@@ -26,9 +26,14 @@ period passes without a frame and the frame counter does not advance. After
 why) and stops, so a dead source is a silent radar the runtime's watchdog reports, not a
 loop that retries one file forever.
 
+Every frame header carries the Rx in the frame and the Tx that transmitted it, as the
+source reports them (``AdcSource.transmitters``: the enabled Tx for the simulator, the
+recorded ones for a replay), never merely the configured set.
+
 Fault injection for tests (``StreamFaults``, seeded): drop, duplicate or reorder
-datagrams, and send chosen frames with one Rx missing (the header tells the truth, so a
-receiver sees a mask other than the one it configured).
+datagrams, send chosen frames with one Rx missing, or transmitted by another Tx set (one
+Tx fewer, or one more when a single Tx is enabled); the header tells the truth, so a
+receiver sees a mask other than the one it configured.
 """
 
 from __future__ import annotations
@@ -76,6 +81,7 @@ class StreamFaults:
     reorder: float = 0.0
     reorder_depth: int = 8  # a reordered datagram is sent up to this many datagrams late
     wrong_rx_frames: frozenset[int] = field(default_factory=frozenset)  # frame counters
+    wrong_tx_frames: frozenset[int] = field(default_factory=frozenset)  # frame counters
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -284,6 +290,8 @@ class AdcStreamer:
         counter = self._frames % SEQ_MOD
         if counter in self.faults.wrong_rx_frames:
             rx = rx[:-1] if len(rx) > 1 else tuple(sorted({rx[0], (rx[0] + 1) % self.profile.n_rx}))
+        if counter in self.faults.wrong_tx_frames:
+            tx = tx[:-1] if len(tx) > 1 else tuple(sorted({tx[0], (tx[0] + 1) % self.profile.n_tx}))
         index = self._index
         self._index += 1  # an unreadable source frame is skipped, never retried
         key = self._cache_key(index, rx, tx, counter)
@@ -301,7 +309,7 @@ class AdcStreamer:
         header = FrameHeader(
             frame_counter=counter,
             rx_mask=indices_to_mask(rx),
-            tx_mask=indices_to_mask(tx),
+            tx_mask=indices_to_mask(self.source.transmitters(tx)),  # what really transmitted
             adc_nbytes=len(cached[0]) - FRAME_HEADER_NBYTES if cached else len(adc),
             profile_id=self.profile.profile_id,
             timestamp_ns=time.time_ns(),
@@ -330,7 +338,10 @@ class AdcStreamer:
         """The record cache's key for this send; None where the source has no stable frames
         (a simulation) or the frame is a fault-injected one."""
         cache_key = getattr(self.source, "cache_key", None)
-        if cache_key is None or counter in self.faults.wrong_rx_frames:
+        if (
+            cache_key is None
+            or counter in self.faults.wrong_rx_frames | self.faults.wrong_tx_frames
+        ):
             return None
         return (cache_key(index, rx), tx)
 

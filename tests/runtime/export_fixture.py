@@ -33,6 +33,7 @@ from deeperradar.runtime.manifest import (
     sha256_hex,
     steering_for,
     uses,
+    velocity_for,
 )
 from deeperradar.runtime.model_binding import METADATA_KEY
 
@@ -121,10 +122,15 @@ def with_manifest(model: bytes, manifest: Manifest) -> bytes:
 
 
 def write_fixture_export(
-    directory: Path, profile: Profile, rx: tuple[int, ...], stack: str = "R"
+    directory: Path,
+    profile: Profile,
+    rx: tuple[int, ...],
+    stack: str = "R",
+    tx: tuple[int, ...] | None = None,
 ) -> Manifest:
-    """An export directory (model.onnx, manifest.json, channels.json) of the fixture graph."""
-    channels = ChannelConfig.for_profile(profile, rx)
+    """An export directory (model.onnx, manifest.json, channels.json) of the fixture graph,
+    for the Rx ``rx`` and the Tx ``tx`` (all when None); a schema 2 manifest (its Tx block)."""
+    channels = ChannelConfig.for_profile(profile, rx, tx)
     inputs = fixture_inputs(profile, stack, len(rx))
     draft = Manifest(
         profile.name,
@@ -137,6 +143,7 @@ def write_fixture_export(
         OnnxFile("model.onnx", "0" * 64, 18),
         source={"checkpoint": "fixture", "step": 0, "metrics": {}},
         exported_metrics={},
+        max_velocity_mps=velocity_for(profile, channels),
     )
     # Like the exporter: the model carries the manifest (less its sha256) in its metadata.
     model = with_manifest(fixture_graph(inputs), draft)

@@ -130,7 +130,7 @@ _DELETE = object()
 @pytest.mark.parametrize(
     ("path", "value", "match"),
     [
-        ("schema_version", 2, "schema_version 2"),
+        ("schema_version", 3, "schema_version 3"),
         ("stack", "R+X", "stack must be one of"),
         ("precision", "fp16", "precision must be one of"),
         ("n_rx", 4, "disagree with its channels"),

@@ -248,3 +248,127 @@ def _run_export_in_netns(netns: str, tmp_path: Path, export: Path, base_port: in
     assert headers == [line["frame"] for line in lines]
     # The multicast hands the runtime its object frames back too: logged once, as sent.
     assert not [m for m in frames if m.arbitration_id == cc.frame_id("RADAR_OBJECT") and m.is_rx]
+
+
+# ------------------------------------------------------------------ a Tx subset
+TX = (3, 7, 11)  # Tx0 off; slots 7, 11, 15 (a pattern that does not repeat)
+TX_MASK = sum(1 << t for t in TX)
+
+
+def _tx_masks_in(log_path: Path) -> tuple[list[int], set[int]]:
+    """TX_EN_MASK the host pushed, and TX_ACTIVE_MASK of the RUNNING radar's statuses."""
+    frames = read_log(log_path)
+    pushed = [
+        cc.decode(m.arbitration_id, bytes(m.data)).int("TX_EN_MASK")
+        for m in frames
+        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
+    ]
+    status = [
+        cc.decode(m.arbitration_id, bytes(m.data))
+        for m in frames
+        if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx
+    ]
+    echoed = {s.int("TX_ACTIVE_MASK") for s in status if s.int("STATE") == cc.RadarState.RUNNING}
+    return pushed, echoed
+
+
+def _run_tx_export(
+    netns: str, tmp_path: Path, export: Path, port: int, stop: list[str], *emu_args: str
+) -> tuple[subprocess.CompletedProcess[str], dict[str, object]]:
+    stats_path, log_path = tmp_path / "stats.json", tmp_path / "can.asc"
+    run_cmd = [
+        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.runtime.cli",
+        str(export), "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        "--udp-port", str(port), *stop,
+        "--boxes-out", str(tmp_path / "boxes.jsonl"), "--can-log", str(log_path),
+        "--stats-json", str(stats_path),
+    ]  # fmt: skip
+    with emulator_in(netns, port, *emu_args) as emu:
+        run = subprocess.run(run_cmd, capture_output=True, text=True, timeout=90, env=KEY_ENV)
+    assert emu.returncode == 0, emu.stderr.read() if emu.stderr else ""
+    stats: dict[str, object] = json.loads(stats_path.read_text())
+    return run, stats
+
+
+def test_tx_subset_export_runs_against_the_emulator_process(netns: str, tmp_path: Path) -> None:
+    """An (n_T, n_R) bundle: the CAN log shows TX_EN_MASK pushed and echoed in
+    RADAR_STATUS.TX_ACTIVE_MASK, and every delivered frame was sent by exactly those Tx.
+
+    The bundle is the ``export_fixture`` graph with channels for 3 Tx x 4 Rx (schema 2
+    manifest), not a trained model: ``deeperradar-export`` cannot emit a Tx subset yet."""
+    from export_fixture import write_fixture_export
+
+    rx = (2, 5, 8, 13)
+    write_fixture_export(tmp_path / "export", load_profile("mini"), rx, tx=TX)
+    port = 51_000 + os.getpid() % 1000
+    run, stats = _run_tx_export(netns, tmp_path, tmp_path / "export", port, ["--frames", "8"])
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert f"tx_mask=0x{TX_MASK:03X}" in run.stdout
+    drops = stats["drops"]
+    model = stats["model"]
+    assert isinstance(drops, dict) and isinstance(model, dict)
+    assert drops["wrong_tx"] == 0 and model["frames_refused"] == {}
+    assert model["frames_inferred"] == stats["frames_delivered"]
+    assert isinstance(stats["frames_delivered"], int) and stats["frames_delivered"] >= 8
+    pushed, echoed = _tx_masks_in(tmp_path / "can.asc")
+    assert pushed == [TX_MASK] and echoed == {TX_MASK}
+
+
+def test_a_replay_of_another_tx_set_is_refused_across_processes(netns: str, tmp_path: Path) -> None:
+    """The emulator process replays a recording made with all 12 Tx while the export runs 3:
+    it applies and echoes TX_EN_MASK but cannot switch a recording's transmitters, so its
+    headers say all 12; the runtime refuses every frame (wrong_tx) and fails the run."""
+    from export_fixture import write_fixture_export
+
+    from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
+
+    mini, rx = load_profile("mini"), (2, 5, 8, 13)
+    sim = SimulatedSource(mini, seed=0)
+    recorded = [sim.frame(i, rx, tuple(range(mini.n_tx))) for i in range(3)]
+    write_replay(tmp_path / "rec", mini, recorded, rx=rx)
+    write_fixture_export(tmp_path / "export", mini, rx, tx=TX)
+    port = 52_000 + os.getpid() % 1000
+    # no frame will be delivered: stop on time, not on a frame count
+    run, stats = _run_tx_export(
+        netns, tmp_path, tmp_path / "export", port, ["--duration", "2"], "--source",
+        str(tmp_path / "rec"),
+    )  # fmt: skip
+    assert run.returncode == 2 and "no frame was delivered" in run.stderr + run.stdout
+    drops = stats["drops"]
+    assert isinstance(drops, dict) and drops["wrong_tx"] >= 3 and stats["frames_delivered"] == 0
+    pushed, echoed = _tx_masks_in(tmp_path / "can.asc")
+    assert pushed == [TX_MASK] and echoed == {TX_MASK}
+
+
+def test_bringup_with_a_tx_subset_against_the_emulator_process(netns: str, tmp_path: Path) -> None:
+    """Without an export the CLI takes --tx: the radar runs those Tx, the RA maps are decoded
+    with their gap, and a point target of the simulated scene peaks where it is."""
+    port = 53_000 + os.getpid() % 1000
+    rx = [0, 3, 4, 7, 8, 12, 15]
+    out, log_path, stats_path = tmp_path / "bringup", tmp_path / "can.asc", tmp_path / "stats.json"
+    run_cmd = [
+        "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.runtime.cli",
+        "--profile", "mini", "--rx", ",".join(map(str, rx)), "--tx", ",".join(map(str, TX)),
+        "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        "--udp-port", str(port), "--frames", "4", "--bringup-out", str(out),
+        "--can-log", str(log_path), "--stats-json", str(stats_path),
+    ]  # fmt: skip
+    with emulator_in(netns, port) as emu:
+        run = subprocess.run(run_cmd, capture_output=True, text=True, timeout=90, env=KEY_ENV)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert emu.returncode == 0, emu.stderr.read() if emu.stderr else ""
+    stats = json.loads(stats_path.read_text())
+    assert stats["frames_delivered"] >= 4 and stats["drops"]["wrong_tx"] == 0
+    pushed, echoed = _tx_masks_in(log_path)
+    assert pushed == [TX_MASK] and echoed == {TX_MASK}
+    from deeperradar.hwconfig.emu.adc_sources import default_scene
+
+    mini = load_profile("mini")
+    scene = default_scene(mini)
+    strongest = int(np.argmax(np.abs(scene.amplitude)))
+    want_r = int(np.argmin(np.abs(mini.range_bins - scene.range_m[strongest])))
+    want_a = int(np.argmin(np.abs(mini.angles - scene.azimuth_rad[strongest])))
+    for path in sorted(out.glob("ra_*.npz")):
+        with np.load(path) as z:
+            a, r = np.unravel_index(int(np.argmax(z["ra"])), z["ra"].shape)
+        assert abs(int(r) - want_r) <= 1 and abs(int(a) - want_a) <= 1

@@ -134,7 +134,7 @@ def test_not_configured_then_configured() -> None:
     r = Reassembler(MINI, None)
     out = run(r, [d for pk in packets[:2] for d in pk], flush=False)
     assert [o.reason for o in out if isinstance(o, FrameDrop)] == [DropReason.NOT_CONFIGURED] * 2
-    r.set_expected_rx(RX)
+    r.set_expected(RX)
     out = run(r, [d for pk in packets[2:] for d in pk])
     assert [o.frame_counter for o in out if isinstance(o, AssembledFrame)] == [2, 3]
 
