@@ -116,6 +116,7 @@ class EmulatorFaults:
     refuse_all: bool = False  # reject every RADAR_CFG_CHANNELS with REFUSED
     never_ack: bool = False  # process host frames but send no RADAR_CFG_ACK
     apply_rx_mask: int | None = None  # ack OK but run this Rx mask instead
+    apply_tx_mask: int | None = None  # ack OK but transmit with this Tx mask instead
     drop_heartbeats: bool = False  # no periodic STATUS (state-change STATUS still sent)
     drop_all_status: bool = False  # no STATUS at all
     reboot_after_frames: int | None = None  # reboot once when the streamer reaches N frames
@@ -436,6 +437,8 @@ class RadarEmulator:
             rx, tx, counter = self._pending
             if self.faults.apply_rx_mask is not None:
                 rx = tuple(indices_of(self.faults.apply_rx_mask))
+            if self.faults.apply_tx_mask is not None:
+                tx = tuple(indices_of(self.faults.apply_tx_mask))
             self.rx, self.tx, self.cfg_counter_echo = rx, tx, counter
             self.streamer.set_channels(rx, tx)
             self._applied = True

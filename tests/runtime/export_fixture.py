@@ -155,9 +155,16 @@ def write_fixture_export(
     return manifest
 
 
-def make_real_export(work: Path, profile: str = "mini", stack: str = "R", n_rx: int = 3) -> Path:
+def make_real_export(
+    work: Path,
+    profile: str = "mini",
+    stack: str = "R",
+    n_rx: int = 3,
+    extra: tuple[str, ...] = (),
+) -> Path:
     """A real export: a tiny checkpoint from ``training.loop.train`` (1 step on 2 frames)
-    through ``deeperradar-export`` in its own process. Returns the export directory."""
+    through ``deeperradar-export`` in its own process (``extra``: more export flags).
+    Returns the export directory."""
     import subprocess
     import sys
 
@@ -180,7 +187,7 @@ def make_real_export(work: Path, profile: str = "mini", stack: str = "R", n_rx: 
     cmd = [
         sys.executable, "-m", "deeperradar.export.cli", str(work / "run" / "checkpoint.pt"),
         "--out", str(out), "--n-rx", str(n_rx), "--verify-frames", "1", "--ap-frames", "2",
-        "--quiet",
+        "--quiet", *extra,
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]

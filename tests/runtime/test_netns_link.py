@@ -372,3 +372,41 @@ def test_bringup_with_a_tx_subset_against_the_emulator_process(netns: str, tmp_p
         with np.load(path) as z:
             a, r = np.unravel_index(int(np.argmax(z["ra"])), z["ra"].shape)
         assert abs(int(r) - want_r) <= 1 and abs(int(a) - want_a) <= 1
+
+
+def _export_takes_a_tx_set() -> bool:
+    """Whether ``deeperradar-export`` can emit an (n_T, n_R) bundle (its ``--tx`` flag)."""
+    done = subprocess.run(
+        [sys.executable, "-m", "deeperradar.export.cli", "--help"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    return done.returncode == 0 and "--tx" in done.stdout
+
+
+@pytest.mark.slow
+def test_a_real_tx_subset_export_runs_against_the_emulator_process(
+    netns: str, tmp_path: Path
+) -> None:
+    """The same as the fixture bundle above with a trained model exported at 3 Tx x 4 Rx.
+
+    Runs once ``deeperradar-export`` takes ``--tx LIST`` (the runtime's own flag form); until
+    then it is skipped with that reason."""
+    if not _export_takes_a_tx_set():
+        pytest.skip("deeperradar-export has no --tx yet: it cannot emit an (n_T, n_R) bundle")
+    from export_fixture import make_real_export
+
+    from deeperradar.runtime.manifest import Manifest
+
+    export = make_real_export(
+        tmp_path / "real", "mini", "R", n_rx=4, extra=("--tx", ",".join(map(str, TX)))
+    )
+    manifest = Manifest.from_json((export / "manifest.json").read_text())
+    assert manifest.active_tx == TX and manifest.n_virtual == len(TX) * 4
+    port = 54_000 + os.getpid() % 1000
+    run, stats = _run_tx_export(netns, tmp_path, export, port, ["--frames", "8"])
+    assert run.returncode == 0, run.stderr[-3000:]
+    drops, model = stats["drops"], stats["model"]
+    assert isinstance(drops, dict) and isinstance(model, dict)
+    assert drops["wrong_tx"] == 0 and model["frames_refused"] == {}
+    pushed, echoed = _tx_masks_in(tmp_path / "can.asc")
+    assert pushed == [TX_MASK] and echoed == {TX_MASK}

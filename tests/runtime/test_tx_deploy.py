@@ -15,9 +15,10 @@ from export_fixture import expected_boxes, write_fixture_export
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, unpack_frame
+from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
 from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
-from deeperradar.hwconfig.emu.emulator import RadarEmulator
+from deeperradar.hwconfig.emu.emulator import EmulatorFaults, NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.udp_packets import (
     FRAME_HEADER_NBYTES,
@@ -28,6 +29,7 @@ from deeperradar.hwconfig.udp_packets import (
 )
 from deeperradar.runtime.can_bus import open_bus, read_log
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
+from deeperradar.runtime.radar_link import RadarLink, RadarMismatchError
 from deeperradar.runtime.reassembly import AssembledFrame, FrameDrop, Reassembler
 from deeperradar.runtime.runner import ModelProcessor, ModelRunner, open_export
 from deeperradar.runtime.session import run
@@ -100,6 +102,30 @@ def test_the_model_refuses_a_frame_of_another_tx_set(tmp_path: Path) -> None:
         runner.run(frame((1 << 3) | (1 << 7)))
     processor = ModelProcessor(runner)
     assert processor(frame(0xFFF)) is None and processor.refused == {"wrong_tx": 1}
+
+
+@pytest.mark.parametrize("fault", [None, 0xFFF], ids=["honest", "runs-all-tx"])
+def test_the_link_pushes_tx_en_mask_and_checks_tx_active_mask(fault: int | None) -> None:
+    channel = uuid.uuid4().hex
+    radar_bus, host_bus = open_bus("virtual", channel), open_bus("virtual", channel)
+    streamer = NullStreamer()
+    emu = RadarEmulator(
+        radar_bus, MINI, streamer, heartbeat_s=0.02, faults=EmulatorFaults(apply_tx_mask=fault)
+    )
+    emu.start()
+    try:
+        link = RadarLink(host_bus, MINI, ChannelConfig.for_profile(MINI, RX, TX), 0.05, 2)
+        if fault is None:
+            link.configure()
+            assert streamer.tx == TX and emu.tx_mask == TX_MASK
+            assert link.status is not None and link.status.tx_mask == TX_MASK
+        else:  # acknowledged, but the radar transmits with all 12: a mismatch, loudly
+            with pytest.raises(RadarMismatchError, match="tx=0xFFF .* expected .* tx=0x888"):
+                link.configure()
+    finally:
+        emu.stop()
+        radar_bus.shutdown()
+        host_bus.shutdown()
 
 
 def _tx_masks(log: Path) -> tuple[list[int], list[int]]:
