@@ -316,6 +316,7 @@ class ModelProcessor:
         return {
             "stack": m.stack,
             "n_rx": m.n_rx,
+            "n_tx": len(m.active_tx),
             "precision": m.precision,
             "onnx_sha256": m.onnx.sha256,
             "frames_inferred": self.inferred,

@@ -250,7 +250,8 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 if model is not None:
                     m = model.runner.manifest
                     announce(
-                        f"model {m.stack} n_rx={m.n_rx} {m.precision} ({m.onnx.file}, "
+                        f"model {m.stack} n_rx={m.n_rx} n_tx={len(m.active_tx)} {m.precision} "
+                        f"({m.onnx.file}, "
                         f"sha256 {m.onnx.sha256[:12]}) warmed up in "
                         f"{model.runner.warmup_s * 1e3:.1f} ms"
                     )

@@ -163,7 +163,7 @@ def test_a_tx_subset_export_runs_against_the_emulated_radar(tmp_path: Path) -> N
     )
     assert report.error is None, report.error
     assert report.stats.dropped == 0 and report.summary["model"]["frames_refused"] == {}
-    assert report.summary["config"]["tx"] == list(TX)
+    assert report.summary["config"]["tx"] == list(TX) and report.summary["model"]["n_tx"] == 3
     pushed, running = _tx_masks(log)
     assert pushed == [TX_MASK] and running and set(running) == {TX_MASK}
     source = SimulatedSource(MINI, seed=0)  # the emulator's scene with only TX transmitting
