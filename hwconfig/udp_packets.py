@@ -28,8 +28,9 @@ The header is how a receiver finds frame boundaries and each frame's Rx set with
 knowing the sender's state: the record is packetized on its own 1456-byte grid starting
 at its first byte, so a record always starts at a packet's payload start, and that
 packet's payload begins with the magic and a valid CRC. The receiver checks ``rx_mask``
-against the configuration it pushed and ``adc_nbytes`` against the mask; a frame with the
-wrong Rx is dropped with a reason, never passed on. Once every byte of a record has
+and ``tx_mask`` against the configuration it pushed and ``adc_nbytes`` against the Rx mask; a
+frame with the wrong Rx, or transmitted by other Tx (which changes its DDM code, not its
+length: every Rx hears all enabled Tx at once), is dropped with a reason, never passed on. Once every byte of a record has
 arrived, ``adc_crc32`` is checked (``adc_crc_ok``): a flipped bit in the samples, or a
 datagram placed at the wrong byte count, makes the frame ``corrupt``, so a delivered frame
 is byte-exact or not delivered at all. (Version 1 headers, 32 bytes without ``adc_crc32``,
