@@ -201,7 +201,15 @@ def run_case(p: Profile, n_rx: int, n_txs: list[int], repeats: int, threads: int
     for row in rows:  # ratios within this run, against the largest n_T measured
         for kind in ("numpy", "onnx"):
             row[f"{kind}_vs_full"] = row[f"{kind}_ms"] / full[f"{kind}_ms"]
+            # the minimum is what other processes on a shared machine disturb least
+            row[f"{kind}_min_vs_full"] = row[f"{kind}_min_ms"] / full[f"{kind}_min_ms"]
     return {"profile": p.name, "profile_hash": p.hash, "n_rx": n_rx, "rx": list(rx), "rows": rows}
+
+
+def ratio(case: dict[str, Any], row: dict[str, Any], kind: str) -> str:
+    """Min time of ``row`` over the min time of the case's largest n_T, as text."""
+    full = max(case["rows"], key=lambda r: r["n_tx"])
+    return f"{row[f'{kind}_min_ms'] / full[f'{kind}_min_ms']:.2f}x"
 
 
 def markdown(res: dict[str, Any]) -> str:
@@ -212,7 +220,8 @@ def markdown(res: dict[str, Any]) -> str:
         f"commit {str(res['provenance']['commit'])[:10]}"
         f"{' (dirty)' if res['provenance']['dirty'] else ''}; load average "
         f"{res['loadavg_before'][0]:.1f} -> {res['loadavg_after'][0]:.1f} (a shared machine: "
-        "ratios within one case hold, absolute times carry the load).",
+        "ratios within one case hold, absolute times carry the load; the ratio of minima, in "
+        "brackets, is the one other processes disturb least).",
         "",
         "DDM: ADC bytes and chirps per frame do not depend on n_T (every Rx hears all enabled Tx "
         "at once); the TDM columns are the model of the same virtual array with the same "
@@ -225,7 +234,7 @@ def markdown(res: dict[str, Any]) -> str:
             "",
             "| n_T | Tx | ADC KiB DDM | ADC KiB TDM | active ms DDM / TDM | v_max m/s DDM / TDM "
             "| numpy MFLOP | ONNX MatMul MFLOP | numpy ms (min) | ONNX ms (min) | numpy / 12 Tx "
-            "| ONNX / 12 Tx | max diff |",
+            "(min) | ONNX / 12 Tx (min) | max diff |",
             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for r in case["rows"]:
@@ -235,8 +244,9 @@ def markdown(res: dict[str, Any]) -> str:
                 f"{r['active_ms_tdm_same_doppler']:.2f} | {r['v_max_ddm_mps']:.2f} / "
                 f"{r['v_max_tdm_mps']:.2f} | {r['numpy_mflops']:.1f} | "
                 f"{r['onnx_matmul_mflops']:.1f} | {r['numpy_ms']:.2f} ({r['numpy_min_ms']:.2f}) | "
-                f"{r['onnx_ms']:.2f} ({r['onnx_min_ms']:.2f}) | {r['numpy_vs_full']:.2f}x | "
-                f"{r['onnx_vs_full']:.2f}x | {r['max_abs_diff_onnx_vs_numpy']:.1e} |"
+                f"{r['onnx_ms']:.2f} ({r['onnx_min_ms']:.2f}) | {r['numpy_vs_full']:.2f}x "
+                f"({ratio(case, r, 'numpy')}) | {r['onnx_vs_full']:.2f}x "
+                f"({ratio(case, r, 'onnx')}) | {r['max_abs_diff_onnx_vs_numpy']:.1e} |"
             )
         lines.append("")
     return "\n".join(lines)
