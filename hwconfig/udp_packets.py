@@ -30,11 +30,11 @@ at its first byte, so a record always starts at a packet's payload start, and th
 packet's payload begins with the magic and a valid CRC. The receiver checks ``rx_mask``
 and ``tx_mask`` against the configuration it pushed and ``adc_nbytes`` against the Rx mask; a
 frame with the wrong Rx, or transmitted by other Tx (which changes its DDM code, not its
-length: every Rx hears all enabled Tx at once), is dropped with a reason, never passed on. Once every byte of a record has
-arrived, ``adc_crc32`` is checked (``adc_crc_ok``): a flipped bit in the samples, or a
-datagram placed at the wrong byte count, makes the frame ``corrupt``, so a delivered frame
-is byte-exact or not delivered at all. (Version 1 headers, 32 bytes without ``adc_crc32``,
-are not frame starts for this version.)
+length: every Rx hears all enabled Tx at once), is dropped with a reason, never passed on.
+Once every byte of a record has arrived, ``adc_crc32`` is checked (``adc_crc_ok``): a
+flipped bit in the samples, or a datagram placed at the wrong byte count, makes the frame
+``corrupt``, so a delivered frame is byte-exact or not delivered at all. (Version 1
+headers, 32 bytes without ``adc_crc32``, are not frame starts for this version.)
 """
 
 from __future__ import annotations

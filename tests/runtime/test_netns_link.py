@@ -295,7 +295,7 @@ def test_tx_subset_export_runs_against_the_emulator_process(netns: str, tmp_path
     RADAR_STATUS.TX_ACTIVE_MASK, and every delivered frame was sent by exactly those Tx.
 
     The bundle is the ``export_fixture`` graph with channels for 3 Tx x 4 Rx (schema 2
-    manifest), not a trained model: ``deeperradar-export`` cannot emit a Tx subset yet."""
+    manifest), so no training is needed; the slow test below does it with a trained model."""
     from export_fixture import write_fixture_export
 
     rx = (2, 5, 8, 13)
@@ -389,8 +389,7 @@ def test_a_real_tx_subset_export_runs_against_the_emulator_process(
 ) -> None:
     """The same as the fixture bundle above with a trained model exported at 3 Tx x 4 Rx.
 
-    Runs once ``deeperradar-export`` takes ``--tx LIST`` (the runtime's own flag form); until
-    then it is skipped with that reason."""
+    Needs ``deeperradar-export --tx LIST``; skipped with that reason on an export without it."""
     if not _export_takes_a_tx_set():
         pytest.skip("deeperradar-export has no --tx yet: it cannot emit an (n_T, n_R) bundle")
     from export_fixture import make_real_export
