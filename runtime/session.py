@@ -231,7 +231,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             )
             parts.append(("radar link", link, False))
             took = link.configure()
-            receiver.set_expected_rx(channels.rx)
+            receiver.set_expected(channels.rx, channels.tx)
             started = True  # from here on the radar may be streaming: stop it on the way out
             link.start()
             stats.record_event(f"configured in {took * 1e3:.1f} ms")
@@ -250,7 +250,8 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 if model is not None:
                     m = model.runner.manifest
                     announce(
-                        f"model {m.stack} n_rx={m.n_rx} {m.precision} ({m.onnx.file}, "
+                        f"model {m.stack} n_rx={m.n_rx} n_tx={len(m.active_tx)} {m.precision} "
+                        f"({m.onnx.file}, "
                         f"sha256 {m.onnx.sha256[:12]}) warmed up in "
                         f"{model.runner.warmup_s * 1e3:.1f} ms"
                     )

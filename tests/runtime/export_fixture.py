@@ -33,6 +33,7 @@ from deeperradar.runtime.manifest import (
     sha256_hex,
     steering_for,
     uses,
+    velocity_for,
 )
 from deeperradar.runtime.model_binding import METADATA_KEY
 
@@ -121,10 +122,15 @@ def with_manifest(model: bytes, manifest: Manifest) -> bytes:
 
 
 def write_fixture_export(
-    directory: Path, profile: Profile, rx: tuple[int, ...], stack: str = "R"
+    directory: Path,
+    profile: Profile,
+    rx: tuple[int, ...],
+    stack: str = "R",
+    tx: tuple[int, ...] | None = None,
 ) -> Manifest:
-    """An export directory (model.onnx, manifest.json, channels.json) of the fixture graph."""
-    channels = ChannelConfig.for_profile(profile, rx)
+    """An export directory (model.onnx, manifest.json, channels.json) of the fixture graph,
+    for the Rx ``rx`` and the Tx ``tx`` (all when None); a schema 2 manifest (its Tx block)."""
+    channels = ChannelConfig.for_profile(profile, rx, tx)
     inputs = fixture_inputs(profile, stack, len(rx))
     draft = Manifest(
         profile.name,
@@ -137,6 +143,7 @@ def write_fixture_export(
         OnnxFile("model.onnx", "0" * 64, 18),
         source={"checkpoint": "fixture", "step": 0, "metrics": {}},
         exported_metrics={},
+        max_velocity_mps=velocity_for(profile, channels),
     )
     # Like the exporter: the model carries the manifest (less its sha256) in its metadata.
     model = with_manifest(fixture_graph(inputs), draft)
@@ -148,9 +155,16 @@ def write_fixture_export(
     return manifest
 
 
-def make_real_export(work: Path, profile: str = "mini", stack: str = "R", n_rx: int = 3) -> Path:
+def make_real_export(
+    work: Path,
+    profile: str = "mini",
+    stack: str = "R",
+    n_rx: int = 3,
+    extra: tuple[str, ...] = (),
+) -> Path:
     """A real export: a tiny checkpoint from ``training.loop.train`` (1 step on 2 frames)
-    through ``deeperradar-export`` in its own process. Returns the export directory."""
+    through ``deeperradar-export`` in its own process (``extra``: more export flags).
+    Returns the export directory."""
     import subprocess
     import sys
 
@@ -173,7 +187,7 @@ def make_real_export(work: Path, profile: str = "mini", stack: str = "R", n_rx: 
     cmd = [
         sys.executable, "-m", "deeperradar.export.cli", str(work / "run" / "checkpoint.pt"),
         "--out", str(out), "--n-rx", str(n_rx), "--verify-frames", "1", "--ap-frames", "2",
-        "--quiet",
+        "--quiet", *extra,
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
