@@ -46,6 +46,7 @@ from deeperradar.runtime.manifest import (
     boxes_output,
     sha256_hex,
     steering_for,
+    velocity_for,
 )
 from deeperradar.training.checkpoint import Checkpoint, load_checkpoint
 from deeperradar.training.eval.ap import evaluate
@@ -202,6 +203,7 @@ def build_manifest(
             {"checkpoint": str(ckpt.path), "step": ckpt.step, "metrics": dict(ckpt.metrics)}
         ),
         exported_metrics=_plain(exported_metrics),
+        max_velocity_mps=velocity_for(p, channels),  # schema 2: the manifest's Tx block
     )
 
 

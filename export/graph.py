@@ -51,12 +51,12 @@ class DeployModel(nn.Module):
                     f"the model was trained with the {cfg.frontend.method!r} DDM decoding; the "
                     "deploy front-end implements the 'gap' method only"
                 )
-            args = (model.profile, self.rx, cfg.detector.floor_db, cfg.frontend.window)
-            # every Tx: the graph's default (and the front-end before it took a Tx subset)
-            self.frontend = (
-                RadarFrontendGraph(*args)
-                if self.tx == every_tx
-                else RadarFrontendGraph(*args, tx=self.tx)  # type: ignore[call-arg]
+            self.frontend = RadarFrontendGraph(
+                model.profile,
+                self.rx,
+                cfg.detector.floor_db,
+                cfg.frontend.window,
+                tx=None if self.tx == every_tx else self.tx,  # None: every Tx, the default
             )
         self.detector = model.detector
         self.profile = model.profile

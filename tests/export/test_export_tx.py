@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +18,18 @@ from deeperradar.export.cli import main as export_main
 from deeperradar.export.exporter import ExportConfig, held_out_frames, run_export
 from deeperradar.export.graph import DeployModel, deploy_feeds, source_boxes
 from deeperradar.export.verify import compare_boxes, session
+from deeperradar.hwconfig import can_codec as cc
+from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig.adc import unpack_frame
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.ddm_code import max_velocity_mps
+from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
 from deeperradar.hwconfig.errors import ExportError
+from deeperradar.runtime.can_bus import read_log
+from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.manifest import Manifest
+from deeperradar.runtime.session import run
+from deeperradar.runtime.sinks import read_boxes
 from deeperradar.training.checkpoint import load_checkpoint
 from deeperradar.training.cli_train import main as train_main
 
@@ -69,6 +78,12 @@ def test_export_carries_the_kept_tx(tx_ckpt: Path, exported: Exported) -> None:
     assert summary["tx"] == kept and summary["n_tx"] == len(kept)
     assert summary["max_velocity_mps"] == pytest.approx(v)
     assert manifest.exported_metrics["agreement"]["unmatched"] == 0
+    # the manifest's own Tx block (schema 2), which the runtime checks against the profile
+    assert manifest.schema_version == 2 and manifest.max_velocity_mps == pytest.approx(v)
+    block = json.loads((out / "manifest.json").read_text())["tx"]
+    assert block["active_tx"] == kept and block["n_tx"] == len(kept)
+    assert block["n_virtual"] == len(kept) * len(manifest.active_rx)
+    manifest.check_profile(p)
 
 
 def test_onnx_matches_the_torch_twin_on_frames_of_the_kept_tx(
@@ -128,3 +143,67 @@ def test_a_checkpoint_without_a_tx_design_exports_an_explicit_tx_list(
     channels = json.loads((tmp_path / "exp" / "channels.json").read_text())
     assert channels["tx"] == [0, 3, 7] and channels["tx_mask"] == 0b10001001
     assert result.metrics["agreement"]["unmatched"] == 0
+
+
+@pytest.mark.slow  # an INT8 export: calibration and gate
+def test_an_int8_export_calibrates_on_frames_of_the_kept_tx(
+    tx_ckpt: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen: list[tuple[int, ...] | None] = []
+    real = exporter_mod.held_out_frames
+
+    def spy(ckpt: Any, split: str, count: int, tx: tuple[int, ...] | None = None) -> Any:
+        seen.append(tx)
+        return real(ckpt, split, count, tx)
+
+    monkeypatch.setattr(exporter_mod, "held_out_frames", spy)
+    cfg = ExportConfig(tx_ckpt, tmp_path / "exp", int8=True, verify_frames=2, ap_frames=4)
+    result = run_export(cfg)
+    kept = tuple(load_checkpoint(tx_ckpt).model.selected_tx())
+    assert result.manifest.precision == "int8" and tuple(result.manifest.channels.tx) == kept
+    assert seen == [kept, kept]  # the verification frames, then the calibration frames
+
+
+def test_the_export_runs_against_the_emulated_radar(exported: Exported, tmp_path: Path) -> None:
+    """The runtime pushes the export's TX_EN_MASK, the emulator echoes it, every frame comes
+    from those Tx only, and the boxes are the exported graph's on them."""
+    out, _ = exported
+    manifest = Manifest.from_json((out / "manifest.json").read_text())
+    rx, tx = manifest.active_rx, tuple(manifest.channels.tx)
+    log = tmp_path / "can.asc"
+    report = run(
+        RuntimeConfig(
+            export=out,
+            can_channel=uuid.uuid4().hex,
+            udp_port=0,
+            frames=3,
+            boxes_out=tmp_path / "boxes.jsonl",
+            can_log=log,
+            emulate=EmulateConfig(seed=0),
+        )
+    )
+    assert report.error is None, report.error
+    assert report.stats.dropped == 0 and report.summary["model"]["frames_refused"] == {}
+    assert report.summary["config"]["tx"] == list(tx)
+    msgs = read_log(log)
+    pushed = [
+        cc.decode(m.arbitration_id, bytes(m.data)).int("TX_EN_MASK")
+        for m in msgs
+        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
+    ]
+    status = [
+        cc.decode(m.arbitration_id, bytes(m.data))
+        for m in msgs
+        if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx
+    ]
+    echoed = {s.int("TX_ACTIVE_MASK") for s in status if s.int("STATE") == cc.RadarState.RUNNING}
+    assert pushed == [manifest.channels.tx_mask] and echoed == {manifest.channels.tx_mask}
+    source = SimulatedSource(load_profile("mini"), seed=0)  # the emulator's scenes, only tx
+    sess = session((out / "model.onnx").read_bytes())
+    lines = read_boxes(tmp_path / "boxes.jsonl")
+    assert len(lines) == report.stats.delivered >= 3
+    for line in lines:
+        iq = unpack_frame(source.frame(line["frame"], rx, tx), load_profile("mini"), len(rx))
+        wire = np.ascontiguousarray(iq.transpose(0, 2, 1, 3))  # (C, R, N, 2) the graph's input
+        want = sess.run(None, {"radar_adc": wire})[0]
+        np.testing.assert_allclose(np.asarray(line["boxes"]).reshape(-1, 8), want, atol=2e-5)
