@@ -81,7 +81,9 @@ TRANSMITTER = TxPlan(
     rx_points=(5, 16),
     tx_lambdas=(1e-2, 1e-1),
     rx_lambda=1e-2,
-    key_seeds=(0, 1, 2),
+    # 3 seeds in the first launch; grown to 5 before any test result was looked at (the
+    # receiver experiment's all-Tx runs have seeds 0-4), see docs/results/transmitter/COMMAND.md
+    key_seeds=(0, 1, 2, 3, 4),
     other_seeds=(0, 1),
 )
 PLANS = {
