@@ -82,6 +82,12 @@ def test_test_split_is_read_only_after_every_choice(
     assert all(e["purpose"] == "final" for e in log if e.get("split") == "test")
 
     sel = json.loads(dirs.selection.read_text())
+    assert sel["provenance"]["commit"] and sel["provenance"]["versions"]["torch"]
+    val_boxes = splits.load_split(
+        receiver.train_config(receiver.Run("R+C", "budget", None, 0), TINY, 1, 0.0, 1),
+        receiver._profile(TINY), "val", "report", dirs.cache,
+    ).boxes  # fmt: skip
+    n_val_boxes = sum(len(b) for b in val_boxes)
     assert sel["training"]["steps"] in (1, 2) and len(sel["lambdas"]["lambdas"]) == 2
     curve = sel["training"]["curves"][0]
     assert [p["step"] for p in curve] == [1, 2]
@@ -96,8 +102,11 @@ def test_test_split_is_read_only_after_every_choice(
         first = json.loads(gzip.decompress(dump.read_bytes()).splitlines()[0])
         assert len(first["ignore"]) == len(first["gt"])
         assert {"val", "train", "test", "mimo", "train_metrics"} <= set(rec)
+        assert rec["val_protocol"] == "dontcare"  # a new plan's default: as on test
+        assert rec["val"]["n_ignored"] + rec["val"]["n_gt"] == n_val_boxes
         assert rec["config"]["steps"] == sel["training"]["steps"]  # one training length
-    assert json.loads((dirs.out / "splits.json").read_text())["disjoint"] is True
+    manifest = json.loads((dirs.out / "splits.json").read_text())
+    assert manifest["disjoint"] is True and manifest["provenance"]["cpu_model"]
 
     # A rerun reads every run back: no training, no new choice.
     reads.clear()

@@ -34,8 +34,6 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.files import write_atomic
 
@@ -62,7 +60,6 @@ class Dirs:
         self.out, self.work, self.cache = out, work, cache
         self.access_log = out / "access.jsonl"
         self.selection = out / "selection.json"
-        self.test_ignore = work / "test_ignore.json"  # the test frames' ignore flags
 
     def result(self, run: Run) -> Path:
         return self.out / "runs" / run.name / "run.json"
@@ -87,17 +84,19 @@ def _profile(plan: Plan) -> Any:
     return load_profile(train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1).profile)
 
 
-def _score(model: Any, frames: Any) -> dict[str, Any]:
+def _score(model: Any, frames: Any, protocol: str) -> dict[str, Any]:
+    """AP of a validation or training-frame scoring under the plan's ``val_protocol``."""
     from ..predict import predict
     from .dumps import score_frames
 
-    return score_frames(predict(model, frames), frames.boxes)[1]
+    ignore = frames.ignore if protocol == "dontcare" else None  # the frame cache's flags
+    return score_frames(predict(model, frames), frames.boxes, ignore)[1]
 
 
 def _subset(frames: Any, n: int) -> Any:
     n = min(n, len(frames))
     arrays = {k: getattr(frames, k)[:n] for k in ("rd", "image", "lidar", "heat", "reg", "regmask")}
-    return replace(frames, boxes=frames.boxes[:n], **arrays)
+    return replace(frames, boxes=frames.boxes[:n], ignore=frames.ignore[:n], **arrays)
 
 
 # --------------------------------------------------------------------------- phase 1
@@ -123,7 +122,7 @@ def pilot_curve(plan: Plan, wd: float, dirs: Dirs) -> list[dict[str, Any]]:
         if any(p["step"] == step for p in curve):
             return
         ck = load_checkpoint(run_dir / "checkpoint.pt")
-        m = _score(ck.model, val)
+        m = _score(ck.model, val, plan.val_protocol)
         curve.append(
             {
                 "step": step,
@@ -187,12 +186,13 @@ def train_run(
         "run": run.to_dict(),
         "config": json.loads(cfg.to_json()),
         "mimo": mimo_summary(model),
-        "val": _score(model, val),
+        "val": _score(model, val, plan.val_protocol),
+        "val_protocol": plan.val_protocol,  # the training-frame AP's too
         "train_metrics": result.metrics,
     }
     if purpose == "report":
         tr = splits.load_split(cfg, profile, "train", "report", dirs.cache, run=run.name)
-        rec["train"] = _score(model, _subset(tr, plan.n_train_eval))
+        rec["train"] = _score(model, _subset(tr, plan.n_train_eval), plan.val_protocol)
     write_json(path, rec)
     return rec
 
@@ -259,10 +259,16 @@ def read_off(
 
 
 # --------------------------------------------------------------------------- phase 5
-def final_run(run: Run, dirs: Dirs) -> dict[str, Any]:
+def test_protocol(test: Any) -> str:
+    """How the test AP treats unobservable cars: DontCare where the frame cache carries the
+    simulator's ignore flags (``FrameSet.ignore``), else every car counts."""
+    return "dontcare" if test.meta.get("ignore_flags") else "miss"
+
+
+def final_run(run: Run, dirs: Dirs, protocol: str) -> dict[str, Any]:
     """Score one trained run on the test split: its dump, and the dump's AP in its result
-    (unobservable cars DontCare where the frames carry ignore flags; ``test_miss`` counts
-    them as misses, the protocol of the validation and training APs)."""
+    (``protocol`` as :func:`test_protocol`; ``test_miss`` counts every car, misses included,
+    as validation does under ``val_protocol`` "miss")."""
     from ..checkpoint import load_checkpoint
     from ..eval.ap import evaluate
     from ..predict import predict
@@ -270,14 +276,13 @@ def final_run(run: Run, dirs: Dirs) -> dict[str, Any]:
     from .provenance import provenance
 
     rec = dict(read_json(dirs.result(run)))
-    ignore = read_json(dirs.test_ignore)
-    protocol = "miss" if ignore is None else "dontcare"
     if rec.get("test_protocol") == protocol and dirs.dump(run).exists():
         return rec
     _setup_worker(dirs)
     splits.unseal_test()
     ck = load_checkpoint(dirs.ckpt_dir(run) / "checkpoint.pt")
     test = splits.load_split(ck.config, ck.profile, "test", "final", dirs.cache, run=run.name)
+    ignore = test.ignore if protocol == "dontcare" else None
     frames, metrics = score_frames(predict(ck.model, test), test.boxes, ignore)
     write_dump(dirs.dump(run), frames)
     rec["test"] = metrics
@@ -288,30 +293,11 @@ def final_run(run: Run, dirs: Dirs) -> dict[str, Any]:
     return rec
 
 
-def ignore_chunk(plan: Plan, dirs: Dirs, indices: list[int]) -> list[list[bool]] | None:
-    """The ignore flags of test frames ``indices``, re-simulated (None if the simulator has
-    none); raises if a re-simulated frame's boxes differ from the cached test frame's."""
-    from ..selection import dataset_for
-
-    _setup_worker(dirs)
-    splits.unseal_test()
-    cfg = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
-    profile = _profile(plan)
-    test = splits.load_split(cfg, profile, "test", "final", dirs.cache, run="ignore-flags")
-    ds = dataset_for(cfg, profile, "test")
-    out = []
-    for i in indices:
-        sample = ds[i]
-        if getattr(sample, "ignore", None) is None:
-            return None
-        if not np.array_equal(np.asarray(sample.boxes, np.float32).reshape(-1, 7), test.boxes[i]):
-            raise DeeperRadarError(f"test frame {i} re-simulated differs from its cached frame")
-        out.append([bool(v) for v in sample.ignore])
-    return out
-
-
 def manifest(plan: Plan, dirs: Dirs) -> dict[str, Any]:
-    """The splits' manifest (read after the seal is lifted: it hashes the test frames)."""
+    """The splits' manifest (read after the seal is lifted: it hashes the test frames), with
+    the provenance of the process that hashed them."""
+    from .provenance import provenance
+
     _setup_worker(dirs)
     splits.unseal_test()
     cfg = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
@@ -322,7 +308,7 @@ def manifest(plan: Plan, dirs: Dirs) -> dict[str, Any]:
         )
         for s in splits.SPLITS
     }
-    return splits.split_manifest(plan.splits, frames)
+    return {**splits.split_manifest(plan.splits, frames), "provenance": provenance()}
 
 
 # --------------------------------------------------------------------------- orchestration
@@ -350,7 +336,9 @@ def _pool(jobs: int) -> Any:
 
 
 def _save_selection(dirs: Dirs, sel: dict[str, Any], what: str) -> None:
-    write_json(dirs.selection, sel)
+    from .provenance import provenance
+
+    write_json(dirs.selection, {**sel, "provenance": provenance()})  # who wrote this choice
     splits.record_event("chose", what=what)
 
 
@@ -409,17 +397,12 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
     _save_selection(dirs, sel, "n_rx_star")
     # Every choice is written down: only now is the test split simulated and read.
     splits.unseal_test()
-    splits.load_split(cfg0, profile, "test", "final", dirs.cache, run="build", workers=jobs)
+    test = splits.load_split(cfg0, profile, "test", "final", dirs.cache, run="build", workers=jobs)
+    protocol = test_protocol(test)
     finished = [r for r in runs if r.name in done]
     with _pool(jobs) as pool:
-        if not dirs.test_ignore.exists():
-            n = plan.splits.n_test
-            chunks = [c.tolist() for c in np.array_split(np.arange(n), max(1, jobs))]
-            parts = [f.result() for f in [pool.submit(ignore_chunk, plan, dirs, c) for c in chunks]]
-            flags = None if any(p is None for p in parts) else [f for p in parts for f in p or []]
-            write_json(dirs.test_ignore, flags)
         m = pool.submit(manifest, plan, dirs)
-        for f in [pool.submit(final_run, r, dirs) for r in finished]:
+        for f in [pool.submit(final_run, r, dirs, protocol) for r in finished]:
             f.result()
         write_json(dirs.out / "splits.json", m.result())
     return sel

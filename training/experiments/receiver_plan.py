@@ -10,9 +10,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
+from deeperradar.hwconfig.errors import ConfigError
+
 from ..splits import SplitPlan
 
 PAPER_LAMBDA = 5e-4
+VAL_PROTOCOLS = ("dontcare", "miss")
 
 
 @dataclass(frozen=True)
@@ -40,7 +43,10 @@ class Plan:
     ``max_steps`` caps training (what the cores allow); the pilot scores validation every
     ``step_every`` steps for each of ``weight_decays``. ``metric`` is the AP every choice and
     comparison is made on; ``tol_ap`` is the validation tolerance of "no loss" (steps, lambda
-    and n_R* read-offs) and the equivalence margin on test.
+    and n_R* read-offs) and the equivalence margin on test. ``val_protocol`` is how the
+    validation and training-frame APs treat cars no sensor could observe: ``"dontcare"`` as
+    on test (the frames' ignore flags), or ``"miss"`` (every car counts), what the committed
+    ``receiver`` sweep ran.
     """
 
     splits: SplitPlan
@@ -60,6 +66,13 @@ class Plan:
     tol_ap: float = 2.0
     batch_size: int = 8
     n_boot: int = 1000
+    val_protocol: str = "dontcare"
+
+    def __post_init__(self) -> None:
+        if self.val_protocol not in VAL_PROTOCOLS:
+            raise ConfigError(
+                f"val_protocol must be one of {VAL_PROTOCOLS}, got {self.val_protocol!r}"
+            )
 
 
 RECEIVER = Plan(
@@ -73,6 +86,7 @@ RECEIVER = Plan(
     budget_seeds=(0, 1, 2, 3, 4),
     other_seeds=(0, 1, 2),
     stack_seeds=(0,),
+    val_protocol="miss",  # what the committed sweep ran (docs/results/receiver)
 )
 PLANS = {
     # Sized for 2 CPU cores shared with other work, about an hour (docs/experiments.md).

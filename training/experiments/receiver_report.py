@@ -204,7 +204,7 @@ def _f(x: float | None) -> str:
 NAMES = {"apbev": "BEV AP@0.5", "ap3d": "3D AP@0.5"}
 
 
-def _ignored_line(test: dict[str, Any], protocol: str | None) -> str:
+def _ignored_line(test: dict[str, Any], protocol: str | None, val_protocol: str) -> str:
     if protocol != "dontcare":
         return "Test ground truth carries no ignore flags: every car counts (misses included)."
     bands = [("all", ""), ("0–50 m", "_0_50"), ("50–100 m", "_50_100")]
@@ -212,10 +212,18 @@ def _ignored_line(test: dict[str, Any], protocol: str | None) -> str:
         f"{b} {test[f'n_ignored{k}']} of {test[f'n_ignored{k}'] + test[f'n_gt{k}']}"
         for b, k in bands
     ]
-    return (
+    said = (
         "Test: unobservable cars (no LiDAR point, no radar line of sight, no visible camera "
-        f"surface) are DontCare: {', '.join(parts)} (ignored of all cars). The train / val / "
-        "test columns marked 'misses counted' score every car, as validation did."
+        f"surface) are DontCare: {', '.join(parts)} (ignored of all cars). "
+    )
+    if val_protocol == "miss":
+        return said + (
+            "The train / val / test columns marked 'misses counted' score every car, as "
+            "validation did."
+        )
+    return said + (
+        "Train and validation APs treat them as test does; in the columns marked "
+        "'misses counted' the test AP scores every car."
     )
 
 
@@ -225,6 +233,7 @@ def markdown(
     t, sp, m, m3 = sel["training"], plan.splits, plan.metric, SECONDARY
     lam = sel["lambdas"]
     name = NAMES.get(m, m)
+    grouped = {"miss": "train / val / test"}.get(plan.val_protocol, "train / val (DontCare) / test")
     lines = [
         f"Splits: {sp.n_train} train / {sp.n_val} validation / {sp.n_test} test frames of "
         f"`mini` (data seed {sp.data_seed}; disjoint seed spaces, `splits.json`). Every run: "
@@ -241,9 +250,9 @@ def markdown(
         "",
         "**Every cell (mean over seeds)**",
         "",
-        f"| stack | design | n_R | seeds | train / val / test {name}, misses counted | "
+        f"| stack | design | n_R | seeds | {grouped} {name}, misses counted | "
         f"test {name} [95 %] | 0–50 m | 50–100 m | test 3D AP [95 %] | "
-        "train / val / test 3D AP, misses counted |",
+        f"{grouped} 3D AP, misses counted |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in s["cells"]:
@@ -413,7 +422,7 @@ def report(plan: Plan, dirs: Any) -> dict[str, Any]:
     }
     write_json(dirs.out / "results.json", result)
     first = next(iter(recs.values()))
-    ignored = _ignored_line(first["test"], first.get("test_protocol"))
+    ignored = _ignored_line(first["test"], first.get("test_protocol"), plan.val_protocol)
     (dirs.out / "table.md").write_text(markdown(summary, sel, plan, len(recs), ignored))
     plot(summary, n_full, sel["training"]["steps"], plan.splits.n_test, plan.metric, dirs.out)
     return result
