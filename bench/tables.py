@@ -9,7 +9,8 @@ A table in ``README.md`` or ``docs/*.md`` sits between two markers that name its
 Sources:
 
 - ``bench/results/NAME.md#N``: the N-th table of a bench's markdown, which the bench writes
-  from the same rows as its JSON in the same run;
+  from the same rows as its JSON in the same run; ``docs/results/DIR/NAME.md#N`` likewise for
+  an experiment's table (written with its results.json);
 - ``bench/results/demo.json``, ``bench/results/first_run.json``: rendered from the JSON by
   that bench's own ``table`` function;
 - ``demo-flags``: the flag table of ``deeperradar-demo``, from its argparse parser.
@@ -52,7 +53,7 @@ def md_tables(text: str) -> list[str]:
 
 
 def _bench_md(root: Path, name: str, index: int) -> str:
-    path = root / "bench" / "results" / name
+    path = root / name
     tables = md_tables(path.read_text(encoding="utf-8"))
     if not 1 <= index <= len(tables):
         raise ValueError(f"{path} has {len(tables)} tables, not a table #{index}")
@@ -100,7 +101,7 @@ def render(source: str, root: Path = ROOT) -> str:
     m = re.fullmatch(r"bench/results/((demo|first_run)(_\w+)?)\.json", source)
     if m is not None:  # e.g. first_run_nocache.json: bench/first_run.py --name first_run_nocache
         return bench_json(root, m.group(2), m.group(1))
-    m = re.fullmatch(r"bench/results/([\w.-]+\.md)#(\d+)", source)
+    m = re.fullmatch(r"((?:bench/results|docs/results/[\w-]+)/[\w.-]+\.md)#(\d+)", source)
     if m is None:
         raise ValueError(f"unknown table source {source!r}")
     return _bench_md(root, m.group(1), int(m.group(2)))

@@ -8,9 +8,10 @@ provenance, from what is committed: refused where anything but the provenance wo
   and the validation records of the reported runs (``runs/*/run.json``). The plan is the
   ``receiver`` plan, which now names its validation protocol (``val_protocol``).
 * ``splits.json`` (``--splits``): the manifest recomputed from the frames of the three splits
-  (simulated again into the frame cache, minutes); and a check that the test frame cache's
-  boxes and ignore flags are those of the committed dumps, the flags the final evaluation
-  scored with.
+  (simulated again into the frame cache, minutes), written only when every field but the
+  provenance is the committed one (else each differing field is named and the file is left
+  as it is); and a check that the test frame cache's boxes and ignore flags are those of the
+  committed dumps, the flags the final evaluation scored with.
 
     python -m deeperradar.training.experiments.receiver_rederive [--splits]
 """
@@ -114,8 +115,22 @@ def check_test_flags(plan: Plan, dirs: Dirs, test: Any) -> int:
     return len(test)
 
 
-def splits_manifest(plan: Plan, dirs: Dirs) -> tuple[dict[str, Any], int]:
-    """The splits' manifest recomputed (DataError if it differs) and the checked test frames."""
+def field_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Every ``split.field`` (or top-level field) of two manifests that differs, provenance
+    aside."""
+    out = []
+    for key in sorted((set(old) | set(new)) - {"provenance"}):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{key}.{f}" for f in sorted(set(a) | set(b)) if a.get(f) != b.get(f)]
+        elif a != b:
+            out.append(key)
+    return out
+
+
+def splits_manifest(plan: Plan, dirs: Dirs) -> tuple[dict[str, Any], list[str], int]:
+    """The splits' manifest recomputed, the fields where it differs from the committed one,
+    and the number of test frames whose boxes and flags equal the committed dumps'."""
     from .. import splits
     from .receiver_plan import Run, train_config
 
@@ -123,11 +138,10 @@ def splits_manifest(plan: Plan, dirs: Dirs) -> tuple[dict[str, Any], int]:
     if old is None:
         raise DataError(f"{dirs.out / 'splits.json'} does not exist")
     new = json.loads(json.dumps(manifest(plan, dirs)))
-    if diff := _differences(old, new):
-        raise DataError(f"re-derived splits.json differs in {diff}")
     cfg = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
     test = splits.load_split(cfg, _profile(plan), "test", "final", dirs.cache, run="rederive")
-    return _stamped(new, old), check_test_flags(plan, dirs, test)
+    n = check_test_flags(plan, dirs, test)
+    return _stamped(new, old), field_differences(old, new), n
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -145,13 +159,17 @@ def main(argv: list[str] | None = None) -> int:
     dirs.work.mkdir(parents=True, exist_ok=True)
     try:
         sel = selection(plan, dirs)
-        if args.splits:
-            man, n = splits_manifest(plan, dirs)
-            write_json(args.out / "splits.json", man)
-            log.info("splits.json unchanged but its provenance; %d test frames' flags checked", n)
         write_json(dirs.selection, sel)
         added = sel["provenance"]["plan_fields_added"]
         log.info("selection.json unchanged but its provenance (plan fields added: %s)", added)
+        if args.splits:
+            man, differ, n = splits_manifest(plan, dirs)
+            log.info("%d test frames: cached boxes and ignore flags equal every dump's", n)
+            if differ:
+                log.warning("splits.json left as committed: the manifest now differs in %s", differ)
+                return 1
+            write_json(args.out / "splits.json", man)
+            log.info("splits.json unchanged but its provenance")
     except (DeeperRadarError, OSError, ValueError, KeyError) as err:
         log.error("receiver_rederive: error: %s", err)
         return 2
