@@ -33,17 +33,17 @@ DEFAULT_OUT = Path("demo-run")
 # the shipped model can tell a flag was given.
 TRAIN_DEFAULTS: dict[str, Any] = {
     "profile": DEFAULT_PROFILE,
-    # About 2 minutes in all on 2 idle cores (bench/demo.py): 3D AP ~50 at the learned budget.
-    "steps": 500,
-    "n_train": 320,
+    # steps, n_train and lam: the candidate the demo's validation sweep chose by its declared
+    # rule (training/experiments/demo_defaults.py; docs/results/demo_defaults/results.json,
+    # "choice"; tests/demo/test_demo_defaults.py checks these are that candidate).
+    "steps": 1000,
+    "n_train": 640,
     "n_test": 60,
     "batch_size": 8,
     "width": 16,
     "seed": 0,
-    # The budget weight: with the paper's 5e-4 the budget grows to 15-16 Rx on this loss scale;
-    # 0.02 gave n_R* = 3 at 57.9 3D AP in the detection experiment (one seed; the lambda
-    # table of docs/results/detect).
-    "lam": 0.02,
+    # The budget weight: with the paper's 5e-4 the budget grows to 15-16 Rx on this loss scale.
+    "lam": 0.05,
 }
 
 

@@ -27,8 +27,8 @@ METRICS = "metrics.json"
 # The demo's defaults (cli.TRAIN_DEFAULTS) as deeperradar-train flags; checkpoint_every is
 # steps // 4 as the demo sets it.
 TRAIN_ARGS = (
-    "--profile mini --stack R+C --mode budget --lam 0.02 --width 16 --n-train 320 --n-test 60 "
-    "--steps 500 --batch-size 8 --seed 0 --checkpoint-every 125"
+    "--profile mini --stack R+C --mode budget --lam 0.05 --width 16 --n-train 640 --n-test 60 "
+    "--steps 1000 --batch-size 8 --seed 0 --checkpoint-every 250"
 )
 # What a shipped checkpoint keeps: enough to rebuild, export and describe the model.
 KEEP = ("config", "profile", "model", "step", "metrics", "mimo")

@@ -76,7 +76,9 @@ class Grid:
     n_boot: int = 500
 
 
-def _grid(steps: tuple[int, ...], n_train: tuple[int, ...], lams: tuple[float, ...]) -> tuple:
+def _grid(
+    steps: tuple[int, ...], n_train: tuple[int, ...], lams: tuple[float, ...]
+) -> tuple[Candidate, ...]:
     return tuple(Candidate(s, n, lam) for s in steps for n in n_train for lam in lams)
 
 
@@ -167,7 +169,7 @@ def run_candidate(c: Candidate, grid: Grid, dirs: Dirs) -> dict[str, Any]:
     write_dump(dirs.dump(c), frames)
     boot = bootstrap_ap(
         [f.pred for f in frames], [f.gt for f in frames], n_resamples=grid.n_boot,
-        ignore=[f.ignore for f in frames],
+        ignore=list(val.ignore),
     )  # fmt: skip
     rec = {
         "candidate": {**asdict(c), "name": c.name},
