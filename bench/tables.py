@@ -9,12 +9,10 @@ A table in ``README.md`` or ``docs/*.md`` sits between two markers that name its
 Sources:
 
 - ``bench/results/NAME.md#N``: the N-th table of a bench's markdown, which the bench writes
-  from the same rows as its JSON in the same run;
+  from the same rows as its JSON in the same run; ``docs/results/DIR/NAME.md#N`` likewise for
+  an experiment's table (written with its results.json);
 - ``bench/results/demo.json``, ``bench/results/first_run.json``: rendered from the JSON by
   that bench's own ``table`` function;
-- ``docs/results/EXPERIMENT/table.md#N``: the N-th table an experiment's report wrote
-  (``python -m deeperradar.training.experiments.EXPERIMENT --report-only`` rewrites it from
-  the committed dumps);
 - ``demo-flags``: the flag table of ``deeperradar-demo``, from its argparse parser.
 
 ``python bench/tables.py`` rewrites every marked table; ``--check`` changes nothing and exits
@@ -54,8 +52,8 @@ def md_tables(text: str) -> list[str]:
     return tables
 
 
-def _bench_md(root: Path, name: str, index: int, folder: str = "bench/results") -> str:
-    path = root / folder / name
+def _bench_md(root: Path, name: str, index: int) -> str:
+    path = root / name
     tables = md_tables(path.read_text(encoding="utf-8"))
     if not 1 <= index <= len(tables):
         raise ValueError(f"{path} has {len(tables)} tables, not a table #{index}")
@@ -103,10 +101,7 @@ def render(source: str, root: Path = ROOT) -> str:
     m = re.fullmatch(r"bench/results/((demo|first_run)(_\w+)?)\.json", source)
     if m is not None:  # e.g. first_run_nocache.json: bench/first_run.py --name first_run_nocache
         return bench_json(root, m.group(2), m.group(1))
-    m = re.fullmatch(r"docs/results/(\w+)/table\.md#(\d+)", source)
-    if m is not None:
-        return _bench_md(root, "table.md", int(m.group(2)), f"docs/results/{m.group(1)}")
-    m = re.fullmatch(r"bench/results/([\w.-]+\.md)#(\d+)", source)
+    m = re.fullmatch(r"((?:bench/results|docs/results/[\w-]+)/[\w.-]+\.md)#(\d+)", source)
     if m is None:
         raise ValueError(f"unknown table source {source!r}")
     return _bench_md(root, m.group(1), int(m.group(2)))
