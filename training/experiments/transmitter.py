@@ -99,12 +99,13 @@ def train_tx_run(
         "config": json.loads(cfg.to_json()),
         "mimo": mimo_summary(model),
         "tx": model.selected_tx(),
-        "val": _score(model, val),
+        "val": _score(model, val, plan.val_protocol),
+        "val_protocol": plan.val_protocol,
         "train_metrics": result.metrics,
     }
     if purpose == "report":
         tr = splits.load_split(cfg, profile, "train", "report", dirs.cache, run=name)
-        rec["train"] = _score(model, _subset(tr, plan.n_train_eval))
+        rec["train"] = _score(model, _subset(tr, plan.n_train_eval), plan.val_protocol)
     write_json(path, rec)
     return rec
 

@@ -69,6 +69,9 @@ class TxPlan:
     pilot_seed: int = 100
     n_train_eval: int = 300
     metric: str = "apbev"
+    # validation as the reused receiver runs were scored (every car counts), so the n_T*
+    # read-off compares like with like; test applies DontCare
+    val_protocol: str = "miss"
     tol_ap: float = 2.0
     batch_size: int = 8
     n_boot: int = 1000
