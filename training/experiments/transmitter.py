@@ -279,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="runs at once (1: in this process)")
     ap.add_argument("--train-until", default=None, help="HH:MM: start no run after it")
     ap.add_argument("--report-only", action="store_true", help="only re-aggregate")
+    ap.add_argument("--report-dir", type=Path, default=None, help="report into (default --out)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     plan = PLANS[args.plan]
@@ -288,7 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not args.report_only:
             run_experiment(plan, dirs, args.receiver, args.jobs, _clock(args.train_until))
-        report(plan, dirs, args.receiver)
+        if args.report_dir is not None:
+            args.report_dir.mkdir(parents=True, exist_ok=True)
+        report(plan, dirs, args.receiver, args.report_dir)
     except (DeeperRadarError, OSError, ValueError) as err:
         log.error("transmitter: error: %s", err)
         return 2

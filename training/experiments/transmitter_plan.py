@@ -90,8 +90,10 @@ TRANSMITTER = TxPlan(
     other_seeds=(0, 1),
 )
 PLANS = {
-    # Sized for 2 CPU cores shared with other work, about an hour (docs/experiments.md).
+    # Sized for 2 CPU cores shared with other work, about an hour (docs/transmitters.md).
     "transmitter": TRANSMITTER,
+    # The plan as first launched (R+C on 3 seeds): its report is kept beside the 5-seed one.
+    "transmitter-3seeds": replace(TRANSMITTER, key_seeds=(0, 1, 2)),
     "smoke": replace(
         TRANSMITTER,
         splits=SplitPlan(n_train=16, n_val=8, n_test=8),

@@ -31,12 +31,17 @@ Cell = tuple[str, str, Any, str, Any]  # stack, tx mode, n_T, rx mode, n_R
 
 
 def _records(plan: TxPlan, out: Path, receiver: Path, n_full: int) -> dict[str, dict[str, Any]]:
-    """Every finished run (with its dump paths): this experiment's and the reused ones."""
+    """Every finished run of the plan's seeds (with its dump paths): this experiment's and the
+    reused ones."""
+    seeds = {"R+C": set(plan.key_seeds), "R": set(plan.other_seeds)}
     recs: dict[str, dict[str, Any]] = {}
     for path in sorted((out / "runs").glob("*/run.json")):
         rec = read_json(path)
+        run = rec["run"]
+        if run["seed"] not in seeds.get(run["stack"], set()):
+            continue
         if "test" in rec and (path.parent / "test.jsonl.gz").exists():
-            recs[rec["run"]["name"]] = {**rec, "_dir": path.parent}
+            recs[run["name"]] = {**rec, "_dir": path.parent}
     for run in reused_runs(plan, n_full):
         path = receiver / "runs" / run.name / "run.json"
         rec = read_json(path)
@@ -232,8 +237,9 @@ def markdown(s: dict[str, Any], plan: TxPlan, steps: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def report(plan: TxPlan, dirs: Any, receiver: Path) -> dict[str, Any]:
-    """Recompute every AP from its dump, summarise, and write results.json and table.md."""
+def report(plan: TxPlan, dirs: Any, receiver: Path, dest: Path | None = None) -> dict[str, Any]:
+    """Recompute every AP from its dump, summarise, and write results.json and table.md
+    (into ``dest``, default the experiment's folder)."""
     n_full = 16
     recs = _records(plan, dirs.out, receiver, n_full)
     if not recs:
@@ -243,7 +249,8 @@ def report(plan: TxPlan, dirs: Any, receiver: Path) -> dict[str, Any]:
     sel = read_json(dirs.selection) or {}
     steps = int(sel.get("training", {}).get("steps", 0))
     result = {"summary": s, "selection": sel, "provenance": provenance(), "runs": sorted(recs)}
-    write_json(dirs.out / "results.json", result)
-    (dirs.out / "table.md").write_text(markdown(s, plan, steps))
+    dest = dirs.out if dest is None else dest
+    write_json(dest / "results.json", result)
+    (dest / "table.md").write_text(markdown(s, plan, steps))
     log.info("transmitter report: %d runs, %d comparisons", len(recs), len(s["comparisons"]))
     return result
