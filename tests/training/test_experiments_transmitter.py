@@ -103,3 +103,34 @@ def test_transmitter_experiment_end_to_end(tmp_path: Path, sealed: None) -> None
     again = splits.read_access_log(dirs.access_log)[n_events:]
     assert not any(e.get("purpose") == "train" for e in again)
     assert [e["what"] for e in again if e["event"] == "chose"] == ["n_tx_star"]
+
+
+RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "transmitter"
+
+
+def test_committed_runs_recompute_from_their_dumps() -> None:
+    results = json.loads((RESULTS / "results.json").read_text())
+    names = sorted(n for n in results["runs"] if (RESULTS / "runs" / n / "run.json").exists())
+    assert len(names) >= 30
+    for name in names[:: max(1, len(names) // 4)][:4]:  # a few, spread over the sweep
+        rec = json.loads((RESULTS / "runs" / name / "run.json").read_text())
+        for view in ("test", "test_twin"):
+            got = ap_of_dump(RESULTS / "runs" / name / f"{view}.jsonl.gz")
+            assert got["n_frames"] == 600
+            for key in ("apbev", "apbev_0_50", "apbev_50_100", "ap3d"):
+                assert got[key] == rec[view][key], (name, view, key)
+        assert rec["test_tx"] == rec["tx"] and len(rec["tx"]) < 12
+
+
+def test_committed_access_log_chose_before_reading_test() -> None:
+    """The Tx budget weight and the first n_T* read-off come before the first test read; the
+    second read-off (the plan grown to 5 seeds, COMMAND.md) reads validation only."""
+    events = splits.read_access_log(RESULTS / "access.jsonl")
+    tests = [i for i, e in enumerate(events) if e.get("split") == "test"]
+    chose = {e["what"]: i for i, e in reversed(list(enumerate(events))) if e["event"] == "chose"}
+    assert tests and chose["tx_lambda"] < min(tests) and chose["n_tx_star"] < min(tests)
+    assert all(events[i]["purpose"] == "final" for i in tests)
+    # every Tx-subset test read names the Tx it was simulated with, and it is the run's own
+    for e in (events[i] for i in tests if "tx" in events[i]):
+        rec = json.loads((RESULTS / "runs" / e["run"] / "run.json").read_text())
+        assert e["tx"] == rec["tx"]
