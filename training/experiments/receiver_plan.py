@@ -91,6 +91,24 @@ RECEIVER = Plan(
 PLANS = {
     # Sized for 2 CPU cores shared with other work, about an hour (docs/experiments.md).
     "receiver": RECEIVER,
+    # The key comparison (R+C, learned vs heuristic n_R 3, and the full array) at the demo's
+    # detector size and the training length its validation sweep chose (width 16, up to 1000
+    # steps; docs/results/demo_defaults): does the answer hold for a better-trained detector?
+    # 3 seeds, about 40 minutes on 2 cores. Validation with DontCare, as on test.
+    "receiver-long": replace(
+        RECEIVER,
+        width=16,
+        max_steps=1000,
+        step_every=250,
+        weight_decays=(1e-4,),
+        lambdas=(5e-2,),
+        key_seeds=(0, 1, 2),
+        budget_seeds=(),
+        other_seeds=(),
+        stack_seeds=(),
+        n_rx_points=(3,),
+        val_protocol="dontcare",
+    ),
     # The same with fewer seeds: a rehearsal of the whole pipeline.
     "rehearsal": replace(
         RECEIVER, key_seeds=(0, 1), budget_seeds=(0,), other_seeds=(0,), stack_seeds=()
