@@ -135,23 +135,27 @@ def test_a_dump_holds_exactly_what_was_scored(tmp_path: Path) -> None:
     assert ap_of_dump(path) == flagged and flagged["n_ignored"] == 1 and flagged["n_gt"] == 5
 
 
-RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "receiver"
+DOCS_RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
+RESULTS = DOCS_RESULTS / "receiver"
+COMMITTED = [RESULTS, DOCS_RESULTS / "receiver_long"]  # the sweep, and its longer-trained check
 
 
-def test_committed_runs_recompute_from_their_dumps() -> None:
-    results = json.loads((RESULTS / "results.json").read_text())
+@pytest.mark.parametrize("results_dir", COMMITTED, ids=lambda p: p.name)
+def test_committed_runs_recompute_from_their_dumps(results_dir: Path) -> None:
+    results = json.loads((results_dir / "results.json").read_text())
     runs = results["runs"]
     assert results["n_runs_recomputed_from_dumps"] == len(runs)
     names = sorted(runs)
     for name in names[:: max(1, len(names) // 4)][:4]:  # a few, spread over the sweep
-        got = ap_of_dump(RESULTS / "runs" / name / "test.jsonl.gz")
+        got = ap_of_dump(results_dir / "runs" / name / "test.jsonl.gz")
         assert got["n_frames"] == results["selection"]["plan"]["splits"]["n_test"] >= 500
         for key in ("apbev", "apbev_0_50", "apbev_50_100", "ap3d"):
             assert got[key] == runs[name]["test"][key], (name, key)
 
 
-def test_committed_access_log_reads_test_only_after_every_choice() -> None:
-    events = splits.read_access_log(RESULTS / "access.jsonl")
+@pytest.mark.parametrize("results_dir", COMMITTED, ids=lambda p: p.name)
+def test_committed_access_log_reads_test_only_after_every_choice(results_dir: Path) -> None:
+    events = splits.read_access_log(results_dir / "access.jsonl")
     tests = [i for i, e in enumerate(events) if e.get("split") == "test"]
     chose = [i for i, e in enumerate(events) if e["event"] == "chose"]
     assert {events[i]["what"] for i in chose} == {"training", "lambdas", "n_rx_star"}
