@@ -9,30 +9,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from test_experiments_receiver import TINY  # the tiny receiver plan this one builds on
 
 from deeperradar.training import splits
 from deeperradar.training.experiments import receiver, transmitter
 from deeperradar.training.experiments.dumps import ap_of_dump
-from deeperradar.training.experiments.receiver_plan import Plan
 from deeperradar.training.experiments.transmitter_plan import TRANSMITTER
 from deeperradar.training.experiments.transmitter_report import report
-from deeperradar.training.splits import SplitPlan
 
-TINY = Plan(
-    SplitPlan(n_train=8, n_val=4, n_test=4),
-    width=8,
-    max_steps=2,
-    step_every=1,
-    weight_decays=(0.0,),
-    lambdas=(1e-2, 1e-1),
-    key_seeds=(0,),
-    budget_seeds=(),
-    other_seeds=(),
-    stack_seeds=(),
-    n_rx_points=(3,),
-    n_train_eval=4,
-    n_boot=20,
-)
 TX_TINY = replace(
     TRANSMITTER,
     splits=TINY.splits,
@@ -68,6 +52,7 @@ def test_transmitter_experiment_end_to_end(tmp_path: Path, sealed: None) -> None
     assert all(e["purpose"] == "final" for e in log if e.get("split") == "test")
 
     assert sel["training"]["source"].endswith("selection.json")
+    assert "commit" in json.loads(dirs.selection.read_text())["provenance"]  # who chose
     assert (
         sorted(sel["trained"])
         == [

@@ -29,10 +29,11 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.files import write_atomic
@@ -53,6 +54,29 @@ def read_json(path: Path) -> Any:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+class RunLike(Protocol):
+    """A run of an experiment (``Run`` here, ``transmitter_plan.TxRun``): a name, a record."""
+
+    @property
+    def name(self) -> str: ...
+
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+class ScoredPlan(Protocol):
+    """What ``train_run`` reads of a plan (``Plan`` here, ``transmitter_plan.TxPlan``)."""
+
+    @property
+    def val_protocol(self) -> str: ...
+
+    @property
+    def n_train_eval(self) -> int: ...
+
+
+# (run, plan, steps, weight decay, checkpoint every) -> TrainConfig
+ConfigOf = Callable[[Any, Any, int, float, int], Any]
+
+
 class Dirs:
     """Where things go: ``out`` is committed (docs/results/...), ``work`` holds checkpoints."""
 
@@ -61,13 +85,13 @@ class Dirs:
         self.access_log = out / "access.jsonl"
         self.selection = out / "selection.json"
 
-    def result(self, run: Run) -> Path:
+    def result(self, run: RunLike) -> Path:
         return self.out / "runs" / run.name / "run.json"
 
-    def dump(self, run: Run) -> Path:
+    def dump(self, run: RunLike) -> Path:
         return self.out / "runs" / run.name / "test.jsonl.gz"
 
-    def ckpt_dir(self, run: Run) -> Path:
+    def ckpt_dir(self, run: RunLike) -> Path:
         return self.work / run.name
 
 
@@ -159,12 +183,22 @@ def choose_training(curves: list[list[dict[str, Any]]], tol: float) -> dict[str,
 
 # --------------------------------------------------------------------------- phases 2 and 3
 def train_run(
-    run: Run, plan: Plan, choice: dict[str, Any], dirs: Dirs, purpose: str, until: float | None
+    run: RunLike,
+    plan: ScoredPlan,
+    choice: dict[str, Any],
+    dirs: Dirs,
+    purpose: str,
+    until: float | None,
+    config_of: ConfigOf = train_config,
 ) -> dict[str, Any] | None:
     """Train one run (or read it back) and score it on validation (and training frames).
 
     ``purpose`` "select" for a pilot (validation only), "report" for a reported run. None when
-    the run had not started by ``until`` (a clock time)."""
+    the run had not started by ``until`` (a clock time). ``config_of`` builds the run's
+    TrainConfig (the transmitter experiment passes its own). A model with a Tx design also
+    records the Tx it keeps (``tx``)."""
+    from deeperradar.hwconfig.profile import load_profile
+
     from ..checkpoint import load_checkpoint
     from ..loop import mimo_summary, train
 
@@ -175,8 +209,8 @@ def train_run(
     if until is not None and time.time() > until:
         return None
     _setup_worker(dirs)
-    profile = _profile(plan)
-    cfg = train_config(run, plan, choice["steps"], choice["weight_decay"], 100)
+    cfg = config_of(run, plan, choice["steps"], choice["weight_decay"], 100)
+    profile = load_profile(cfg.profile)
     run_dir = dirs.work / "pilot" / run.name if purpose == "select" else dirs.ckpt_dir(run)
     splits.record_event("read", split="train", purpose="train", run=run.name)
     result = train(cfg, run_dir, dirs.cache, resume=True, evaluate_at_end=False)
@@ -190,6 +224,8 @@ def train_run(
         "val_protocol": plan.val_protocol,  # the training-frame AP's too
         "train_metrics": result.metrics,
     }
+    if model.mimo_tx is not None:
+        rec["tx"] = model.selected_tx()
     if purpose == "report":
         tr = splits.load_split(cfg, profile, "train", "report", dirs.cache, run=run.name)
         rec["train"] = _score(model, _subset(tr, plan.n_train_eval), plan.val_protocol)

@@ -23,10 +23,8 @@ Phases, each resumable and written atomically (the receiver experiment's machine
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
-import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -36,7 +34,16 @@ import numpy as np
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
-from .receiver import Dirs, _clock, _pool, _score, _setup_worker, _subset, read_json, write_json
+from .receiver import (
+    Dirs,
+    _clock,
+    _pool,
+    _save_selection,
+    _setup_worker,
+    read_json,
+    train_run,
+    write_json,
+)
 from .transmitter_plan import (
     PLANS,
     RECEIVER_RESULTS,
@@ -71,49 +78,7 @@ def receiver_choice(receiver: Path) -> dict[str, Any]:
     }
 
 
-# --------------------------------------------------------------------------- phases 2 and 3
-def train_tx_run(
-    run: TxRun, plan: TxPlan, choice: dict[str, Any], dirs: Dirs, purpose: str, until: float | None
-) -> dict[str, Any] | None:
-    """Train one run (or read it back) and score it on validation (and training frames)."""
-    from ..checkpoint import load_checkpoint
-    from ..loop import mimo_summary, train
-
-    name = run.name
-    path = dirs.work / "pilot" / name / "val.json" if purpose == "select" else _result(dirs, run)
-    done = read_json(path)
-    if done is not None:
-        return dict(done)
-    if until is not None and time.time() > until:
-        return None
-    _setup_worker(dirs)
-    profile = _profile(plan)
-    cfg = tx_train_config(run, plan, choice["steps"], choice["weight_decay"], 100)
-    run_dir = dirs.work / "pilot" / name if purpose == "select" else dirs.work / name
-    splits.record_event("read", split="train", purpose="train", run=name)
-    result = train(cfg, run_dir, dirs.cache, resume=True, evaluate_at_end=False)
-    model = load_checkpoint(result.checkpoint).model
-    val = splits.load_split(cfg, profile, "val", purpose, dirs.cache, run=name)
-    rec: dict[str, Any] = {
-        "run": run.to_dict(),
-        "config": json.loads(cfg.to_json()),
-        "mimo": mimo_summary(model),
-        "tx": model.selected_tx(),
-        "val": _score(model, val, plan.val_protocol),
-        "val_protocol": plan.val_protocol,
-        "train_metrics": result.metrics,
-    }
-    if purpose == "report":
-        tr = splits.load_split(cfg, profile, "train", "report", dirs.cache, run=name)
-        rec["train"] = _score(model, _subset(tr, plan.n_train_eval), plan.val_protocol)
-    write_json(path, rec)
-    return rec
-
-
-def _result(dirs: Dirs, run: TxRun) -> Path:
-    return dirs.out / "runs" / run.name / "run.json"
-
-
+# --------------------------------------------------------------------------- phase 2
 def choose_tx_lambda(
     pilots: dict[float, dict[str, Any]], full_val: float, tol: float, metric: str
 ) -> dict[str, Any]:
@@ -173,8 +138,8 @@ def final_tx_run(run: TxRun, plan: TxPlan, dirs: Dirs) -> dict[str, Any]:
     from .dumps import score_frames, write_dump
     from .provenance import provenance
 
-    rec = dict(read_json(_result(dirs, run)))
-    run_dir = _result(dirs, run).parent
+    rec = dict(read_json(dirs.result(run)))
+    run_dir = dirs.result(run).parent
     if "test" in rec and "test_twin" in rec and (run_dir / "test.jsonl.gz").exists():
         return rec
     _setup_worker(dirs)
@@ -197,7 +162,7 @@ def final_tx_run(run: TxRun, plan: TxPlan, dirs: Dirs) -> dict[str, Any]:
     rec["test_tx"] = tx
     rec["test_protocol"] = "dontcare"
     rec["test_provenance"] = provenance()
-    write_json(_result(dirs, run), rec)
+    write_json(dirs.result(run), rec)
     return rec
 
 
@@ -235,7 +200,7 @@ def run_experiment(
         if "tx_lambda" not in sel:
             pilots = {
                 lam: pool.submit(
-                    train_tx_run,
+                    train_run,
                     TxRun(
                         "R+C", "budget", None, "budget", None, plan.pilot_seed, plan.rx_lambda, lam
                     ),
@@ -244,22 +209,24 @@ def run_experiment(
                     dirs,
                     "select",
                     None,
+                    tx_train_config,
                 )
                 for lam in plan.tx_lambdas
             }
             full_val = choice["full_array_val_ap"]
             res = {lam: f.result() for lam, f in pilots.items()}
             sel["tx_lambda"] = choose_tx_lambda(res, full_val, plan.tol_ap, plan.metric)
-            write_json(dirs.selection, sel)
-            splits.record_event("chose", what="tx_lambda")
+            _save_selection(dirs, sel, "tx_lambda")
         runs = runs_of(plan, n_full, float(sel["tx_lambda"]["tx_lambda"]))
-        futs = [pool.submit(train_tx_run, r, plan, choice, dirs, "report", until) for r in runs]
+        futs = [
+            pool.submit(train_run, r, plan, choice, dirs, "report", until, tx_train_config)
+            for r in runs
+        ]
         done = {r.name: rec for r, f in zip(runs, futs, strict=True) if (rec := f.result())}
     sel["n_tx_star"] = read_off_tx(done, reused, plan.tol_ap, plan.metric)
     sel["trained"] = sorted(done)
     sel["not_trained"] = sorted(r.name for r in runs if r.name not in done)
-    write_json(dirs.selection, sel)
-    splits.record_event("chose", what="n_tx_star")
+    _save_selection(dirs, sel, "n_tx_star")
     splits.unseal_test()
     splits.load_split(cfg0, profile, "test", "final", dirs.cache, run="build", workers=jobs)
     finished = [r for r in runs if r.name in done]
