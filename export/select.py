@@ -42,19 +42,25 @@ class RxChoice:
         return len(self.rx)
 
 
+def _sorted_indices(values: Sequence[int], limit: int, kind: str, noun: str) -> tuple[int, ...]:
+    """An explicit index list (any order) checked for integers, repeats and range, ascending."""
+    out = list(values)
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in out):
+        raise ConfigError(f"{kind} indices must be integers, got {out}")
+    dup = sorted({v for v in out if out.count(v) > 1})
+    if dup:
+        raise ConfigError(f"{kind} {dup} listed more than once in {out}")
+    unknown = [v for v in out if not 0 <= v < limit]
+    if unknown:
+        raise ConfigError(f"unknown {kind} {unknown}: the profile's {noun} are 0..{limit - 1}")
+    return tuple(sorted(out))
+
+
 def check_rx_list(rx: Sequence[int], n_rx: int) -> tuple[int, ...]:
     """Validate an explicit Rx list (any order) and return it ascending; ConfigError if bad."""
-    values = list(rx)
-    if not all(isinstance(r, int) and not isinstance(r, bool) for r in values):
-        raise ConfigError(f"Rx indices must be integers, got {values}")
-    dup = sorted({r for r in values if values.count(r) > 1})
-    if dup:
-        raise ConfigError(f"Rx {dup} listed more than once in {values}")
-    unknown = [r for r in values if not 0 <= r < n_rx]
-    if unknown:
-        raise ConfigError(f"unknown Rx {unknown}: the profile's receivers are 0..{n_rx - 1}")
-    check_count(len(values), n_rx)
-    return tuple(sorted(values))
+    chosen = _sorted_indices(rx, n_rx, "Rx", "receivers")
+    check_count(len(chosen), n_rx)
+    return chosen
 
 
 def check_count(n: int, n_rx: int) -> None:
@@ -137,18 +143,8 @@ class TxChoice:
 
 def check_tx_list(profile: Profile, tx: Sequence[int]) -> tuple[int, ...]:
     """Validate an explicit Tx list (any order): known, distinct, decodable; ascending."""
-    values = list(tx)
-    if not all(isinstance(t, int) and not isinstance(t, bool) for t in values):
-        raise ConfigError(f"Tx indices must be integers, got {values}")
-    dup = sorted({t for t in values if values.count(t) > 1})
-    if dup:
-        raise ConfigError(f"Tx {dup} listed more than once in {values}")
-    unknown = [t for t in values if not 0 <= t < profile.n_tx]
-    if unknown:
-        raise ConfigError(
-            f"unknown Tx {unknown}: the profile's transmitters are 0..{profile.n_tx - 1}"
-        )
-    return tuple(check_decodable(profile, sorted(values)))
+    chosen = _sorted_indices(tx, profile.n_tx, "Tx", "transmitters")
+    return tuple(check_decodable(profile, chosen))
 
 
 def choose_tx(
