@@ -10,6 +10,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+import can_logs
 import numpy as np
 import pytest
 
@@ -18,14 +19,12 @@ from deeperradar.export.cli import main as export_main
 from deeperradar.export.exporter import ExportConfig, held_out_frames, run_export
 from deeperradar.export.graph import DeployModel, deploy_feeds, source_boxes
 from deeperradar.export.verify import compare_boxes, session
-from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import unpack_frame
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.ddm_code import max_velocity_mps
 from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
 from deeperradar.hwconfig.errors import ExportError
-from deeperradar.runtime.can_bus import read_log
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.manifest import Manifest
 from deeperradar.runtime.session import run
@@ -185,18 +184,8 @@ def test_the_export_runs_against_the_emulated_radar(exported: Exported, tmp_path
     assert report.error is None, report.error
     assert report.stats.dropped == 0 and report.summary["model"]["frames_refused"] == {}
     assert report.summary["config"]["tx"] == list(tx)
-    msgs = read_log(log)
-    pushed = [
-        cc.decode(m.arbitration_id, bytes(m.data)).int("TX_EN_MASK")
-        for m in msgs
-        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
-    ]
-    status = [
-        cc.decode(m.arbitration_id, bytes(m.data))
-        for m in msgs
-        if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx
-    ]
-    echoed = {s.int("TX_ACTIVE_MASK") for s in status if s.int("STATE") == cc.RadarState.RUNNING}
+    pushed = can_logs.pushed(log, "TX_EN_MASK")
+    echoed = set(can_logs.reported_while_running(log, "TX_ACTIVE_MASK"))
     assert pushed == [manifest.channels.tx_mask] and echoed == {manifest.channels.tx_mask}
     source = SimulatedSource(load_profile("mini"), seed=0)  # the emulator's scenes, only tx
     sess = session((out / "model.onnx").read_bytes())

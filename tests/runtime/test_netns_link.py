@@ -17,6 +17,7 @@ import textwrap
 from collections.abc import Iterator
 from pathlib import Path
 
+import can_logs
 import numpy as np
 import pytest
 
@@ -134,11 +135,7 @@ def test_emulator_process_configured_over_udp_multicast(netns: str, tmp_path: Pa
     # The CAN log reads back with python-can and shows exactly the configured Rx mask,
     # pushed twice: once at start, once after the reboot.
     frames = read_log(log_path)
-    pushed = [
-        cc.decode(m.arbitration_id, bytes(m.data)).int("RX_EN_MASK")
-        for m in frames
-        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
-    ]
+    pushed = can_logs.pushed(log_path, "RX_EN_MASK")
     assert pushed == [result["config_rx_mask"]] * 2
     statuses = [m for m in frames if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx]
     assert statuses, "no RADAR_STATUS from the emulator process in the log"
@@ -178,11 +175,7 @@ def test_runtime_cli_and_emulator_in_separate_processes(netns: str, tmp_path: Pa
     assert (out / "latest.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     frames = read_log(log_path)
-    pushed = [
-        cc.decode(m.arbitration_id, bytes(m.data)).int("RX_EN_MASK")
-        for m in frames
-        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
-    ]
+    pushed = can_logs.pushed(log_path, "RX_EN_MASK")
     assert pushed and set(pushed) == {sum(1 << r for r in rx)}
     # udp_multicast hands the host its own frames back: each is logged once, as sent.
     host_frames = [m for m in frames if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS")]
@@ -234,11 +227,7 @@ def _run_export_in_netns(netns: str, tmp_path: Path, export: Path, base_port: in
     assert all(len(line["boxes"]) == manifest.top_k for line in lines)
 
     frames = read_log(log_path)
-    pushed = [
-        cc.decode(m.arbitration_id, bytes(m.data)).int("RX_EN_MASK")
-        for m in frames
-        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
-    ]
+    pushed = can_logs.pushed(log_path, "RX_EN_MASK")
     assert pushed == [manifest.channels.rx_mask]
     headers = [
         cc.decode(m.arbitration_id, bytes(m.data)).int("FRAME_ID")
@@ -257,19 +246,8 @@ TX_MASK = sum(1 << t for t in TX)
 
 def _tx_masks_in(log_path: Path) -> tuple[list[int], set[int]]:
     """TX_EN_MASK the host pushed, and TX_ACTIVE_MASK of the RUNNING radar's statuses."""
-    frames = read_log(log_path)
-    pushed = [
-        cc.decode(m.arbitration_id, bytes(m.data)).int("TX_EN_MASK")
-        for m in frames
-        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
-    ]
-    status = [
-        cc.decode(m.arbitration_id, bytes(m.data))
-        for m in frames
-        if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx
-    ]
-    echoed = {s.int("TX_ACTIVE_MASK") for s in status if s.int("STATE") == cc.RadarState.RUNNING}
-    return pushed, echoed
+    running = can_logs.reported_while_running(log_path, "TX_ACTIVE_MASK")
+    return can_logs.pushed(log_path, "TX_EN_MASK"), set(running)
 
 
 def _run_tx_export(

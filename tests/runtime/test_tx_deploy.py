@@ -8,11 +8,11 @@ import socket
 import uuid
 from pathlib import Path
 
+import can_logs
 import numpy as np
 import pytest
 from export_fixture import expected_boxes, write_fixture_export
 
-from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, unpack_frame
 from deeperradar.hwconfig.channels import ChannelConfig
@@ -27,7 +27,7 @@ from deeperradar.hwconfig.udp_packets import (
     indices_to_mask,
     packetize,
 )
-from deeperradar.runtime.can_bus import open_bus, read_log
+from deeperradar.runtime.can_bus import open_bus
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.radar_link import RadarLink, RadarMismatchError
 from deeperradar.runtime.reassembly import AssembledFrame, FrameDrop, Reassembler
@@ -129,20 +129,9 @@ def test_the_link_pushes_tx_en_mask_and_checks_tx_active_mask(fault: int | None)
 
 
 def _tx_masks(log: Path) -> tuple[list[int], list[int]]:
-    """TX_EN_MASK the host pushed, TX_ACTIVE_MASK of every RADAR_STATUS it received."""
-    msgs = read_log(log)
-    pushed = [
-        cc.decode(m.arbitration_id, bytes(m.data)).int("TX_EN_MASK")
-        for m in msgs
-        if m.arbitration_id == cc.frame_id("RADAR_CFG_CHANNELS") and not m.is_rx
-    ]
-    status = [
-        cc.decode(m.arbitration_id, bytes(m.data))
-        for m in msgs
-        if m.arbitration_id == cc.frame_id("RADAR_STATUS") and m.is_rx
-    ]
-    running = [s.int("TX_ACTIVE_MASK") for s in status if s.int("STATE") == cc.RadarState.RUNNING]
-    return pushed, running
+    """TX_EN_MASK the host pushed, TX_ACTIVE_MASK of every RUNNING RADAR_STATUS it received."""
+    running = can_logs.reported_while_running(log, "TX_ACTIVE_MASK")
+    return can_logs.pushed(log, "TX_EN_MASK"), running
 
 
 def test_a_tx_subset_export_runs_against_the_emulated_radar(tmp_path: Path) -> None:
@@ -164,8 +153,8 @@ def test_a_tx_subset_export_runs_against_the_emulated_radar(tmp_path: Path) -> N
     assert report.error is None, report.error
     assert report.stats.dropped == 0 and report.summary["model"]["frames_refused"] == {}
     assert report.summary["config"]["tx"] == list(TX) and report.summary["model"]["n_tx"] == 3
-    pushed, running = _tx_masks(log)
-    assert pushed == [TX_MASK] and running and set(running) == {TX_MASK}
+    sent, running = _tx_masks(log)
+    assert sent == [TX_MASK] and running and set(running) == {TX_MASK}
     source = SimulatedSource(MINI, seed=0)  # the emulator's scene with only TX transmitting
     lines = read_boxes(tmp_path / "boxes.jsonl")
     assert len(lines) == report.stats.delivered >= 5
