@@ -49,19 +49,13 @@ from .transmitter_plan import (
     RECEIVER_RESULTS,
     TxPlan,
     TxRun,
+    plan_profile,
     reused_runs,
     runs_of,
     tx_train_config,
 )
 
 log = logging.getLogger(__name__)
-
-
-def _profile(plan: TxPlan) -> Any:
-    from deeperradar.hwconfig.profile import load_profile
-
-    run = TxRun("R+C", "all", None, "budget", None, 0)
-    return load_profile(tx_train_config(run, plan, 1, 0.0, 1).profile)
 
 
 def receiver_choice(receiver: Path) -> dict[str, Any]:
@@ -99,10 +93,15 @@ def choose_tx_lambda(
 
 # --------------------------------------------------------------------------- phase 4
 def read_off_tx(
-    results: dict[str, dict[str, Any]], reused: dict[str, dict[str, Any]], tol: float, metric: str
+    results: dict[str, dict[str, Any]],
+    reused: dict[str, dict[str, Any]],
+    tol: float,
+    metric: str,
+    n_tx_all: int,
 ) -> dict[str, Any]:
     """n_T* per (stack, Tx design, n_R) from validation: the smallest n_T whose mean
-    validation AP is within ``tol`` of the same stack's all-Tx runs at that n_R."""
+    validation AP is within ``tol`` of the same stack's all-Tx runs at that n_R (``n_tx_all``,
+    every Tx, when none is)."""
     out: dict[str, Any] = {}
     groups: dict[tuple[str, str, int], dict[int, list[float]]] = {}
     for rec in results.values():
@@ -122,7 +121,7 @@ def read_off_tx(
         means = {n: float(np.mean(v)) for n, v in sorted(vals.items())}
         ok = [n for n, v in means.items() if v >= ref - tol]
         out[f"{stack} {mode} n_R {n_rx}"] = {
-            "n_tx_star": min(ok) if ok else 12,
+            "n_tx_star": min(ok) if ok else n_tx_all,
             "val_ap": means,
             "all_tx_val_ap": ref,
         }
@@ -184,7 +183,7 @@ def run_experiment(
     """Phases 1-5 (resumable); returns the selection."""
     dirs.out.mkdir(parents=True, exist_ok=True)
     splits.set_access_log(dirs.access_log)
-    profile = _profile(plan)
+    profile = plan_profile(plan)
     n_full = int(profile.n_rx)
     reused = reused_records(plan, receiver, n_full)
     sel: dict[str, Any] = read_json(dirs.selection) or {}
@@ -223,7 +222,7 @@ def run_experiment(
             for r in runs
         ]
         done = {r.name: rec for r, f in zip(runs, futs, strict=True) if (rec := f.result())}
-    sel["n_tx_star"] = read_off_tx(done, reused, plan.tol_ap, plan.metric)
+    sel["n_tx_star"] = read_off_tx(done, reused, plan.tol_ap, plan.metric, profile.n_tx)
     sel["trained"] = sorted(done)
     sel["not_trained"] = sorted(r.name for r in runs if r.name not in done)
     _save_selection(dirs, sel, "n_tx_star")

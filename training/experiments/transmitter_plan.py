@@ -148,3 +148,11 @@ def tx_train_config(run: TxRun, plan: TxPlan, steps: int, weight_decay: float, e
     else:
         tx = MimoConfig(mode=run.tx_mode, n_active=run.n_tx, layout=run.seed % 3, kappa_min=1.0)
     return replace(cfg, model=replace(cfg.model, mimo_tx=tx))
+
+
+def plan_profile(plan: TxPlan) -> Any:
+    """The radar profile every run of the plan trains on."""
+    from deeperradar.hwconfig.profile import load_profile
+
+    run = TxRun("R+C", "all", None, "budget", None, 0)
+    return load_profile(tx_train_config(run, plan, 1, 0.0, 1).profile)

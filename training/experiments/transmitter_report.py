@@ -16,14 +16,14 @@ import numpy as np
 
 from deeperradar.hwconfig.ddm_code import max_velocity_mps
 from deeperradar.hwconfig.errors import DataError
-from deeperradar.hwconfig.profile import load_profile
+from deeperradar.hwconfig.profile import Profile
 
 from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds_frames_interval
 from .dumps import read_dump
 from .provenance import provenance
 from .receiver import read_json, write_json
 from .receiver_report import _same_frames, keys_of
-from .transmitter_plan import TxPlan, reused_runs
+from .transmitter_plan import TxPlan, plan_profile, reused_runs
 
 log = logging.getLogger(__name__)
 
@@ -94,10 +94,10 @@ def _iv(
 
 
 def summarise(
-    recs: dict[str, Any], draws: dict[str, Any], plan: TxPlan, n_full: int
+    recs: dict[str, Any], draws: dict[str, Any], plan: TxPlan, profile: Profile
 ) -> dict[str, Any]:
     metric, keys = plan.metric, keys_of(plan.metric)
-    profile = load_profile("mini")
+    n_full = profile.n_rx
     by_cell: dict[Cell, dict[int, str]] = {}
     for name, rec in recs.items():
         by_cell.setdefault(_cell(rec), {})[rec["run"]["seed"]] = name
@@ -117,7 +117,7 @@ def summarise(
         for split in ("train", "val"):
             vals = [recs[n][split][metric] for n in names if split in recs[n]]
             entry[f"{split}_{metric}"] = float(np.mean(vals)) if vals else None
-        txs = [recs[n].get("tx") or list(range(12)) for n in names]
+        txs = [recs[n].get("tx") or list(range(profile.n_tx)) for n in names]
         rxs = [recs[n]["mimo"]["rx"] for n in names]
         entry["n_tx_deployed"] = [len(t) for t in txs]
         entry["n_rx_deployed"] = [len(r) for r in rxs]
@@ -208,7 +208,7 @@ def markdown(s: dict[str, Any], plan: TxPlan, steps: int) -> str:
     ]
     for c in s["cells"]:
         twin = _ci(c["twin_" + m]) if "twin_" + m in c else "= deploy"
-        nt = 12 if c["tx_mode"] == "all" else (c["n_tx"] if c["n_tx"] is not None else "b")
+        nt = c["n_tx_deployed"][0] if c["tx_mode"] == "all" else c["n_tx"] or "b"
         nr = c["n_rx"] if c["n_rx"] is not None else "b"
         val = "" if c[f"val_{m}"] is None else f"{c[f'val_{m}']:.1f}"
         tr = "" if c[f"train_{m}"] is None else f"{c[f'train_{m}']:.1f}"
@@ -240,12 +240,12 @@ def markdown(s: dict[str, Any], plan: TxPlan, steps: int) -> str:
 def report(plan: TxPlan, dirs: Any, receiver: Path, dest: Path | None = None) -> dict[str, Any]:
     """Recompute every AP from its dump, summarise, and write results.json and table.md
     (into ``dest``, default the experiment's folder)."""
-    n_full = 16
-    recs = _records(plan, dirs.out, receiver, n_full)
+    profile = plan_profile(plan)
+    recs = _records(plan, dirs.out, receiver, profile.n_rx)
     if not recs:
         raise DataError(f"no finished runs under {dirs.out}")
     draws = _draws(recs, plan.n_boot, keys_of(plan.metric))
-    s = summarise(recs, draws, plan, n_full)
+    s = summarise(recs, draws, plan, profile)
     sel = read_json(dirs.selection) or {}
     steps = int(sel.get("training", {}).get("steps", 0))
     result = {"summary": s, "selection": sel, "provenance": provenance(), "runs": sorted(recs)}
