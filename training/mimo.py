@@ -18,6 +18,7 @@ receivers by learned score ``log alpha``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -248,14 +249,11 @@ def admissible_topk(scores: Tensor, k: int, admissible: Admissible) -> Tensor:
     """
     order = [int(i) for i in torch.argsort(-scores.detach(), stable=True)]
     chosen = order[:k]
-    best: list[int] | None = chosen if admissible(tuple(sorted(chosen))) else None
-    for out_pos in range(k - 1, -1, -1):
-        for cand in order[k:]:
-            if best is not None:
-                break
-            trial = [*chosen[:out_pos], *chosen[out_pos + 1 :], cand]
-            if admissible(tuple(sorted(trial))):
-                best = trial
+    trials = itertools.chain(
+        [chosen],
+        ([*chosen[:i], *chosen[i + 1 :], c] for i in range(k - 1, -1, -1) for c in order[k:]),
+    )
+    best = next((t for t in trials if admissible(tuple(sorted(t)))), None)
     if best is None:
         raise ConfigError(f"no admissible subset of {k} among {len(order)} elements")
     mask = torch.zeros(len(order))
