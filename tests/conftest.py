@@ -7,6 +7,11 @@ variable is unset. The ``radial_labels`` fixture fails, never skips, when the fi
 missing in CI (``$CI`` or ``$DEEPERRADAR_REQUIRE_RADIAL_LABELS`` set) or in a checkout that
 has a ``../shared`` folder; it skips only elsewhere (e.g. a bare source tarball).
 
+The run's header names the kernel families that numeric tests exercise (numpy's SIMD level,
+OpenBLAS's core type, torch's CPU capability, ONNX Runtime's graph optimisation), so a report says
+which path ran; with ``DEEPERRADAR_TEST_ORT_UNOPTIMISED=1`` (CI's forced-down pass) every ONNX
+Runtime session of the test process runs unoptimised, i.e. without fused kernels.
+
 The SecOC freshness state (``hwconfig.freshness_store``) of every process a test starts
 goes to a throw-away directory, never the user's ``~/.local/state``.
 """
@@ -43,6 +48,36 @@ def pytest_configure(config: pytest.Config) -> None:
         _OWN_STATE_DIR.append(state)
     if not os.environ.get(RADIAL_LABELS_ENV) and CHECKOUT_LABELS.is_file():
         os.environ[RADIAL_LABELS_ENV] = str(CHECKOUT_LABELS)
+    if os.environ.get(ORT_UNOPTIMISED_ENV) == "1":
+        _unoptimised_ort()
+
+
+ORT_UNOPTIMISED_ENV = "DEEPERRADAR_TEST_ORT_UNOPTIMISED"
+
+
+def _unoptimised_ort() -> None:
+    """Make every ``onnxruntime.InferenceSession`` of this process run without graph fusions."""
+    import onnxruntime as ort
+
+    base = ort.InferenceSession
+    if getattr(base, "_deeperradar_unoptimised", False):
+        return
+
+    class Unoptimised(base):  # type: ignore[misc, valid-type]
+        _deeperradar_unoptimised = True
+
+        def __init__(self, path_or_bytes, sess_options=None, *args, **kwargs):  # type: ignore[no-untyped-def]
+            opts = sess_options if sess_options is not None else ort.SessionOptions()
+            opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+            super().__init__(path_or_bytes, opts, *args, **kwargs)
+
+    ort.InferenceSession = Unoptimised
+
+
+def pytest_report_header(config: pytest.Config) -> list[str]:
+    from kernels import kernel_families
+
+    return ["kernels: " + line for line in kernel_families()]
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

@@ -1,4 +1,8 @@
-"""The ONNX radar front-end against runtime.dsp and training.frontend (float32 tolerance)."""
+"""The ONNX radar front-end against runtime.dsp and training.frontend (float32 error bounds).
+
+Every comparison allows what the float32 chain can differ by on any CPU (tests/tolerances.py,
+docs/tolerances.md), derived from a float64 reference of the frame.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from tolerances import assert_within, ra_reference
 
 from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.hwconfig import load_profile
@@ -18,6 +23,8 @@ from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import ceiling_db, log_compress, range_azimuth
 from deeperradar.training.frontend import RadarFrontend
 from deeperradar.training.frontend import log_compress as torch_log_compress
+
+pytestmark = pytest.mark.numeric  # float32 parity: CI reruns it with the ISA forced down
 
 RX = (1, 2, 6, 9, 10, 13, 15)
 FLOOR_DB = 0.0
@@ -71,8 +78,10 @@ def test_onnx_frontend_matches_numpy_and_torch(
     sub = np.ascontiguousarray(iq[:, :, list(RX)])
     (ours,) = mini_session.run(None, {"radar_adc": _wire(p, sub)})
     assert ours.shape == (1, p.n_angle, p.n_range) and ours.dtype == np.float32
-    ref = log_compress(range_azimuth(to_complex(sub), p, rx=list(RX)), p, FLOOR_DB)
-    np.testing.assert_allclose(ours[0], ref, atol=2e-5)
+    numpy_map = log_compress(range_azimuth(to_complex(sub), p, rx=list(RX)), p, FLOOR_DB)
+    exact = ra_reference(p, to_complex(sub), rx=RX)
+    bound, tight = exact.log_pair(FLOOR_DB), exact.content(FLOOR_DB)
+    assert_within(ours[0], numpy_map, bound, "ONNX vs numpy", 1.0, tight)
     # the training twin sees all 16 Rx and the hard mask
     mask = torch.zeros(1, p.n_rx)
     mask[0, list(RX)] = 1.0
@@ -80,7 +89,8 @@ def test_onnx_frontend_matches_numpy_and_torch(
     with torch.no_grad():
         lin = fe(torch.from_numpy(to_complex(iq))[None], mask)
     window = (FLOOR_DB, ceiling_db(p))
-    np.testing.assert_allclose(ours, torch_log_compress(lin, *window).numpy(), atol=2e-5)
+    twin = torch_log_compress(lin, *window).numpy()[0]
+    assert_within(ours[0], twin, bound, "ONNX vs the torch twin", 1.0, tight)
 
 
 def test_graph_input_is_the_wire_frame_of_the_active_rx(
@@ -98,7 +108,9 @@ def test_torch_module_equals_its_onnx_graph(mini_session: ort.InferenceSession) 
     with torch.no_grad():
         eager = RadarFrontendGraph(p, RX, FLOOR_DB).eval()(torch.from_numpy(wire.copy())).numpy()
     (ours,) = mini_session.run(None, {"radar_adc": wire})
-    np.testing.assert_allclose(ours, eager, atol=2e-6)
+    exact = ra_reference(p, to_complex(_frame(p, 5)[:, :, list(RX)]), rx=RX)
+    bound, tight = exact.log_pair(FLOOR_DB), exact.content(FLOOR_DB)
+    assert_within(ours[0], eager[0], bound, "ONNX vs eager torch", 1.0, tight)
 
 
 def test_no_whole_frame_gather_or_dft_op(tmp_path: Path) -> None:
@@ -126,5 +138,7 @@ def test_radial_graph_matches_numpy(tmp_path: Path) -> None:
     wire = _wire(p, sub)
     sess = _export(RadarFrontendGraph(p, rx, FLOOR_DB).eval(), wire, tmp_path / "radial.onnx")
     (ours,) = sess.run(None, {"radar_adc": wire})
-    ref = log_compress(range_azimuth(to_complex(sub), p, rx=list(rx)), p, FLOOR_DB)
-    np.testing.assert_allclose(ours[0], ref, atol=2e-5)
+    numpy_map = log_compress(range_azimuth(to_complex(sub), p, rx=list(rx)), p, FLOOR_DB)
+    exact = ra_reference(p, to_complex(sub), rx=rx)
+    bound, tight = exact.log_pair(FLOOR_DB), exact.content(FLOOR_DB)
+    assert_within(ours[0], numpy_map, bound, "radial ONNX vs numpy", 1.0, tight)

@@ -13,6 +13,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
+from tolerances import assert_within, ra_reference
 
 from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.hwconfig import load_profile
@@ -21,6 +22,8 @@ from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import log_compress, range_azimuth
+
+pytestmark = pytest.mark.numeric  # float32 parity: CI reruns it with the ISA forced down
 
 RX = (1, 2, 6, 9, 10, 13, 15)
 FLOOR_DB = 0.0
@@ -50,6 +53,13 @@ def _reference(p: Profile, iq: np.ndarray, tx: tuple[int, ...]) -> np.ndarray:
     return log_compress(range_azimuth(to_complex(iq), p, rx=list(RX), tx=list(tx)), p, FLOOR_DB)
 
 
+def _assert_bounded(p: Profile, ours: np.ndarray, iq: np.ndarray, tx: tuple[int, ...]) -> None:
+    """The graph's map within the float32 bound of the chain on this frame (tests/tolerances.py)."""
+    exact = ra_reference(p, to_complex(iq), rx=RX, tx=tx)
+    bound, tight = exact.log_pair(FLOOR_DB), exact.content(FLOOR_DB)
+    assert_within(ours, _reference(p, iq, tx), bound, f"graph vs numpy, Tx {tx}", 1.0, tight)
+
+
 @pytest.mark.parametrize("tx", TX_SUBSETS, ids=lambda t: "tx" + "-".join(map(str, t)))
 def test_graph_equals_the_numpy_chain_for_a_tx_subset(tx: tuple[int, ...]) -> None:
     p = load_profile("mini")
@@ -58,7 +68,7 @@ def test_graph_equals_the_numpy_chain_for_a_tx_subset(tx: tuple[int, ...]) -> No
     assert module.steering.shape == (len(tx) * 2 * len(RX), 2 * p.n_angle)
     with torch.no_grad():
         ours = module(torch.from_numpy(_wire(p, iq).copy())).numpy()
-    np.testing.assert_allclose(ours[0], _reference(p, iq, tx), atol=2e-5)
+    _assert_bounded(p, ours[0], iq, tx)
 
 
 def test_all_tx_given_explicitly_is_the_default_graph() -> None:
@@ -99,7 +109,7 @@ def test_onnx_runtime_runs_a_subset_without_tx0(tmp_path: Path) -> None:
     prog.save(str(tmp_path / "fe.onnx"))
     sess = ort.InferenceSession(str(tmp_path / "fe.onnx"), providers=["CPUExecutionProvider"])
     (ours,) = sess.run(None, {"radar_adc": wire})
-    np.testing.assert_allclose(ours[0], _reference(p, iq, tx), atol=2e-5)
+    _assert_bounded(p, ours[0], iq, tx)
 
 
 def test_a_repeating_tx_set_is_refused() -> None:

@@ -23,6 +23,8 @@ from deeperradar.runtime.dsp import (
     set_fft_workers,
 )
 
+pytestmark = pytest.mark.numeric  # float32 parity: CI reruns it with the ISA forced down
+
 # Rx subsets spread over the array (chips 0..3), so even 3 Rx keep a wide aperture.
 SUBSETS: dict[int, list[int] | None] = {
     3: [0, 6, 13],

@@ -19,6 +19,8 @@ from deeperradar.runtime.dsp import (
     range_doppler,
 )
 
+pytestmark = pytest.mark.numeric  # float32 parity: CI reruns it with the ISA forced down
+
 # Tx subsets: Tx0 kept or not, azimuth-only or with the elevated Tx 0..2, 1..11 of them
 TX_SUBSETS = [[0], [3, 10], [0, 3, 7], [4, 5, 6, 7], [1, 2, 5, 8, 11], list(range(12))]
 RX = [0, 2, 5, 7, 9, 12, 15]

@@ -12,6 +12,8 @@ from deeperradar.runtime.dsp import log_compress
 from deeperradar.runtime.dsp.factored import graph_constants, split
 from deeperradar.runtime.dsp.ra_map import log_affine
 
+pytestmark = pytest.mark.numeric  # float32 parity: CI reruns it with the ISA forced down
+
 
 def _pairs_iq_first(z: np.ndarray) -> np.ndarray:
     """Complex (..., n) -> real (..., 2n) in (re/im, digit) order."""

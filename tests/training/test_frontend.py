@@ -1,18 +1,23 @@
-"""The torch front-end against the numpy reference runtime.dsp (DESIGN 3.3)."""
+"""The torch front-end against the numpy reference runtime.dsp (DESIGN 3.3), within the float32
+bound of the chain on each frame (tests/tolerances.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
+from tolerances import Bound, assert_within, ra_reference, rd_reference
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
+from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import range_azimuth, range_azimuth_masked
 from deeperradar.runtime.dsp import range_doppler as np_range_doppler
 from deeperradar.training.frontend import FrontendConfig, RadarFrontend, log_compress
 from deeperradar.training.mimo import MimoConfig, MimoDesign
+
+pytestmark = pytest.mark.numeric  # float32 parity: CI reruns it with the ISA forced down
 
 
 def _frame(profile_name: str, seed: int = 0) -> tuple[object, np.ndarray]:
@@ -28,10 +33,13 @@ def _frame(profile_name: str, seed: int = 0) -> tuple[object, np.ndarray]:
     return p, simulate_adc(p, scat, noise_std=3.0, rng=rng)
 
 
-def _close(a: np.ndarray, b: np.ndarray) -> None:
-    # float32 tolerance relative to the map's peak (both chains round in float32)
-    scale = float(np.abs(b).max())
-    np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-5 * scale)
+def _close(
+    a: np.ndarray, b: np.ndarray, p: Profile, adc: np.ndarray, rx: list[int] | None, **kw: object
+) -> None:
+    # both chains round in float32: the bound of the chain on this frame (tests/tolerances.py)
+    exact = ra_reference(p, adc, rx=None if rx is None else tuple(rx), **kw)
+    scale = float(exact.ra.max())
+    assert_within(a, b, exact.linear_pair(), "torch twin vs numpy", scale, exact.content(0.0))
 
 
 MINI_SUBSETS = [None, [0, 4, 8, 12], [1, 2, 3, 5, 7, 11, 13, 14, 15]]
@@ -51,7 +59,7 @@ def test_mini_matches_numpy_for_rx_subsets(method: str, rx: list[int] | None) ->
     sub = adc if rx is None else np.ascontiguousarray(adc[:, :, rx])
     ref = range_azimuth(sub, p, rx=rx, method=method)
     assert ours.shape == ref.shape == (p.n_angle, p.n_range)
-    _close(ours, ref)
+    _close(ours, ref, p, sub, rx, method=method)
 
 
 def test_radial_matches_numpy_gap() -> None:
@@ -62,7 +70,8 @@ def test_radial_matches_numpy_gap() -> None:
     mask[rx] = 1.0
     with torch.no_grad():
         ours = fe(torch.from_numpy(adc), mask).numpy()
-    _close(ours, range_azimuth(np.ascontiguousarray(adc[:, :, rx]), p, rx=rx))
+    sub = np.ascontiguousarray(adc[:, :, rx])
+    _close(ours, range_azimuth(sub, p, rx=rx), p, sub, rx)
 
 
 def test_radial_matches_numpy_full() -> None:
@@ -70,7 +79,7 @@ def test_radial_matches_numpy_full() -> None:
     fe = RadarFrontend(p, FrontendConfig(method="full"))
     with torch.no_grad():
         ours = fe(torch.from_numpy(adc)).numpy()
-    _close(ours, range_azimuth(adc, p, method="full"))
+    _close(ours, range_azimuth(adc, p, method="full"), p, adc, None, method="full")
 
 
 @pytest.mark.parametrize("method", ["gap", "full"])
@@ -80,7 +89,9 @@ def test_soft_mask_matches_numpy_masked(method: str) -> None:
     fe = RadarFrontend(p, FrontendConfig(method=method))
     with torch.no_grad():
         ours = fe(torch.from_numpy(adc), torch.from_numpy(m)).numpy()
-    _close(ours, range_azimuth_masked(adc, p, m, method=method))
+    _close(
+        ours, range_azimuth_masked(adc, p, m, method=method), p, adc, None, weights=m, method=method
+    )
 
 
 def test_range_doppler_matches_numpy() -> None:
@@ -89,7 +100,12 @@ def test_range_doppler_matches_numpy() -> None:
     with torch.no_grad():
         ours = fe.range_doppler(torch.from_numpy(adc)[None])[0].numpy()  # (C, N, R)
     ref = np_range_doppler(adc, p)  # the same (Doppler, range, Rx) layout
-    np.testing.assert_allclose(ours, ref, atol=1e-4 * float(np.abs(ref).max()))
+    exact, d_rd = rd_reference(p, adc.astype(np.complex128), tuple(range(p.n_rx)))
+    scale = float(np.abs(exact).max())
+    bound = Bound(np.broadcast_to(2.0 * d_rd, exact.shape), "2 x the float32 RD bound")
+    tight = np.abs(exact) >= scale * 10 ** (-30 / 20)
+    assert_within(ours.real, ref.real, bound, "RD (re)", scale, tight)
+    assert_within(ours.imag, ref.imag, bound, "RD (im)", scale, tight)
 
 
 def test_point_target_peaks_in_its_bin_for_every_n_rx() -> None:

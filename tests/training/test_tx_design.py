@@ -18,6 +18,8 @@ from deeperradar.training.frontend import RadarFrontend
 from deeperradar.training.mimo import MimoConfig, MimoDesign, admissible_topk, heuristic_pool
 from deeperradar.training.model import DeeperRadarModel, ModelConfig
 
+pytestmark = pytest.mark.numeric  # float32 parity: CI reruns it with the ISA forced down
+
 MINI = load_profile("mini")
 RX = [0, 2, 5, 7, 9, 12, 15]
 
