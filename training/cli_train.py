@@ -21,7 +21,7 @@ from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
 from .choices import DATA_SOURCES, DEVICES, METHODS, MODES, STACKS
-from .config import DataConfig, TrainConfig
+from .config import LR_SCHEDULES, DataConfig, TrainConfig
 
 # The run's defaults from the dataclasses' fields: building a TrainConfig would import the
 # model (torch), and --help must not.
@@ -74,6 +74,37 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--lr-mimo", type=float, default=DEFAULTS["lr_mimo"])
     ap.add_argument("--tau-start", type=float, default=DEFAULTS["tau_start"])
     ap.add_argument("--tau-end", type=float, default=DEFAULTS["tau_end"])
+    ap.add_argument("--weight-decay", type=float, default=DEFAULTS["weight_decay"])
+    ap.add_argument("--n-val", type=int, default=DATA_DEFAULTS.n_val, help="validation frames")
+    recipe = ap.add_argument_group("recipe (training.recipe)")
+    recipe.add_argument("--lr-warmup", type=int, default=DEFAULTS["lr_warmup"], help="steps")
+    recipe.add_argument(
+        "--lr-schedule", default=DEFAULTS["lr_schedule"], choices=LR_SCHEDULES, help="after warm-up"
+    )
+    recipe.add_argument(
+        "--lr-final", type=float, default=DEFAULTS["lr_final"], help="cosine end, x --lr"
+    )
+    recipe.add_argument(
+        "--val-every", type=int, default=DEFAULTS["val_every"], help="validation AP every N steps"
+    )
+    recipe.add_argument(
+        "--keep-best", action="store_true", help="end on the best validation step's weights"
+    )
+    recipe.add_argument(
+        "--mimo-warmup",
+        type=int,
+        default=DEFAULTS["mimo_warmup"],
+        help="steps the detector trains before the design module moves",
+    )
+    recipe.add_argument(
+        "--hard-steps",
+        type=int,
+        default=DEFAULTS["hard_steps"],
+        help="last steps on the deployed hard mask",
+    )
+    recipe.add_argument(
+        "--anneal-noise", action="store_true", help="shrink the design's score noise with tau"
+    )
     ap.add_argument("--checkpoint-every", type=int, default=DEFAULTS["checkpoint_every"])
     ap.add_argument("--log-every", type=int, default=DEFAULTS["log_every"])
     ap.add_argument("--device", default="cpu", help=f"one of {DEVICES}")
@@ -103,6 +134,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         layout=args.layout,
         lam=args.lam,
         straight_through=args.straight_through,
+        anneal_noise=args.anneal_noise,
     )
     mimo_tx = None
     if args.tx_mode != "all":
@@ -115,6 +147,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             lam=args.tx_lam,
             kappa_min=1.0,
             straight_through=args.straight_through,
+            anneal_noise=args.anneal_noise,
         )
     elif args.n_tx is not None:
         raise DeeperRadarError("--n-tx needs --tx-mode heuristic, learned or budget")
@@ -131,6 +164,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     data = DataConfig(
         source=args.data,
         n_train=args.n_train,
+        n_val=args.n_val,
         n_test=args.n_test,
         data_seed=args.data_seed,
         radial_layouts=args.radial_layouts,
@@ -151,6 +185,14 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         device=args.device,
         checkpoint_every=args.checkpoint_every,
         log_every=args.log_every,
+        weight_decay=args.weight_decay,
+        lr_warmup=args.lr_warmup,
+        lr_schedule=args.lr_schedule,
+        lr_final=args.lr_final,
+        val_every=args.val_every,
+        keep_best=args.keep_best,
+        mimo_warmup=args.mimo_warmup,
+        hard_steps=args.hard_steps,
     )
 
 

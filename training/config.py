@@ -15,7 +15,9 @@ from .choices import DATA_SOURCES, DEVICES
 if TYPE_CHECKING:  # the model's config lives beside torch code: imported when a run is built
     from .model import ModelConfig
 
-__all__ = ["DATA_SOURCES", "DEVICES", "DataConfig", "TrainConfig"]
+__all__ = ["DATA_SOURCES", "DEVICES", "LR_SCHEDULES", "DataConfig", "TrainConfig"]
+
+LR_SCHEDULES = ("constant", "cosine")
 
 
 def _default_model() -> ModelConfig:
@@ -77,6 +79,15 @@ class TrainConfig:
     checkpoint_every: int = 250
     log_every: int = 25
     grad_clip: float = 10.0
+    # the recipe (training.recipe): learning-rate warm-up and schedule, validation and the
+    # design module's phases
+    lr_warmup: int = 0
+    lr_schedule: str = "constant"
+    lr_final: float = 0.05
+    val_every: int = 0
+    keep_best: bool = False
+    mimo_warmup: int = 0
+    hard_steps: int = 0
 
     def __post_init__(self) -> None:
         if self.device not in DEVICES:
@@ -91,6 +102,26 @@ class TrainConfig:
                 raise ConfigError(f"TrainConfig.{name} must be a positive number, got {v}")
         if self.checkpoint_every < 1 or self.log_every < 1:
             raise ConfigError("checkpoint_every and log_every must be >= 1")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(
+                f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}"
+            )
+        if not 0.0 <= self.lr_final <= 1.0:
+            raise ConfigError(f"lr_final must lie in [0, 1], got {self.lr_final}")
+        for name in ("lr_warmup", "val_every", "mimo_warmup", "hard_steps"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"TrainConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if self.mimo_warmup + self.hard_steps >= self.steps and (
+            self.mimo_warmup or self.hard_steps
+        ):
+            raise ConfigError(
+                f"mimo_warmup {self.mimo_warmup} + hard_steps {self.hard_steps} leave no step of "
+                f"the {self.steps} for the design to learn in"
+            )
+        if self.val_every and self.data.n_val < 1:
+            raise ConfigError("val_every needs validation frames (data.n_val >= 1)")
+        if self.keep_best and not self.val_every:
+            raise ConfigError("keep_best needs val_every > 0 (validation picks the best step)")
         if self.batch_size > self.data.n_train:
             raise ConfigError(
                 f"batch_size {self.batch_size} exceeds the {self.data.n_train} training frames"

@@ -27,7 +27,7 @@ import torch
 from torch import Tensor, nn
 
 from deeperradar.hwconfig.errors import CheckpointError, ConfigError
-from deeperradar.hwconfig.profile import load_profile
+from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .checkpoint import check_profile, read_payload, save_checkpoint
 from .config import TrainConfig
@@ -41,16 +41,20 @@ from .dist import (
     shutdown,
 )
 from .experiments.provenance import provenance
-from .mimo import MimoDesign, temperature_at
+from .frames import FrameSet
+from .mimo import MimoDesign
 from .model import DeeperRadarModel
 from .predict import evaluate_model
 from .progress import Progress, progress_for
+from .recipe import design_phase, design_temperature, lr_scale, sample_agreement
 from .selection import batch_order, check_stack_data, frames_for, to_tensors
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.pt"
+BEST = "best.pt"  # the weights of the best validation step (``val_every``)
 METRICS = "metrics.jsonl"
+VAL_KEYS = ("apbev", "ap3d", "apbev_0_50", "apbev_50_100", "ap3d_0_50", "ap3d_50_100")
 
 
 # --------------------------------------------------------------------------- the step
@@ -151,6 +155,7 @@ def _train(
     on_step: Callable[[int], None] | None,
     ctx: DistContext,
 ) -> RunResult:
+    """The run's stages: open the run directory, build, loop the steps, finish."""
     device = resolve_device(config.device, ctx)
     if config.batch_size % ctx.world:
         raise ConfigError(
@@ -158,10 +163,63 @@ def _train(
         )
     profile = load_profile(config.profile)
     cache = Path(cache_dir) if cache_dir is not None else out / "cache"
+    payload = _open_run(config, profile, out, resume)
+    start_step = 0 if payload is None else int(payload["step"])
+    train_frames = _split_frames(config, profile, "train", cache, workers, ctx)
+    check_stack_data(config, train_frames)
+    val_frames = None
+    if config.val_every and ctx.is_main:
+        val_frames = frames_for(config, profile, "val", cache, workers)
+    run = _build(config, profile, device, ctx, payload)
+    if ctx.is_main:
+        _truncate_metrics(out / METRICS, start_step)
+    bar: Progress | None = None
+    if progress and ctx.is_main:
+        bar = progress_for(config.steps, f"train {config.stack}", "step", initial=start_step)
+    t0 = time.perf_counter()
+    for step in range(start_step, config.steps):
+        task, terms = _step(run, config, train_frames, step, device, ctx)
+        done = step + 1
+        if done % config.log_every == 0 or done == config.steps:
+            _log_step(run, config, out, done, task, terms, ctx, (step + 1 - start_step), t0)
+        if val_frames is not None and (done % config.val_every == 0 or done == config.steps):
+            _validate(run, config, out, done, val_frames, device)
+        if config.val_every and ctx.enabled:
+            barrier(ctx)
+        if done % config.checkpoint_every == 0 and done != config.steps:
+            _save(run, config, out, done, {}, ctx)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(
+                loss=f"{float(task.detach()) / ctx.world:.3f}",
+                n_rx=f"{float(run.model.mimo.kappa().detach()):.2f}",
+            )
+        if on_step is not None:
+            on_step(done)
+    if bar is not None:
+        bar.close()
+    frames_seen = (config.steps - start_step) * config.batch_size
+    return _finish(run, config, profile, out, cache, workers, evaluate_at_end, ctx, frames_seen, t0)
+
+
+# --------------------------------------------------------------------------- the stages
+@dataclass
+class _Run:
+    """What the stages share: the model, its step module, the optimizer and the best so far."""
+
+    model: DeeperRadarModel
+    step_module: nn.Module
+    opt: torch.optim.Optimizer
+    base_lr: list[float]
+    best: dict[str, Any]
+
+
+def _open_run(
+    config: TrainConfig, profile: Profile, out: Path, resume: bool
+) -> dict[str, Any] | None:
+    """The checkpoint to resume from (None: a fresh run); refuses to overwrite a run."""
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / CHECKPOINT
-    start_step = 0
-    payload = None
     if resume and ckpt_path.exists():
         payload = read_payload(ckpt_path)  # a corrupt file raises; nothing is overwritten
         check_profile(payload, profile, ckpt_path)
@@ -170,19 +228,40 @@ def _train(
                 f"{ckpt_path} was written by a different configuration; resume with the same "
                 "flags, or train into another --out"
             )
-        start_step = int(payload["step"])
-    elif not resume and ckpt_path.exists():
+        log.info("resuming %s at step %d", ckpt_path, int(payload["step"]))
+        return payload
+    if not resume and ckpt_path.exists():
         raise ConfigError(
             f"{out} already holds a run: pass --resume to continue it, or another --out"
         )
+    return None
 
-    # One rank simulates the frame cache; the others wait and read it.
+
+def _split_frames(
+    config: TrainConfig,
+    profile: Profile,
+    split: str,
+    cache: Path,
+    workers: int,
+    ctx: DistContext,
+) -> FrameSet:
+    """A split's cached frames; one rank simulates the cache, the others wait and read it."""
     if ctx.enabled and not ctx.is_main:
         barrier(ctx)
-    train_frames = frames_for(config, profile, "train", cache, workers)
+    frames = frames_for(config, profile, split, cache, workers)
     if ctx.enabled and ctx.is_main:
         barrier(ctx)
-    check_stack_data(config, train_frames)
+    return frames
+
+
+def _build(
+    config: TrainConfig,
+    profile: Profile,
+    device: torch.device,
+    ctx: DistContext,
+    payload: dict[str, Any] | None,
+) -> _Run:
+    """Model, step module (DDP-wrapped when distributed) and Adam with two learning rates."""
     torch.manual_seed(config.seed)
     model = DeeperRadarModel(profile, config.model).to(device)
     if model.frontend is None:  # no radar: the design modules have nothing to learn from
@@ -199,94 +278,160 @@ def _train(
     if mimo_params:
         groups.append({"params": mimo_params, "lr": config.lr_mimo})
     opt = torch.optim.Adam(groups, weight_decay=config.weight_decay)
+    best: dict[str, Any] = {"step": None, "apbev": -1.0}
     if payload is not None:
         model.load_state_dict(payload["model"])
         opt.load_state_dict(payload["optimizer"])
         torch.set_rng_state(payload["rng"])
-        log.info("resumed %s at step %d", ckpt_path, start_step)
-    metrics_path = out / METRICS
+        best = json.loads(payload.get("best", json.dumps(best)))
+    return _Run(model, step_module, opt, [g["lr"] for g in groups], best)
+
+
+def _set_phase(run: _Run, config: TrainConfig, step: int) -> None:
+    """This step's learning rates, temperature, score noise and deployed-mask phase."""
+    scale = lr_scale(config, step)
+    phase = design_phase(config, step)
+    for i, group in enumerate(run.opt.param_groups):
+        design_frozen = i == 1 and phase != "learn"
+        group["lr"] = 0.0 if design_frozen else run.base_lr[i] * scale
+    tau = design_temperature(config, step)
+    for design in _designs(run.model):
+        design.tau = tau
+        design.noise = tau / config.tau_start if design.config.anneal_noise else 1.0
+        design.deployed = phase == "hard"
+
+
+def _step(
+    run: _Run,
+    config: TrainConfig,
+    frames: FrameSet,
+    step: int,
+    device: torch.device,
+    ctx: DistContext,
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """One Adam step on the step's global batch; returns the task loss and its terms."""
+    model = run.model
+    model.train()
+    _set_phase(run, config, step)
+    idx = batch_order(config.seed, step, config.batch_size, len(frames))
+    n_pos = float(frames.regmask[np.sort(idx)].sum())  # centres in the global batch
+    b = to_tensors(frames, idx[ctx.rank :: ctx.world], model, device)
+    heat, reg, budget = run.step_module(b["rd"], b["image"], b["lidar"])
+    if b["heat"] is None or b["reg"] is None or b["regmask"] is None:
+        raise ConfigError("training frames carry no heat-map or box targets")
+    terms = {"focal": focal_sum(heat, b["heat"]), "l1": l1_sum(reg, b["reg"], b["regmask"])}
+    # DDP averages gradients over ranks: scale the local share so the sum is the global loss.
+    task = total_loss(terms, n_pos, config.reg_weight) * ctx.world
+    in_budget = any(d.config.mode == "budget" for d in _designs(model))
+    loss = task + (budget if in_budget else 0.0 * budget)
+    run.opt.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+    run.opt.step()
+    return task, terms
+
+
+def _log_step(
+    run: _Run,
+    config: TrainConfig,
+    out: Path,
+    done: int,
+    task: Tensor,
+    terms: dict[str, Tensor],
+    ctx: DistContext,
+    steps_here: int,
+    t0: float,
+) -> None:
+    """One metrics.jsonl record: the global loss, the design's state and its agreement."""
+    # Each rank's share of the global loss, its focal and L1 sums: summed over ranks.
+    vals = all_reduce_sum(
+        torch.stack([task.detach() / ctx.world, terms["focal"].detach(), terms["l1"].detach()]),
+        ctx,
+    )
+    if not ctx.is_main:
+        return
+    model = run.model
+    elapsed = time.perf_counter() - t0
+    rec: dict[str, Any] = {
+        "step": done,
+        "loss": float(vals[0]),
+        "kappa": float(model.mimo.kappa().detach()),
+        "n_rx": mimo_summary(model)["n_rx"],
+        "tau": model.mimo.tau,
+        "lr": run.opt.param_groups[0]["lr"],
+        "phase": design_phase(config, done - 1),
+        "frames_per_s": steps_here * config.batch_size / max(elapsed, 1e-9),
+        "elapsed_s": elapsed,
+    }
+    if model.mimo.learned:
+        rec["agree"] = sample_agreement(model.mimo)
+    if model.mimo_tx is not None:
+        rec["n_tx"] = float(model.mimo_tx.kappa().detach())
+        if model.mimo_tx.learned:
+            rec["agree_tx"] = sample_agreement(model.mimo_tx)
+    with open(out / METRICS, "a") as fh:
+        fh.write(json.dumps(rec) + "\n")
+
+
+def _validate(
+    run: _Run,
+    config: TrainConfig,
+    out: Path,
+    done: int,
+    frames: FrameSet,
+    device: torch.device,
+) -> None:
+    """Validation AP at this step (logged); the best weights so far kept in best.pt."""
+    ev, _ = evaluate_model(run.model, frames, device=str(device))
+    rec = {"step": done, "val": {k: ev[k] for k in VAL_KEYS if k in ev}}
+    with open(out / METRICS, "a") as fh:
+        fh.write(json.dumps(rec) + "\n")
+    if ev["apbev"] > run.best["apbev"]:
+        run.best = {"step": done, "apbev": float(ev["apbev"]), "ap3d": float(ev["ap3d"])}
+        # a whole checkpoint: deeperradar-eval and deeperradar-export take it as it is
+        save_checkpoint(out / BEST, _payload(run, config, done, {"val": rec["val"]}))
+
+
+def _payload(run: _Run, config: TrainConfig, step: int, metrics: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint: config, profile, weights, optimizer, RNG, step, metrics and the design."""
+    profile = run.model.profile
+    return {
+        "config": config.to_json(),
+        "profile": {"name": profile.name, "hash": profile.hash},
+        "model": run.model.state_dict(),
+        "optimizer": run.opt.state_dict(),
+        "rng": torch.get_rng_state(),
+        "step": step,
+        "metrics": json.dumps(metrics),
+        "mimo": json.dumps(mimo_summary(run.model)),
+        "best": json.dumps(run.best),
+    }
+
+
+def _save(
+    run: _Run, config: TrainConfig, out: Path, step: int, metrics: dict[str, Any], ctx: DistContext
+) -> None:
     if ctx.is_main:
-        _truncate_metrics(metrics_path, start_step)
+        save_checkpoint(out / CHECKPOINT, _payload(run, config, step, metrics))
 
-    def save(step: int, metrics: dict[str, Any]) -> None:
-        if not ctx.is_main:
-            return
-        save_checkpoint(
-            ckpt_path,
-            {
-                "config": config.to_json(),
-                "profile": {"name": profile.name, "hash": profile.hash},
-                "model": model.state_dict(),
-                "optimizer": opt.state_dict(),
-                "rng": torch.get_rng_state(),
-                "step": step,
-                "metrics": json.dumps(metrics),
-                "mimo": json.dumps(mimo_summary(model)),
-            },
-        )
 
-    bar: Progress | None = None
-    if progress and ctx.is_main:
-        bar = progress_for(config.steps, f"train {config.stack}", "step", initial=start_step)
-    t0, frames_seen = time.perf_counter(), 0
-    for step in range(start_step, config.steps):
-        model.train()
-        for design in _designs(model):
-            design.tau = temperature_at(step, config.steps, config.tau_start, config.tau_end)
-        idx = batch_order(config.seed, step, config.batch_size, len(train_frames))
-        n_pos = float(train_frames.regmask[np.sort(idx)].sum())  # centres in the global batch
-        b = to_tensors(train_frames, idx[ctx.rank :: ctx.world], model, device)
-        heat, reg, budget = step_module(b["rd"], b["image"], b["lidar"])
-        assert b["heat"] is not None and b["reg"] is not None and b["regmask"] is not None
-        terms = {"focal": focal_sum(heat, b["heat"]), "l1": l1_sum(reg, b["reg"], b["regmask"])}
-        # DDP averages gradients over ranks: scale the local share so the sum is the global loss.
-        task = total_loss(terms, n_pos, config.reg_weight) * ctx.world
-        in_budget = any(d.config.mode == "budget" for d in _designs(model))
-        loss = task + (budget if in_budget else 0.0 * budget)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        opt.step()
-        frames_seen += config.batch_size
-        done = step + 1
-        if done % config.log_every == 0 or done == config.steps:
-            # Each rank's share of the global loss, its focal and L1 sums: summed over ranks.
-            vals = all_reduce_sum(
-                torch.stack(
-                    [task.detach() / ctx.world, terms["focal"].detach(), terms["l1"].detach()]
-                ),
-                ctx,
-            )
-            if ctx.is_main:
-                rec = {
-                    "step": done,
-                    "loss": float(vals[0]),
-                    "kappa": float(model.mimo.kappa().detach()),
-                    "n_rx": mimo_summary(model)["n_rx"],
-                    **(
-                        {}
-                        if model.mimo_tx is None
-                        else {"n_tx": float(model.mimo_tx.kappa().detach())}
-                    ),
-                    "tau": model.mimo.tau,
-                    "frames_per_s": frames_seen / max(time.perf_counter() - t0, 1e-9),
-                    "elapsed_s": time.perf_counter() - t0,
-                }
-                with open(metrics_path, "a") as fh:
-                    fh.write(json.dumps(rec) + "\n")
-        if done % config.checkpoint_every == 0 and done != config.steps:
-            save(done, {})
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(
-                loss=f"{float(task.detach()) / ctx.world:.3f}",
-                n_rx=f"{float(model.mimo.kappa().detach()):.2f}",
-            )
-        if on_step is not None:
-            on_step(done)
-    if bar is not None:
-        bar.close()
+def _finish(
+    run: _Run,
+    config: TrainConfig,
+    profile: Profile,
+    out: Path,
+    cache: Path,
+    workers: int,
+    evaluate_at_end: bool,
+    ctx: DistContext,
+    frames_seen: int,
+    t0: float,
+) -> RunResult:
+    """Restore the best validation weights (``keep_best``), score test, write the checkpoint."""
     train_time = time.perf_counter() - t0
+    if config.keep_best and ctx.is_main and run.best["step"] is not None:
+        run.model.load_state_dict(read_payload(out / BEST)["model"])
+    model = run.model
     metrics: dict[str, Any] = {
         "stack": config.stack,
         "steps": config.steps,
@@ -295,11 +440,18 @@ def _train(
         "mimo": mimo_summary(model),
         "provenance": provenance(),  # the code, libraries, CPU and threads this run used
     }
+    if config.val_every:
+        metrics["best_val"] = run.best
+        metrics["weights"] = "best validation step" if config.keep_best else "last step"
     if evaluate_at_end and ctx.is_main and config.data.n_test > 0:
         test = frames_for(config, profile, "test", cache, workers)
-        ev, _ = evaluate_model(model, test, device=str(device))
+        ev, _ = evaluate_model(model, test, device=str(run_device(model)))
         metrics["test"] = ev
-    save(config.steps, metrics)
+    _save(run, config, out, config.steps, metrics, ctx)
     if ctx.is_main:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
-    return RunResult(ckpt_path, metrics)
+    return RunResult(out / CHECKPOINT, metrics)
+
+
+def run_device(model: nn.Module) -> torch.device:
+    return next(model.parameters()).device

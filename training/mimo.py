@@ -61,6 +61,7 @@ class MimoConfig:
     straight_through: bool = False
     lam: float = 5e-4
     eps: float = 1e-6
+    anneal_noise: bool = False  # the scores' logistic noise shrinks with tau (training.recipe)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -306,6 +307,8 @@ class MimoDesign(nn.Module):
                     f"n_active must be in [{self.kappa_min:g}, {self.kappa_max:g}], got {n}"
                 )
         self.tau = config.tau
+        self.noise = 1.0  # scale of the scores' logistic noise (training.recipe anneals it)
+        self.deployed = False  # True: train on the deployed hard mask (the recipe's last phase)
         self.layout = (
             heuristic_pool(rx_az, int(config.n_active or 0), admissible)[config.layout]
             if config.mode == "heuristic"
@@ -368,13 +371,14 @@ class MimoDesign(nn.Module):
         return u.clamp(self.config.eps, 1.0 - self.config.eps)
 
     def scores(self, n_samples: int = 1, generator: torch.Generator | None = None) -> Tensor:
-        """Logistic scores l = log alpha + log u - log(1 - u). (S, N_R)"""
+        """Logistic scores l = log alpha + noise * (log u - log(1 - u)). (S, N_R)"""
         u = self.sample_u(n_samples, generator)
-        return self.log_alpha + torch.log(u) - torch.log1p(-u)
+        return self.log_alpha + self.noise * (torch.log(u) - torch.log1p(-u))
 
     def sample(self, n_samples: int = 1, generator: torch.Generator | None = None) -> Tensor:
-        """Train-time mask (S, N_R): relaxed top-kappa (straight-through if configured)."""
-        if not self.learned:
+        """Train-time mask (S, N_R): relaxed top-kappa (straight-through if configured); the
+        hard mask when the design is fixed or ``deployed``."""
+        if not self.learned or self.deployed:
             return self.hard_mask().expand(n_samples, -1)
         kappa = self.kappa()
         soft = relaxed_topk(self.scores(n_samples, generator), kappa, self.tau, self.config.eps)

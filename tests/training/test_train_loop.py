@@ -209,3 +209,26 @@ def test_cli_bad_input_is_one_line_and_nonzero(
     if not torch.cuda.is_available():
         assert train_main([*TINY, "--device", "cuda", "--out", str(tmp_path / "c")]) == 2
         assert "no CUDA device" in capsys.readouterr().err
+
+
+def test_the_recipe_validates_keeps_the_best_and_ends_on_the_hard_mask(
+    tmp_path: Path, cache: Path
+) -> None:
+    """Validation AP in metrics.jsonl, best.pt a whole checkpoint of the best step, and the
+    design's three phases with the agreement between its samples and the deployed subset."""
+    out = tmp_path / "run"
+    args = [*TINY, "--n-val", "4", "--steps", "12", "--log-every", "2", "--val-every", "4"]
+    args += ["--keep-best", "--mode", "learned", "--n-rx", "3", "--mimo-warmup", "4"]
+    args += ["--hard-steps", "4", "--anneal-noise", "--lr-warmup", "2", "--lr-schedule", "cosine"]
+    assert train_main([*args, "--out", str(out), "--cache-dir", str(cache)]) == 0
+    recs = [json.loads(ln) for ln in (out / "metrics.jsonl").read_text().splitlines()]
+    vals = [r for r in recs if "val" in r]
+    steps = [r for r in recs if "loss" in r]
+    assert [r["step"] for r in vals] == [4, 8, 12] and all("apbev" in r["val"] for r in vals)
+    assert [r["phase"] for r in steps] == ["warmup"] * 2 + ["learn"] * 2 + ["hard"] * 2
+    assert all(0.0 <= r["agree"] <= 1.0 for r in steps) and steps[-1]["agree"] == 1.0
+    metrics = json.loads((out / "metrics.json").read_text())
+    best = metrics["best_val"]
+    assert best["apbev"] == max(r["val"]["apbev"] for r in vals)
+    assert metrics["weights"] == "best validation step"
+    assert read_payload(out / "best.pt")["step"] == best["step"]
