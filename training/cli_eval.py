@@ -70,7 +70,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from .checkpoint import load_checkpoint  # torch: after the flags, so --help is instant
     from .eval.rescore import dataset_spec
     from .predict import evaluate_model
-    from .selection import frames_for
+    from .splits import load_split, read_test_outside_experiment
 
     try:
         ck = load_checkpoint(args.checkpoint, profile=args.profile)
@@ -87,7 +87,13 @@ def _evaluate(args: argparse.Namespace) -> int:
                 f"the checkpoint runs Tx {tx}, and {cfg.data.source} recordings had every Tx "
                 "transmitting: pass --tx-frames all to evaluate it on them"
             )
-        frames = frames_for(cfg, ck.profile, args.split, cache, tx=tx)
+        run = args.checkpoint.parent.name
+        if args.split == "test":  # the test split is sealed: one logged read, by request
+            log_path = args.checkpoint.parent / "access.jsonl"
+            why = "deeperradar-eval --split test"
+            frames = read_test_outside_experiment(cfg, ck.profile, cache, run, log_path, why, tx=tx)
+        else:
+            frames = load_split(cfg, ck.profile, args.split, "report", cache, run, tx=tx)
         metrics, preds = evaluate_model(
             ck.model, frames, protocol=args.protocol, ignored=args.ignored
         )

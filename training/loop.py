@@ -29,6 +29,7 @@ from torch import Tensor, nn
 from deeperradar.hwconfig.errors import CheckpointError, ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
 
+from . import splits
 from .checkpoint import check_profile, read_payload, save_checkpoint
 from .config import TrainConfig
 from .detector.losses import focal_sum, l1_sum, total_loss
@@ -47,11 +48,12 @@ from .model import DeeperRadarModel
 from .predict import evaluate_model
 from .progress import Progress, progress_for
 from .recipe import design_phase, design_temperature, lr_scale, sample_agreement
-from .selection import batch_order, check_stack_data, frames_for, to_tensors
+from .selection import batch_order, check_stack_data, to_tensors
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.pt"
+ACCESS_LOG = "access.jsonl"  # the run's split reads (training.splits)
 BEST = "best.pt"  # the weights of the best validation step (``val_every``)
 METRICS = "metrics.jsonl"
 VAL_KEYS = ("apbev", "ap3d", "apbev_0_50", "apbev_50_100", "ap3d_0_50", "ap3d_50_100")
@@ -165,11 +167,18 @@ def _train(
     cache = Path(cache_dir) if cache_dir is not None else out / "cache"
     payload = _open_run(config, profile, out, resume)
     start_step = 0 if payload is None else int(payload["step"])
-    train_frames = _split_frames(config, profile, "train", cache, workers, ctx)
-    check_stack_data(config, train_frames)
-    val_frames = None
-    if config.val_every and ctx.is_main:
-        val_frames = frames_for(config, profile, "val", cache, workers)
+    own_log = splits.access_log() is None and ctx.is_main
+    if own_log:  # a plain run logs its own split reads (an experiment has its own log)
+        splits.set_access_log(out / ACCESS_LOG)
+    try:
+        train_frames = _split_frames(config, profile, "train", cache, workers, ctx, out.name)
+        check_stack_data(config, train_frames)
+        val_frames = None
+        if config.val_every and ctx.is_main:
+            val_frames = splits.load_split(config, profile, "val", "select", cache, out.name)
+    finally:
+        if own_log:
+            splits.set_access_log(None)
     run = _build(config, profile, device, ctx, payload)
     if ctx.is_main:
         _truncate_metrics(out / METRICS, start_step)
@@ -244,11 +253,13 @@ def _split_frames(
     cache: Path,
     workers: int,
     ctx: DistContext,
+    run: str,
 ) -> FrameSet:
     """A split's cached frames; one rank simulates the cache, the others wait and read it."""
     if ctx.enabled and not ctx.is_main:
         barrier(ctx)
-    frames = frames_for(config, profile, split, cache, workers)
+    purpose = "train" if split == "train" else "select"
+    frames = splits.load_split(config, profile, split, purpose, cache, run, workers)
     if ctx.enabled and ctx.is_main:
         barrier(ctx)
     return frames
@@ -444,7 +455,9 @@ def _finish(
         metrics["best_val"] = run.best
         metrics["weights"] = "best validation step" if config.keep_best else "last step"
     if evaluate_at_end and ctx.is_main and config.data.n_test > 0:
-        test = frames_for(config, profile, "test", cache, workers)
+        test = splits.read_test_outside_experiment(
+            config, profile, cache, out.name, out / ACCESS_LOG, "end of a training run", workers
+        )
         ev, _ = evaluate_model(model, test, device=str(run_device(model)))
         metrics["test"] = ev
     _save(run, config, out, config.steps, metrics, ctx)

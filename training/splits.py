@@ -89,6 +89,39 @@ def record_event(event: str, **fields: Any) -> None:
         os.close(fd)
 
 
+def access_log() -> Path | None:
+    """Where this process logs its split reads now (None: nowhere)."""
+    log: Path | None = _state["log"]
+    return log
+
+
+def read_test_outside_experiment(
+    config: TrainConfig,
+    profile: Profile,
+    cache_dir: Path | None,
+    run: str,
+    log_path: Path,
+    why: str,
+    workers: int = 1,
+    tx: Sequence[int] | None = None,
+) -> FrameSet:
+    """One read of the test split that a user asked for outside an experiment (the end of a
+    plain ``deeperradar-train`` run, ``deeperradar-eval --split test``): unsealed for this read
+    alone and logged with its reason, in this process's access log or else ``log_path``."""
+    own = _state["log"] is None
+    if own:
+        set_access_log(log_path)
+    was_open = _state["test_open"]
+    record_event("unseal-test", run=run, why=why)
+    _state["test_open"] = True
+    try:
+        return load_split(config, profile, "test", "final", cache_dir, run, workers, tx)
+    finally:
+        _state["test_open"] = was_open
+        if own:
+            set_access_log(None)
+
+
 def read_access_log(path: Path) -> list[dict[str, Any]]:
     """The events of an access log, in the order they were written."""
     if not path.exists():

@@ -27,7 +27,8 @@ from ..detector.backbones import CameraBackbone
 from ..detector.fusion import FusionLayer
 from ..detector.targets import encode_targets
 from ..model import DeeperRadarModel
-from ..selection import frames_for, to_tensors
+from ..selection import to_tensors
+from ..splits import read_test_outside_experiment
 
 
 def _last_layer(model: DeeperRadarModel) -> FusionLayer:
@@ -90,7 +91,10 @@ def main(argv: list[str] | None = None) -> int:
         cks = [load_checkpoint(args.runs / n / "checkpoint.pt") for n in names]
     except DeeperRadarError:
         return 2
-    frames = frames_for(cks[0].config, cks[0].profile, "test", args.cache_dir)
+    why = "attention figure of one test frame"
+    log_path = args.out.parent / "access.jsonl"
+    cfg, prof = cks[0].config, cks[0].profile
+    frames = read_test_outside_experiment(cfg, prof, args.cache_dir, "attention", log_path, why)
     fig, axes = plt.subplots(2, len(cks), figsize=(4.2 * len(cks), 5.4), squeeze=False)
     for j, (name, ck) in enumerate(zip(names, cks, strict=True)):
         model = ck.model
