@@ -208,7 +208,8 @@ def run_case(
         p.unlink(missing_ok=True)
     cmd = [
         "ip", "netns", "exec", ns, sys.executable, "-m", "deeperradar.runtime.cli",
-        str(export_dir), "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        str(export_dir), "--allow-unsigned",  # the bench's own exports, made just now
+        "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-port", str(PORT), "--frames", str(frames), "--boxes-out", str(boxes),
         "--stats-json", str(stats_path), "--ort-threads", str(threads),
         "--queue-size", "4", "--stall-budget", str(STALL_BUDGET_S),

@@ -41,6 +41,7 @@ from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 from deeperradar.runtime import pictures
+from deeperradar.runtime.bundle_trust import SIGNATURE_FILE
 from deeperradar.runtime.dsp import range_azimuth
 from deeperradar.runtime.manifest import Manifest
 from deeperradar.runtime.png import encode_png, ra_image
@@ -142,7 +143,20 @@ def _trained(out: Path) -> bool:
 
 
 def _exported(out: Path) -> bool:
-    return (out / "export" / "manifest.json").exists()
+    export = out / "export"
+    return (export / "manifest.json").exists() and (export / SIGNATURE_FILE).exists()
+
+
+def _signing_key(out: Path) -> Path:
+    """The demo's own Ed25519 signing key (made once, mode 600): the demo's export is signed
+    and the runtime trusts exactly this key's .pub, as a vehicle trusts its factory's."""
+    from deeperradar.export.signing import write_signing_key
+
+    key = out / "keys" / "demo-signing"
+    if not key.exists():
+        key.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        write_signing_key(key)
+    return key
 
 
 def _replayed(out: Path) -> bool:
@@ -189,6 +203,7 @@ def _export(config: DemoConfig, out: Path) -> Path:
             out=export_dir,
             ap_frames=config.train.data.n_test,
             force=export_dir.exists(),
+            sign_key=_signing_key(out),
         )
     )
     return export_dir
@@ -406,6 +421,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     report, announced = stream_export(
         config.train.profile, export, replay, stream, config.frames, config.udp_port,
         config.min_score, announce=lambda line: say(f"      {line}"),
+        trust_key=out / "keys" / "demo-signing.pub",
     )  # fmt: skip
     took["stream_s"] = time.perf_counter() - t0
     if report.error is not None and not report.interrupted:

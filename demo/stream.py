@@ -62,11 +62,14 @@ def stream_export(
     udp_port: int = DEFAULT_UDP_PORT,
     min_score: float = 0.0,
     announce: Callable[[str], None] | None = None,
+    *,
+    trust_key: Path | None,
 ) -> tuple[RunReport, list[str]]:
     """Stream ``frames`` frames of ``replay`` from the emulated radar process through the
     runtime running ``export`` (what ``deeperradar-run`` does), outputs into ``stream``;
     returns the run's report and the lines it announced (each also to ``announce`` as it
-    happens: "configured" when the radar is configured, not after the stream)."""
+    happens: "configured" when the radar is configured, not after the stream). ``trust_key``:
+    the public key ``export`` is signed with; None runs it unsigned (``--allow-unsigned``)."""
     raw = secrets.token_bytes(16)  # this run's SecOC key, shared with the radar process
     group = f"{MCAST_PREFIX}{secrets.randbelow(200) + 20}"
     check_udp_port(udp_port)
@@ -79,6 +82,8 @@ def stream_export(
 
     runtime = RuntimeConfig(
         export=export,
+        trust_key=trust_key,
+        allow_unsigned=trust_key is None,
         can_interface="udp_multicast",
         can_channel=group,
         can_key=SecOcKey(raw),

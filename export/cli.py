@@ -1,5 +1,5 @@
 """``deeperradar-export CHECKPOINT --out DIR [--n-rx N | --rx 0,3,...] [--n-tx N | --tx 0,3,...]
-[--int8] [--sign-key K]``.
+[--int8] [--sign-key K | --signer CMD --signer-pub PUB]``.
 
 Parses the flags into an ``ExportConfig`` and calls ``run_export``; a project error is one
 line on stderr and exit status 2, never a traceback. The exporter (torch, onnx) is imported
@@ -16,6 +16,8 @@ from pathlib import Path
 
 from deeperradar.hwconfig.cli_common import add_version_flag, guarded
 from deeperradar.runtime.manifest import STACKS
+
+from .cli_signing import add_signing_arguments, signing_from_args
 
 PROG = "deeperradar-export"
 
@@ -54,12 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         "default: the gate's own, export.int8_gate.Int8Gate.min_score)",
     )
     ap.add_argument("--threads", type=int, default=1, help="ONNX Runtime threads")
-    ap.add_argument(
-        "--sign-key",
-        type=Path,
-        metavar="PRIV",
-        help="sign the bundle with this Ed25519 key (deeperradar-keys signing PRIV)",
-    )
+    add_signing_arguments(ap)
     ap.add_argument("--quiet", action="store_true", help="only errors and the summary")
     return add_version_flag(ap)
 
@@ -95,7 +92,7 @@ def _export(args: argparse.Namespace) -> int:
         ap_frames=args.ap_frames,
         calib_frames=args.calib_frames,
         threads=args.threads,
-        sign_key=args.sign_key,
+        signing=signing_from_args(args),
         int8_gate=Int8Gate()
         if args.int8_min_score is None
         else Int8Gate(min_score=args.int8_min_score),
@@ -111,7 +108,7 @@ def _export(args: argparse.Namespace) -> int:
         "max_velocity_mps": m["tx_choice"]["max_velocity_mps"],  # of the Tx set's DDM code
         "precision": man.precision,
         "sha256": man.onnx.sha256,
-        "signed": args.sign_key is not None,
+        "signed": args.sign_key is not None or args.signer is not None,
         "agreement": m["agreement"],  # the shipped graph's: fp32 vs PyTorch, INT8 vs fp32
         "ap3d_torch": m["ap_torch"]["ap3d"],
         "ap3d_onnx": m["ap_onnx"]["ap3d"],  # the shipped graph's, at its precision

@@ -12,9 +12,10 @@ torch reference decodes them with the hard Tx mask and ``transmitted``), optiona
 it to INT8
 and gates that against the fp32 graph (``export.int8_gate``), and only then writes
 ``DIR/model.onnx``, ``DIR/manifest.json`` and ``DIR/channels.json`` in one atomic rename;
-with ``sign_key`` also ``DIR/signature.json`` (Ed25519 over the three files' hashes,
-``export.signing``). The model carries its manifest (less the sha256) in its metadata, which
-the runtime checks against manifest.json (``runtime.model_binding``).
+with ``sign_key`` (or ``signing``) also ``DIR/signature.json`` (Ed25519 over the three
+files' hashes and the bundle's version, creation time, expiry and target: ``export.signing``).
+The model carries its manifest (less the sha256) in its metadata, which the runtime checks
+against manifest.json (``runtime.model_binding``).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ from .onnx_io import (
 )
 from .quantize import quantize_int8
 from .select import RxChoice, TxChoice, choose_rx, choose_tx
-from .signing import load_signing_key, sign_files
+from .signing import SigningConfig, sign_bundle
 from .verify import AP_TOL, ap_gap, ap_summary, compare_boxes, session
 
 log = logging.getLogger(__name__)
@@ -94,6 +95,7 @@ class ExportConfig:
     calib_frames: int = 16
     threads: int = 1
     sign_key: Path | None = None  # Ed25519 private key (PEM, mode 600): sign the bundle
+    signing: SigningConfig | None = None  # how to sign (passphrase, external signer, version)
     int8_gate: Int8Gate = field(default_factory=Int8Gate)
 
     def __post_init__(self) -> None:
@@ -102,6 +104,8 @@ class ExportConfig:
         for name in ("rx", "tx"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, tuple(getattr(self, name)))
+        if self.sign_key is not None and self.signing is None:
+            object.__setattr__(self, "signing", SigningConfig(key=Path(self.sign_key)))
         for name in ("verify_frames", "ap_frames", "calib_frames", "threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -255,7 +259,8 @@ def _quantize_and_gate(
 def run_export(config: ExportConfig) -> ExportResult:
     """Export, verify and write one checkpoint (see the module docstring)."""
     check_out_dir(config.out, config.force)  # refuse before any work
-    signer = None if config.sign_key is None else load_signing_key(config.sign_key)
+    signing = config.signing
+    signer = None if signing is None else signing.open()  # a wrong passphrase fails here
     ckpt = load_checkpoint(config.checkpoint)
     model = ckpt.model.eval()
     if config.stack is not None and config.stack != model.stack:
@@ -334,7 +339,14 @@ def run_export(config: ExportConfig) -> ExportResult:
         MANIFEST_FILE: (manifest.to_json() + "\n").encode(),
         CHANNELS_FILE: (channels.to_json(indent=2) + "\n").encode(),
     }
-    if signer is not None:
-        files[SIGNATURE_FILE] = sign_files(signer, files)
+    if signer is not None and signing is not None:
+        files[SIGNATURE_FILE] = sign_bundle(
+            signer,
+            files,
+            manifest.profile_name,
+            version=signing.version,
+            expires_s=signing.expires_s,
+            radar=signing.radar,
+        )
     out = write_dir(config.out, files, config.force)
     return ExportResult(out, manifest, choice, metrics, tx_choice)

@@ -53,13 +53,23 @@ def atomic_path(path: str | Path, fsync: bool = False, unique: bool = False) -> 
 
 
 def write_atomic(
-    path: str | Path, data: bytes | str, fsync: bool = False, unique: bool = False
+    path: str | Path,
+    data: bytes | str,
+    fsync: bool = False,
+    unique: bool = False,
+    mode: int | None = None,
 ) -> Path:
-    """Write ``data`` (text is UTF-8) to ``path`` atomically; returns the path."""
+    """Write ``data`` (text is UTF-8) to ``path`` atomically; returns the path.
+
+    ``mode``: the file's permission bits (e.g. 0o600 for state only its owner may touch),
+    set on the temporary file before it takes the real name.
+    """
     path = Path(path)
     raw = data.encode() if isinstance(data, str) else data
     with atomic_path(path, fsync, unique) as tmp:
         with open(tmp, "wb") as fh:
+            if mode is not None:
+                os.fchmod(fh.fileno(), mode)
             fh.write(raw)
     return path
 

@@ -34,9 +34,11 @@ showing the key.
 
 from __future__ import annotations
 
+import ctypes
 import enum
 import hashlib
 import hmac
+import logging
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -47,6 +49,8 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from . import can_codec as cc
 from .errors import CanError, ConfigError
 from .files import read_private, write_atomic
+
+log = logging.getLogger(__name__)
 
 KEY_ENV = "DEEPERRADAR_CAN_KEY"
 KEY_BYTES = 16  # AES-128
@@ -140,6 +144,34 @@ def load_key(path: Path | None = None, env: Mapping[str, str] | None = None) -> 
     if value is None or not value.strip():
         return None
     return parse_key(value, f"${KEY_ENV}")
+
+
+def scrub_key_env() -> bool:
+    """Remove $DEEPERRADAR_CAN_KEY from this process once the key is read; True if it was set.
+
+    ``os.environ`` forgets it (no child inherits it) and, on Linux, the value's bytes in
+    the process's initial environment block (what ``/proc/PID/environ`` shows) are
+    overwritten first: unsetting alone leaves them there.
+    """
+    if KEY_ENV not in os.environ:
+        return False
+    _overwrite_initial_environ(KEY_ENV.encode() + b"=")
+    del os.environ[KEY_ENV]
+    return True
+
+
+def _overwrite_initial_environ(prefix: bytes) -> None:
+    try:
+        libc = ctypes.CDLL(None)
+        environ = ctypes.POINTER(ctypes.c_void_p).in_dll(libc, "environ")
+    except (OSError, ValueError, AttributeError):
+        return  # no C environ to reach: os.environ alone is what can be done
+    i = 0
+    while (address := environ[i]) is not None:
+        entry = ctypes.string_at(address)
+        if entry.startswith(prefix):
+            ctypes.memset(address + len(prefix), ord("x"), len(entry) - len(prefix))
+        i += 1
 
 
 def write_key(path: Path, key: SecOcKey | None = None) -> SecOcKey:
@@ -243,8 +275,37 @@ class FreshnessStore:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        # A witness of the last value beside the file: a deleted or copied-back (rewound)
+        # freshness file is then noticed, reported (``loss``) and the value restored.
+        self.witness = path.with_name(f".{path.name}.witness")
+        self.loss: str | None = None
 
     def load(self, create: bool = True) -> int:
+        """The stored value (see `_load`), never below its witness: a loss is reported."""
+        witnessed = self._witnessed()
+        try:
+            value = self._load(create and witnessed is None)
+        except ConfigError:
+            if witnessed is None:
+                raise
+            value = -1
+        if witnessed is not None and value < witnessed:
+            how = "deleted" if value < 0 else f"rewound to {value}"
+            self.loss = (
+                f"freshness file {self.path} was {how}; its witness says {witnessed}: "
+                "continuing from the witness (a replay of old values stays refused)"
+            )
+            log.warning("%s", self.loss)
+            return witnessed
+        return value
+
+    def _witnessed(self) -> int | None:
+        try:
+            return int(self.witness.read_text(encoding="ascii").strip())
+        except (OSError, ValueError, UnicodeDecodeError):
+            return None
+
+    def _load(self, create: bool) -> int:
         """The stored value; 0 when the file does not exist yet and ``create`` (a new radar).
 
         ``create=False`` (a file the user named): a missing file is an error, not a silent 0,
@@ -274,7 +335,8 @@ class FreshnessStore:
 
     def save(self, value: int) -> None:
         try:
-            write_atomic(self.path, f"{value}\n", fsync=True)
+            write_atomic(self.path, f"{value}\n", fsync=True, mode=0o600)
+            write_atomic(self.witness, f"{value}\n", fsync=True, mode=0o600)
         except OSError as err:
             raise ConfigError(f"cannot keep the freshness value in {self.path}: {err}") from err
 

@@ -39,7 +39,7 @@ from deeperradar.hwconfig.can_options import add_can_arguments, can_options_from
 from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.freshness_store import host_store
-from deeperradar.hwconfig.secoc import KEY_ENV
+from deeperradar.hwconfig.secoc import KEY_ENV, scrub_key_env
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 from .config import EmulateConfig, RuntimeConfig
@@ -90,10 +90,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats-json", type=Path, help="write the final stats as JSON")
     model = p.add_argument_group("with an export")
     model.add_argument(
+        "--trust-store",
+        type=Path,
+        metavar="PATH",
+        help="trusted signing keys: a PEM file or a directory of *.pub (default: "
+        "$DEEPERRADAR_TRUST_STORE, else ~/.config/deeperradar/trusted-keys)",
+    )
+    model.add_argument(
         "--trust-key",
         type=Path,
         metavar="PUB",
-        help="refuse an export not signed by this Ed25519 public key (PEM)",
+        help="trust this Ed25519 public key (PEM) too, for this run",
+    )
+    model.add_argument(
+        "--allow-unsigned",
+        action="store_true",
+        help="run an export that no trusted key signed (said on stderr); refused otherwise",
+    )
+    model.add_argument(
+        "--radar-id", help="this radar's id, for bundles signed for one radar (target.radar)"
     )
     model.add_argument("--boxes-out", type=Path, metavar="FILE", help="boxes as JSON lines here")
     model.add_argument(
@@ -156,8 +171,8 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
             drop=args.emulate_drop,
         )
     # --emulate runs both ends here: without a provisioned key they share a random one.
-    can = can_options_from_args(args, ephemeral=emulate is not None)
     provisioned = args.key_file is not None or bool(os.environ.get(KEY_ENV, "").strip())
+    can = can_options_from_args(args, ephemeral=emulate is not None)
     host_freshness = host_store(can.key).path if can.key is not None and provisioned else None
     return RuntimeConfig(
         profile=args.profile,
@@ -188,6 +203,9 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         emulate=emulate,
         export=args.export,
         trust_key=args.trust_key,
+        trust_store=args.trust_store,
+        allow_unsigned=args.allow_unsigned,
+        radar_id=args.radar_id,
         boxes_out=args.boxes_out,
         can_objects=args.can_objects,
         min_score=args.min_score,
@@ -207,6 +225,8 @@ def main(argv: list[str] | None = None) -> int:
         config = config_from_args(args)
     except DeeperRadarError as err:
         return fail(PROG, err)
+    finally:
+        scrub_key_env()  # read (or refused): the key leaves this process's environment
     report = run(config, announce=lambda line: print(line, flush=True))
     if report.stats.accounted or report.error is None:
         print("== deeperradar-run stats")

@@ -74,7 +74,10 @@ class RuntimeConfig:
     stall_budget_s: float = 5.0  # a stall longer than this ends the run with an error
     emulate: EmulateConfig | None = None
     export: Path | None = None  # an export directory: run its model (runtime.runner)
-    trust_key: Path | None = None  # Ed25519 public key: the export must be signed by it
+    trust_key: Path | None = None  # one more trusted Ed25519 public key (PEM) for this run
+    trust_store: Path | None = None  # None: the default store (runtime.trust_store)
+    allow_unsigned: bool = False  # run an export that no trusted key signed (says so)
+    radar_id: str | None = None  # this radar's id, for bundles signed for one radar
     boxes_out: Path | None = None  # boxes as JSON lines (runtime.sinks.BoxesJsonl)
     can_objects: bool = False  # boxes as CAN object messages on the radar bus
     min_score: float = 0.0  # boxes below this score are not written or sent
@@ -92,8 +95,16 @@ class RuntimeConfig:
                 raise ConfigError(
                     "bring-up mode (--bringup-out) runs without a model: drop the export"
                 )
-        elif self.trust_key is not None:
-            raise ConfigError("--trust-key checks an export's signature: give the export DIR")
+            if self.allow_unsigned and self.trust_key is not None:
+                raise ConfigError(
+                    "--trust-key asks for a bundle signed by that key, --allow-unsigned for "
+                    "any bundle: give one of them"
+                )
+        elif self.trust_key is not None or self.trust_store is not None or self.allow_unsigned:
+            raise ConfigError(
+                "--trust-key/--trust-store/--allow-unsigned decide whether an export may run: "
+                "give the export DIR"
+            )
         else:
             model_flags = [
                 flag

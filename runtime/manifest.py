@@ -415,7 +415,7 @@ class Manifest:
     def from_json(cls, text: str | bytes) -> Manifest:
         try:
             raw = json.loads(text, parse_constant=_refuse_constant)
-        except (json.JSONDecodeError, UnicodeDecodeError, ValueError) as err:
+        except (json.JSONDecodeError, UnicodeDecodeError, ValueError, RecursionError) as err:
             raise ExportError(f"manifest is not valid JSON: {err}") from err
         return cls.from_dict(raw)
 

@@ -32,7 +32,17 @@ from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.errors import ConfigError, ExportError, FrameError
 from deeperradar.hwconfig.profile import Profile, load_profile
 
-from .bundle_trust import load_public_key, verify_bundle
+from .bundle_io import JSON_CAP, MODEL_CAP, BundleDir, parse_json
+from .bundle_trust import (
+    SIGNATURE_FILE,
+    TrustPolicy,
+    Verdict,
+    check_files,
+    judge,
+    model_file,
+    parse_signature,
+    verify_signature,
+)
 from .manifest import (
     BOXES_OUTPUT,
     CHANNELS_FILE,
@@ -47,6 +57,7 @@ from .model_binding import check_binding
 from .reassembly import AssembledFrame
 from .sensor_replay import SensorReplay
 from .sinks import Detections
+from .trust_store import load_policy, record_version
 
 log = logging.getLogger(__name__)
 
@@ -61,55 +72,107 @@ class Export:
     directory: Path
     manifest: Manifest
     onnx_bytes: bytes
+    signed_by: str | None = None  # the trusted key id it was accepted under; None: unsigned
+    version: int | None = None  # its signed bundle version
 
     @property
     def channels(self) -> ChannelConfig:
         return self.manifest.channels
 
 
-def _read(path: Path, what: str) -> bytes:
-    try:
-        return path.read_bytes()
-    except OSError as err:
-        raise ExportError(f"cannot read the export's {what} {path}: {err}") from err
+@dataclass(frozen=True)
+class _Bundle:
+    """The bytes of an export directory, each file read once, and the trust verdict."""
+
+    directory: Path
+    manifest: Manifest
+    model: bytes
+    channels: bytes
+    verdict: Verdict
+
+
+def _manifest(data: bytes, where: Path) -> Manifest:
+    return Manifest.from_dict(parse_json(data, f"manifest {where}"))
+
+
+def _read_bundle(directory: str | Path, trust: TrustPolicy, now: int) -> _Bundle:
+    """Read the bundle once; a signature is verified (and judged) before the manifest is
+    parsed, and the bytes checked against it are the ones returned."""
+    with BundleDir(directory) as bundle:
+        root = bundle.path
+        sig = None
+        if bundle.exists(SIGNATURE_FILE):
+            where = f"{root / SIGNATURE_FILE}"
+            sig = parse_signature(bundle.read(SIGNATURE_FILE, JSON_CAP), where)
+            verify_signature(sig, where)
+        verdict = judge(sig, trust, now, str(root))
+        if sig is not None:
+            model_name = model_file(sig.meta, str(root))
+            contents = {
+                name: bundle.read(name, MODEL_CAP if name == model_name else JSON_CAP)
+                for name in sorted(sig.meta.files)
+            }
+            check_files(sig.meta, contents, str(root))
+            manifest = _manifest(contents[MANIFEST_FILE], root / MANIFEST_FILE)
+            if manifest.onnx.file != model_name:
+                raise ExportError(
+                    f"export {root}: the manifest names model {manifest.onnx.file!r}, the "
+                    f"signature covers {model_name!r}"
+                )
+            if verdict.meta is not None and verdict.meta.profile != manifest.profile_name:
+                raise ExportError(
+                    f"export {root} is signed for profile {verdict.meta.profile!r}, its "
+                    f"manifest is for {manifest.profile_name!r}: refused"
+                )
+            model, channels = contents[model_name], contents[CHANNELS_FILE]
+        else:
+            manifest = _manifest(bundle.read(MANIFEST_FILE, JSON_CAP), root / MANIFEST_FILE)
+            model = bundle.read(manifest.onnx.file, MODEL_CAP)
+            channels = bundle.read(CHANNELS_FILE, JSON_CAP)
+    return _Bundle(root, manifest, model, channels, verdict)
 
 
 def read_manifest(directory: str | Path) -> Manifest:
-    """The validated manifest of an export directory (not yet checked against a profile)."""
-    root = Path(directory)
-    if not root.is_dir():
-        raise ExportError(f"export directory {root} does not exist or is not a directory")
-    return Manifest.from_json(_read(root / MANIFEST_FILE, "manifest"))
+    """The validated manifest of an export directory (not checked against a profile, nor
+    its signature: for reports on an export already run, never for running one)."""
+    with BundleDir(directory) as bundle:
+        return _manifest(bundle.read(MANIFEST_FILE, JSON_CAP), bundle.path / MANIFEST_FILE)
 
 
 def load_export(
     directory: str | Path,
     profile: str | Path | None = None,
     trust_key: Path | None = None,
+    *,
+    trust: TrustPolicy | None = None,
+    now: int | None = None,
 ) -> tuple[Profile, Export]:
     """The radar profile (``profile``, else the one the manifest names) and the checked export.
 
-    ``trust_key``: an Ed25519 public key (PEM); the bundle must be signed by it.
+    ``trust``: what this runtime accepts (``runtime.trust_store.load_policy``); None: the
+    configured trust store, plus ``trust_key`` (an Ed25519 public key, PEM) if given, and no
+    unsigned bundles. ``now``: Unix seconds for the expiry check (default: the clock).
     """
-    if trust_key is not None:
-        public = load_public_key(trust_key)
-        manifest = read_manifest(directory)  # names the model file the signature must cover
-        verify_bundle(Path(directory), public, manifest.onnx.file)
-    manifest = read_manifest(directory)
-    loaded = load_profile(manifest.profile_name if profile is None else profile)
-    return loaded, open_export(directory, loaded)
+    if trust is None:
+        trust = load_policy(trust_keys=() if trust_key is None else (trust_key,))
+    bundle = _read_bundle(directory, trust, int(time.time()) if now is None else now)
+    loaded = load_profile(bundle.manifest.profile_name if profile is None else profile)
+    return loaded, _checked(bundle, loaded, trust)
 
 
-def open_export(directory: str | Path, profile: Profile) -> Export:
+def open_export(directory: str | Path, profile: Profile, *, trust: TrustPolicy) -> Export:
     """Read and check an export directory made for ``profile`` (ExportError when it is not)."""
-    root = Path(directory)
-    manifest = read_manifest(root)
+    return _checked(_read_bundle(directory, trust, int(time.time())), profile, trust)
+
+
+def _checked(bundle: _Bundle, profile: Profile, trust: TrustPolicy) -> Export:
+    root, manifest = bundle.directory, bundle.manifest
     manifest.check_profile(profile)
-    onnx_bytes = _read(root / manifest.onnx.file, "model")
-    manifest.check_onnx(onnx_bytes)
+    manifest.check_onnx(bundle.model)
     try:
-        channels = ChannelConfig.from_json(_read(root / CHANNELS_FILE, "channels").decode())
-    except (ConfigError, UnicodeDecodeError) as err:
+        raw = parse_json(bundle.channels, f"{root / CHANNELS_FILE}")
+        channels = ChannelConfig.from_dict(raw)
+    except ConfigError as err:
         raise ExportError(f"{root / CHANNELS_FILE}: {err}") from err
     if channels != manifest.channels:
         raise ExportError(
@@ -117,7 +180,15 @@ def open_export(directory: str | Path, profile: Profile) -> Export:
             f"is not the manifest's channel configuration (rx={list(manifest.active_rx)}, "
             f"tx_mask=0x{manifest.channels.tx_mask:03X})"
         )
-    return Export(root, manifest, onnx_bytes)
+    verdict = bundle.verdict
+    if verdict.note is not None:
+        log.warning("%s", verdict.note)
+    version = None
+    if verdict.key_id is not None and verdict.meta is not None:
+        version = verdict.meta.version
+        if trust.versions_file is not None:
+            record_version(trust.versions_file, verdict.key_id, version)
+    return Export(root, manifest, bundle.model, verdict.key_id, version)
 
 
 @dataclass(frozen=True)

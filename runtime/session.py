@@ -54,6 +54,7 @@ from .runner import Export, ModelProcessor, ModelRunner, SessionConfig, load_exp
 from .sensor_replay import SENSOR_INDEX, SensorReplay
 from .sinks import BoxesJsonl, CanObjectSink
 from .stats import DropReason, LinkStats
+from .trust_store import load_policy
 from .udp_receiver import UdpReceiver
 
 if TYPE_CHECKING:
@@ -175,7 +176,13 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             config.preflight()
             export: Export | None = None
             if config.export is not None:  # checked before anything is pushed to the radar
-                profile, export = load_export(config.export, config.profile, config.trust_key)
+                trust = load_policy(
+                    config.trust_store,
+                    () if config.trust_key is None else (config.trust_key,),
+                    config.allow_unsigned,
+                    config.radar_id,
+                )
+                profile, export = load_export(config.export, config.profile, trust=trust)
                 channels = export.channels
             else:
                 profile = load_profile(config.profile or DEFAULT_PROFILE)

@@ -8,7 +8,8 @@ missing in CI (``$CI`` or ``$DEEPERRADAR_REQUIRE_RADIAL_LABELS`` set) or in a ch
 has a ``../shared`` folder; it skips only elsewhere (e.g. a bare source tarball).
 
 The SecOC freshness state (``hwconfig.freshness_store``) of every process a test starts
-goes to a throw-away directory, never the user's ``~/.local/state``.
+goes to a throw-away directory, never the user's ``~/.local/state``, and no test trusts the
+user's signing keys (``$DEEPERRADAR_TRUST_STORE`` points at a store that does not exist).
 """
 
 from __future__ import annotations
@@ -41,6 +42,11 @@ def pytest_configure(config: pytest.Config) -> None:
         state = tempfile.mkdtemp(prefix="deeperradar-state-")
         os.environ["DEEPERRADAR_STATE_DIR"] = state
         _OWN_STATE_DIR.append(state)
+    # Nor is the user's trust store (~/.config/deeperradar/trusted-keys) what a test trusts.
+    if not os.environ.get("DEEPERRADAR_TRUST_STORE"):
+        os.environ["DEEPERRADAR_TRUST_STORE"] = os.path.join(
+            os.environ["DEEPERRADAR_STATE_DIR"], "no-trust-store"
+        )
     if not os.environ.get(RADIAL_LABELS_ENV) and CHECKOUT_LABELS.is_file():
         os.environ[RADIAL_LABELS_ENV] = str(CHECKOUT_LABELS)
 

@@ -31,7 +31,7 @@ from ..cli_common import add_version_flag, fail
 from ..errors import ConfigError, DeeperRadarError
 from ..freshness_store import STATE_ENV, radar_store
 from ..profile import DEFAULT_PROFILE, Profile, load_profile
-from ..secoc import SecOcKey
+from ..secoc import SecOcKey, scrub_key_env
 from ..udp_packets import DEFAULT_UDP_PORT
 from .emulator import NullStreamer, RadarEmulator, Streamer
 
@@ -126,6 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ConfigError(f"--heartbeat-ms must be positive, got {args.heartbeat_ms}")
         profile = load_profile(args.profile)
         can_options = can_options_from_args(args)
+        scrub_key_env()  # read: the key leaves this process's environment
         freshness_file = _freshness_file(args.freshness_file, can_options.key)
         streamer, close_streamer = _streamer(args, profile)
         bus = can_options.open()

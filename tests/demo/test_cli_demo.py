@@ -28,6 +28,7 @@ from export_fixture import IMAGE_SHAPE, expected_boxes, write_fixture_export  # 
 from deeperradar.demo import cli as cli_demo  # noqa: E402
 from deeperradar.demo import stages as demo  # noqa: E402
 from deeperradar.demo import stream as demo_stream  # noqa: E402
+from deeperradar.export.signing import SigningConfig, sign_bundle  # noqa: E402
 from deeperradar.hwconfig import can_codec as cc  # noqa: E402
 from deeperradar.hwconfig import load_profile  # noqa: E402
 from deeperradar.hwconfig.adc import unpack_frame  # noqa: E402
@@ -109,7 +110,7 @@ def test_stream_from_the_radar_process_known_answers(tmp_path: Path) -> None:
     stream.mkdir()
     report, lines = demo.stream_export(
         "mini", tmp_path / "export", tmp_path / "replay", stream, frames=4,
-        udp_port=_free_udp_port(),
+        udp_port=_free_udp_port(), trust_key=None,  # a fixture export: run unsigned
     )  # fmt: skip
     assert report.error is None, report.error
     assert any("udp_multicast:239.74.164." in ln and "verified" in ln for ln in lines), lines
@@ -151,7 +152,7 @@ def test_stream_without_the_camera_is_refused_before_the_radar_starts(tmp_path: 
     stream.mkdir()
     report, _ = demo.stream_export(
         "mini", tmp_path / "export", tmp_path / "replay", stream, frames=2,
-        udp_port=_free_udp_port(),
+        udp_port=_free_udp_port(), trust_key=None,  # a fixture export: run unsigned
     )  # fmt: skip
     assert isinstance(report.error, DataError)
     assert "no camera/LiDAR sidecar" in str(report.error)
@@ -169,7 +170,13 @@ def _finished_run(directory: Path, profile: str = "mini") -> None:
     (directory / "train").mkdir()
     (directory / "train" / "checkpoint.pt").write_bytes(b"(fixture: training is not run)")
     (directory / "train" / "metrics.json").write_text("{}")
-    write_fixture_export(directory / "export", MINI, RX, stack="R+C")
+    export = directory / "export"
+    write_fixture_export(export, MINI, RX, stack="R+C")
+    # signed with the run's own demo key, as the demo's export stage signs: the demo runs
+    # only a bundle signed by that key
+    files = {n: (export / n).read_bytes() for n in ("model.onnx", "manifest.json", "channels.json")}
+    signer = SigningConfig(key=demo._signing_key(directory)).open()
+    (export / "signature.json").write_bytes(sign_bundle(signer, files, "mini"))
     _replay(directory / "replay")
 
 
@@ -315,7 +322,7 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
 
     manifest = json.loads((run / "export" / "manifest.json").read_text())
     assert {p.name for p in (run / "export").iterdir()} >= {
-        "model.onnx", "manifest.json", "channels.json"
+        "model.onnx", "manifest.json", "channels.json", "signature.json"
     }  # fmt: skip
     metrics = json.loads((run / "train" / "metrics.json").read_text())
     assert manifest["n_rx"] == metrics["mimo"]["n_rx"]  # exported at the learned budget

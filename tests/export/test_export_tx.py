@@ -173,6 +173,7 @@ def test_the_export_runs_against_the_emulated_radar(exported: Exported, tmp_path
     report = run(
         RuntimeConfig(
             export=out,
+            allow_unsigned=True,
             can_channel=uuid.uuid4().hex,
             udp_port=0,
             frames=3,

@@ -90,6 +90,7 @@ def test_mcap_holds_every_frame_boxes_maps_camera_can_and_stats(tmp_path: Path) 
     report = run(
         RuntimeConfig(
             export=tmp_path / "export",
+            allow_unsigned=True,
             can_channel=uuid.uuid4().hex,
             udp_port=0,
             frames=5,

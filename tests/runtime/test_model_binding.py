@@ -19,12 +19,12 @@ import can
 import pytest
 from export_fixture import fixture_graph, fixture_inputs, write_fixture_export
 
-from deeperradar.export.signing import sign_files, write_signing_key
+from deeperradar.export.signing import sign_bundle, write_signing_key
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import ExportError
-from deeperradar.runtime.bundle_trust import SIGNATURE_FILE
+from deeperradar.runtime.bundle_trust import SIGNATURE_FILE, TrustPolicy
 from deeperradar.runtime.can_bus import open_bus
 from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.manifest import CHANNELS_FILE, MANIFEST_FILE, sha256_hex
@@ -32,6 +32,7 @@ from deeperradar.runtime.runner import ModelRunner, load_export
 from deeperradar.runtime.session import run
 
 MINI = load_profile("mini")
+UNSIGNED = TrustPolicy(allow_unsigned=True)  # fixture exports are not signed
 RX = (0, 3, 7)
 
 
@@ -97,13 +98,13 @@ def test_tampered_bundle_is_refused_by_the_model_itself(tmp_path: Path, name: st
     write_fixture_export(d, MINI, RX)
     tamper(d)
     with pytest.raises(ExportError, match=message):
-        _, export = load_export(d)  # manifest, sha256 and channels.json agree
+        _, export = load_export(d, trust=UNSIGNED)  # manifest, sha256 and channels.json agree
         ModelRunner(export)
 
 
 def test_untampered_fixture_export_runs(tmp_path: Path) -> None:
     write_fixture_export(tmp_path / "export", MINI, RX)
-    _, export = load_export(tmp_path / "export")
+    _, export = load_export(tmp_path / "export", trust=UNSIGNED)
     assert ModelRunner(export).manifest.active_rx == RX
 
 
@@ -116,7 +117,9 @@ def test_a_refused_model_puts_nothing_on_the_bus(tmp_path: Path) -> None:
     emu = RadarEmulator(radar_bus, MINI, NullStreamer())
     emu.start()
     try:
-        report = run(RuntimeConfig(export=d, can_channel=channel, udp_port=0, frames=1))
+        report = run(
+            RuntimeConfig(export=d, allow_unsigned=True, can_channel=channel, udp_port=0, frames=1)
+        )
         assert isinstance(report.error, ExportError) and "active_rx" in str(report.error)
         heard: list[can.Message] = []
         while (msg := spy.recv(0.05)) is not None:
@@ -131,10 +134,10 @@ def test_a_refused_model_puts_nothing_on_the_bus(tmp_path: Path) -> None:
 
 
 def _sign(d: Path, key: Path) -> None:
-    from deeperradar.export.signing import load_signing_key
+    from deeperradar.export.signing import SigningConfig
 
     files = {n: (d / n).read_bytes() for n in ("model.onnx", MANIFEST_FILE, CHANNELS_FILE)}
-    (d / SIGNATURE_FILE).write_bytes(sign_files(load_signing_key(key), files))
+    (d / SIGNATURE_FILE).write_bytes(sign_bundle(SigningConfig(key=key).open(), files, "mini"))
 
 
 def test_trust_key_refusals_are_one_line_before_any_frame(

@@ -212,7 +212,7 @@ def _run_export_in_netns(netns: str, tmp_path: Path, export: Path, base_port: in
     stats_path = tmp_path / "stats.json"
     run_cmd = [
         "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.runtime.cli",
-        str(export), "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        str(export), "--allow-unsigned", "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-port", str(port), "--frames", "8", "--boxes-out", str(boxes), "--can-objects",
         "--can-log", str(log_path), "--stats-json", str(stats_path),
     ]  # fmt: skip
@@ -256,7 +256,7 @@ def _run_tx_export(
     stats_path, log_path = tmp_path / "stats.json", tmp_path / "can.asc"
     run_cmd = [
         "ip", "netns", "exec", netns, sys.executable, "-m", "deeperradar.runtime.cli",
-        str(export), "--can-interface", "udp_multicast", "--can-channel", GROUP,
+        str(export), "--allow-unsigned", "--can-interface", "udp_multicast", "--can-channel", GROUP,
         "--udp-port", str(port), *stop,
         "--boxes-out", str(tmp_path / "boxes.jsonl"), "--can-log", str(log_path),
         "--stats-json", str(stats_path),

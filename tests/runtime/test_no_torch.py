@@ -67,7 +67,7 @@ RUN_EXPORT = textwrap.dedent(
 
     export, out = Path(sys.argv[1]), Path(sys.argv[2])
     report = run(RuntimeConfig(
-        export=export, can_channel=uuid.uuid4().hex, udp_port=0, frames=3,
+        export=export, allow_unsigned=True, can_channel=uuid.uuid4().hex, udp_port=0, frames=3,
         boxes_out=out / "boxes.jsonl", can_objects=True, can_log=out / "can.asc",
         emulate=EmulateConfig(seed=0),
     ))

@@ -65,6 +65,7 @@ def test_export_runs_end_to_end(tmp_path: Path) -> None:
     boxes_out, can_log = tmp_path / "boxes.jsonl", tmp_path / "can.asc"
     config = RuntimeConfig(
         export=tmp_path / "export",
+        allow_unsigned=True,
         can_channel=uuid.uuid4().hex,
         udp_port=0,
         frames=6,
@@ -120,6 +121,7 @@ def test_wrong_rx_frames_dropped_with_a_reason(tmp_path: Path) -> None:
         report = run(
             RuntimeConfig(
                 export=tmp_path / "export",
+                allow_unsigned=True,
                 can_channel=channel,
                 udp_port=port,
                 frames=6,
@@ -151,6 +153,7 @@ def test_fusion_stack_reads_the_camera_sidecar_by_frame_counter(tmp_path: Path) 
     report = run(
         RuntimeConfig(
             export=tmp_path / "export",
+            allow_unsigned=True,
             can_channel=uuid.uuid4().hex,
             udp_port=0,
             frames=5,
@@ -173,6 +176,7 @@ def test_fusion_stack_without_a_sidecar_refused_before_the_radar_starts(tmp_path
     report = run(
         RuntimeConfig(
             export=tmp_path / "export",
+            allow_unsigned=True,
             can_channel=uuid.uuid4().hex,
             udp_port=0,
             frames=1,
@@ -212,7 +216,7 @@ def test_bad_export_refused_before_anything_is_pushed(tmp_path: Path, fault: str
         expect = "disagree with its channels"
     log = tmp_path / "can.asc"
     proc = _cli(
-        str(export), *extra, "--emulate", "--udp-port", "0", "--frames", "1",
+        str(export), "--allow-unsigned", *extra, "--emulate", "--udp-port", "0", "--frames", "1",
         "--can-channel", uuid.uuid4().hex, "--can-log", str(log),
         "--boxes-out", str(tmp_path / "b.jsonl"),
     )  # fmt: skip
@@ -246,7 +250,7 @@ def test_real_export_end_to_end(real_export: Path, tmp_path: Path) -> None:
     manifest = Manifest.from_json((real_export / "manifest.json").read_text())
     boxes_out, can_log = tmp_path / "boxes.jsonl", tmp_path / "can.asc"
     proc = _cli(
-        str(real_export), "--emulate", "--udp-port", "0", "--frames", "5",
+        str(real_export), "--allow-unsigned", "--emulate", "--udp-port", "0", "--frames", "5",
         "--can-channel", uuid.uuid4().hex, "--can-log", str(can_log), "--can-objects",
         "--boxes-out", str(boxes_out),
     )  # fmt: skip

@@ -14,11 +14,13 @@ from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
 from deeperradar.hwconfig.errors import ConfigError, ExportError, FrameError
 from deeperradar.hwconfig.udp_packets import FRAME_HEADER_NBYTES, FrameHeader, indices_to_mask
+from deeperradar.runtime.bundle_trust import TrustPolicy
 from deeperradar.runtime.manifest import CHANNELS_FILE, MANIFEST_FILE
 from deeperradar.runtime.reassembly import AssembledFrame
 from deeperradar.runtime.runner import ModelRunner, SessionConfig, open_export
 
 MINI = load_profile("mini")
+UNSIGNED = TrustPolicy(allow_unsigned=True)  # fixture exports are not signed
 RADIAL = load_profile("radial")
 RX = (1, 4, 9)
 
@@ -37,7 +39,7 @@ def wire_view(f: AssembledFrame) -> np.ndarray:
 
 def test_radar_stack_known_answer(tmp_path: Path) -> None:
     write_fixture_export(tmp_path, MINI, RX)
-    runner = ModelRunner(open_export(tmp_path, MINI))
+    runner = ModelRunner(open_export(tmp_path, MINI, trust=UNSIGNED))
     f = frame(3)
     boxes = runner.run(f)
     assert boxes.shape == (TOP_K, 8) and boxes.dtype == np.float32
@@ -50,7 +52,7 @@ def test_radar_stack_known_answer(tmp_path: Path) -> None:
 
 def test_radar_input_is_a_view_of_the_frame_buffer(tmp_path: Path) -> None:
     write_fixture_export(tmp_path, MINI, RX)
-    runner = ModelRunner(open_export(tmp_path, MINI))
+    runner = ModelRunner(open_export(tmp_path, MINI, trust=UNSIGNED))
     f = frame(0)
     feed = runner.radar_feed(f)
     assert feed.shape == (MINI.n_chirp, len(RX), MINI.n_sample, 2)
@@ -60,7 +62,7 @@ def test_radar_input_is_a_view_of_the_frame_buffer(tmp_path: Path) -> None:
 
 def test_fusion_stack_takes_the_sidecar(tmp_path: Path) -> None:
     write_fixture_export(tmp_path, MINI, RX, stack="R+C+L")
-    runner = ModelRunner(open_export(tmp_path, MINI))
+    runner = ModelRunner(open_export(tmp_path, MINI, trust=UNSIGNED))
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, IMAGE_SHAPE, dtype=np.uint8)
     lidar = rng.random((4, MINI.n_angle, MINI.n_range), dtype=np.float32)
@@ -77,7 +79,7 @@ def test_fusion_stack_takes_the_sidecar(tmp_path: Path) -> None:
 
 def test_frame_with_the_wrong_rx_refused(tmp_path: Path) -> None:
     write_fixture_export(tmp_path, MINI, RX)
-    runner = ModelRunner(open_export(tmp_path, MINI))
+    runner = ModelRunner(open_export(tmp_path, MINI, trust=UNSIGNED))
     with pytest.raises(
         FrameError, match=r"carries Rx \[1, 4\], the model was exported for Rx \[1, 4, 9\]"
     ):
@@ -93,13 +95,13 @@ def test_tampered_onnx_refused(tmp_path: Path) -> None:
     raw[-1] ^= 1
     model.write_bytes(bytes(raw))
     with pytest.raises(ExportError, match="changed or replaced after export"):
-        open_export(tmp_path, MINI)
+        open_export(tmp_path, MINI, trust=UNSIGNED)
 
 
 def test_export_for_another_profile_refused(tmp_path: Path) -> None:
     write_fixture_export(tmp_path, MINI, RX)
     with pytest.raises(ExportError, match="export is for profile 'mini', the radar runs 'radial'"):
-        open_export(tmp_path, RADIAL)
+        open_export(tmp_path, RADIAL, trust=UNSIGNED)
 
 
 def test_channels_file_must_match_the_manifest(tmp_path: Path) -> None:
@@ -107,19 +109,19 @@ def test_channels_file_must_match_the_manifest(tmp_path: Path) -> None:
     other = write_fixture_export(tmp_path / "other", MINI, (1, 4, 10))
     (tmp_path / CHANNELS_FILE).write_text(other.channels.to_json())
     with pytest.raises(ExportError, match="is not the manifest's channel configuration"):
-        open_export(tmp_path, MINI)
+        open_export(tmp_path, MINI, trust=UNSIGNED)
 
 
 def test_missing_files_refused(tmp_path: Path) -> None:
     with pytest.raises(ExportError, match="does not exist"):
-        open_export(tmp_path / "nope", MINI)
+        open_export(tmp_path / "nope", MINI, trust=UNSIGNED)
     write_fixture_export(tmp_path, MINI, RX)
     (tmp_path / "model.onnx").unlink()
     with pytest.raises(ExportError, match="cannot read the export's model"):
-        open_export(tmp_path, MINI)
+        open_export(tmp_path, MINI, trust=UNSIGNED)
     (tmp_path / MANIFEST_FILE).write_text("{}")
     with pytest.raises(ExportError, match="missing keys"):
-        open_export(tmp_path, MINI)
+        open_export(tmp_path, MINI, trust=UNSIGNED)
 
 
 def test_graph_that_disagrees_with_its_manifest_refused(tmp_path: Path) -> None:
@@ -134,7 +136,7 @@ def test_graph_that_disagrees_with_its_manifest_refused(tmp_path: Path) -> None:
     ]["sha256"]
     (tmp_path / MANIFEST_FILE).write_text(json.dumps(manifest))
     with pytest.raises(ExportError, match="signature differs from the manifest"):
-        ModelRunner(open_export(tmp_path, MINI))
+        ModelRunner(open_export(tmp_path, MINI, trust=UNSIGNED))
 
 
 def test_session_config_checked_and_applied() -> None:

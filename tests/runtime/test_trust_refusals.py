@@ -41,6 +41,7 @@ def test_export_for_another_profile_is_refused_before_any_state_change(
     emu.start()
     config = RuntimeConfig(
         export=tmp_path / "export",
+        allow_unsigned=True,
         can_channel=channel,
         can_key=key,
         udp_port=0,

@@ -27,6 +27,7 @@ from deeperradar.hwconfig.udp_packets import (
     indices_to_mask,
     packetize,
 )
+from deeperradar.runtime.bundle_trust import TrustPolicy
 from deeperradar.runtime.can_bus import open_bus
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.radar_link import RadarLink, RadarMismatchError
@@ -37,6 +38,7 @@ from deeperradar.runtime.sinks import read_boxes
 from deeperradar.runtime.stats import DropReason
 
 MINI = load_profile("mini")
+UNSIGNED = TrustPolicy(allow_unsigned=True)  # fixture exports are not signed
 RX = (0, 3, 7, 12)
 TX = (3, 7, 11)  # Tx0 off: slots 7, 11, 15, a pattern that does not repeat
 TX_MASK = (1 << 3) | (1 << 7) | (1 << 11)
@@ -90,7 +92,7 @@ def test_reassembler_expects_all_tx_by_default() -> None:
 def test_the_model_refuses_a_frame_of_another_tx_set(tmp_path: Path) -> None:
     """The second line of defence, behind the receiver: the runner checks the Tx too."""
     write_fixture_export(tmp_path, MINI, RX, tx=TX)
-    runner = ModelRunner(open_export(tmp_path, MINI))
+    runner = ModelRunner(open_export(tmp_path, MINI, trust=UNSIGNED))
     adc = SimulatedSource(MINI, seed=1).frame(0, RX, TX)
 
     def frame(tx_mask: int) -> AssembledFrame:
@@ -142,6 +144,7 @@ def test_a_tx_subset_export_runs_against_the_emulated_radar(tmp_path: Path) -> N
     report = run(
         RuntimeConfig(
             export=tmp_path / "export",
+            allow_unsigned=True,
             can_channel=uuid.uuid4().hex,
             udp_port=0,
             frames=5,
@@ -181,6 +184,7 @@ def test_frames_of_another_tx_set_are_dropped_with_a_reason(
             report = run(
                 RuntimeConfig(
                     export=tmp_path / "export",
+                    allow_unsigned=True,
                     can_channel=channel,
                     udp_port=port,
                     frames=6,
@@ -210,6 +214,7 @@ def test_a_replay_of_another_tx_set_delivers_nothing(tmp_path: Path) -> None:
     report = run(
         RuntimeConfig(
             export=tmp_path / "export",
+            allow_unsigned=True,
             can_channel=uuid.uuid4().hex,
             udp_port=0,
             duration_s=1.0,
