@@ -283,12 +283,8 @@ class FreshnessStore:
     def load(self, create: bool = True) -> int:
         """The stored value (see `_load`), never below its witness: a loss is reported."""
         witnessed = self._witnessed()
-        try:
-            value = self._load(create and witnessed is None)
-        except ConfigError:
-            if witnessed is None:
-                raise
-            value = -1
+        missing = not os.path.lexists(self.path)
+        value = -1 if missing and witnessed is not None else self._load(create)
         if witnessed is not None and value < witnessed:
             how = "deleted" if value < 0 else f"rewound to {value}"
             self.loss = (

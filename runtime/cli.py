@@ -227,7 +227,11 @@ def main(argv: list[str] | None = None) -> int:
         return fail(PROG, err)
     finally:
         scrub_key_env()  # read (or refused): the key leaves this process's environment
-    report = run(config, announce=lambda line: print(line, flush=True))
+    report = run(
+        config,
+        announce=lambda line: print(line, flush=True),
+        warn=lambda line: print(f"{PROG}: warning: {line}", file=sys.stderr, flush=True),
+    )
     if report.stats.accounted or report.error is None:
         print("== deeperradar-run stats")
         print(report.stats.table())

@@ -74,6 +74,7 @@ class Export:
     onnx_bytes: bytes
     signed_by: str | None = None  # the trusted key id it was accepted under; None: unsigned
     version: int | None = None  # its signed bundle version
+    note: str | None = None  # what a run must say first (unsigned, --allow-unsigned)
 
     @property
     def channels(self) -> ChannelConfig:
@@ -181,14 +182,12 @@ def _checked(bundle: _Bundle, profile: Profile, trust: TrustPolicy) -> Export:
             f"tx_mask=0x{manifest.channels.tx_mask:03X})"
         )
     verdict = bundle.verdict
-    if verdict.note is not None:
-        log.warning("%s", verdict.note)
     version = None
     if verdict.key_id is not None and verdict.meta is not None:
         version = verdict.meta.version
         if trust.versions_file is not None:
             record_version(trust.versions_file, verdict.key_id, version)
-    return Export(root, manifest, bundle.model, verdict.key_id, version)
+    return Export(root, manifest, bundle.model, verdict.key_id, version, verdict.note)
 
 
 @dataclass(frozen=True)

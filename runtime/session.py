@@ -150,8 +150,13 @@ def _recording_metadata(
     return meta
 
 
-def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) -> RunReport:
-    """The whole run (module doc); ``announce`` gets the one-line "configured ..." message."""
+def run(
+    config: RuntimeConfig,
+    announce: Callable[[str], None] | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> RunReport:
+    """The whole run (module doc); ``announce`` gets the one-line "configured ..." message,
+    ``warn`` what must be said before the run (an unsigned export; default: the log)."""
     stats = LinkStats()
     stop_event = threading.Event()
     stopped_by = ["frames" if config.frames else "duration" if config.duration_s else "end"]
@@ -183,6 +188,8 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                     config.radar_id,
                 )
                 profile, export = load_export(config.export, config.profile, trust=trust)
+                if export.note is not None:
+                    (warn or log.warning)(export.note)
                 channels = export.channels
             else:
                 profile = load_profile(config.profile or DEFAULT_PROFILE)
@@ -222,6 +229,9 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 traffic = viz.can_tap(traffic, own_echo)
             if export is not None and config.can_objects:
                 sinks.append(CanObjectSink(bus, config.min_score, traffic))
+            freshness = (
+                None if config.host_freshness is None else FreshnessStore(config.host_freshness)
+            )
             link = RadarLink(
                 bus,
                 profile,
@@ -232,10 +242,10 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 key=config.can_key,
                 outage_budget_s=config.outage_budget_s,
                 on_rejected=stats.record_can_rejected,
-                freshness_store=(
-                    None if config.host_freshness is None else FreshnessStore(config.host_freshness)
-                ),
+                freshness_store=freshness,
             )
+            if freshness is not None and freshness.loss is not None:
+                stats.record_event(f"freshness loss: {freshness.loss}")  # read by the link
             parts.append(("radar link", link, False))
             took = link.configure()
             receiver.set_expected(channels.rx, channels.tx)

@@ -192,3 +192,35 @@ def make_real_export(
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out
+
+
+def sign_fixture_export(
+    directory: Path,
+    key: Path,
+    *,
+    version: int | None = None,
+    expires_s: float | None = None,
+    radar: str | None = None,
+    now: float | None = None,
+) -> dict[str, object]:
+    """Sign an export directory's three files with the private key ``key`` (as
+    ``deeperradar-export --sign-key`` does); returns the signed metadata."""
+    import json
+
+    from deeperradar.export.signing import SigningConfig, sign_bundle
+
+    names = ("model.onnx", MANIFEST_FILE, CHANNELS_FILE)
+    files = {name: (directory / name).read_bytes() for name in names}
+    profile = json.loads(files[MANIFEST_FILE])["profile"]["name"]
+    doc = sign_bundle(
+        SigningConfig(key=key).open(),
+        files,
+        profile,
+        version=version,
+        expires_s=expires_s,
+        radar=radar,
+        now=now,
+    )
+    (directory / "signature.json").write_bytes(doc)
+    signed: dict[str, object] = json.loads(doc)["signed"]
+    return signed
