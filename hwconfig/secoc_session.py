@@ -20,7 +20,9 @@ and drops it otherwise.
 from __future__ import annotations
 
 import secrets
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from . import can_codec as cc
@@ -137,39 +139,56 @@ class RadarFrameGate:
 
 
 class RadarSessions:
-    """The radar's side: the current session and the one the latest SYNC proposed.
+    """The radar's side: the current session and the ones the latest SYNCs proposed.
 
     SYNC is unauthenticated, so a SYNC alone must not end the session a rightful host is
     running: it only proposes one (`propose`; the answers to that SYNC are authenticated
     under it). The proposal becomes current when a host frame authenticated under it
     verifies, which proves that the SYNC came from a holder of the key. Until then host
-    frames verify under the proposal or the current session, and the radar's other frames
-    (heartbeats) stay authenticated under the current one. The last `MAX_PROPOSALS`
-    proposals stay open, so a stranger's SYNC between a host's SYNC and its first frame
-    does not shut that host out.
+    frames verify under the proposals or the current session, and the radar's other frames
+    (heartbeats) stay authenticated under the current one.
+
+    Up to `MAX_PROPOSALS` proposals stay open, and none is evicted before it is `HOLD_S`
+    old: a SYNC that finds every slot taken by a younger proposal is refused (`propose`
+    returns None and the radar does not answer it). So a stranger who answers a host's SYNC
+    with SYNCs of its own cannot push the host's proposal out before the host used it, and
+    foreign SYNCs make the radar answer at most `MAX_PROPOSALS` per `HOLD_S`.
     """
 
     MAX_PROPOSALS = 4
+    HOLD_S = 1.0  # longer than a host takes from SYNC to its first authenticated frame
 
-    def __init__(self, verifier: secoc.FreshnessVerifier) -> None:
+    def __init__(
+        self, verifier: secoc.FreshnessVerifier, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.verifier = verifier
         self.current: RadarSigner | None = None
-        self.pending: deque[RadarSigner] = deque(maxlen=self.MAX_PROPOSALS)
+        self.pending: deque[tuple[float, RadarSigner]] = deque()  # (proposed at, signer)
+        self.refused = 0  # SYNCs refused for want of a free slot
+        self._clock = clock
         self._counter = cc.RollingCounter()  # RADAR_RAUTH's rolling counter, across sessions
 
-    def propose(self, host_nonce: int) -> tuple[int, RadarSigner]:
-        """A SYNC with ``host_nonce``: a new radar challenge and the session it makes."""
+    def propose(self, host_nonce: int) -> tuple[int, RadarSigner] | None:
+        """A SYNC with ``host_nonce``: a new radar challenge and the session it makes, or
+        None when every slot holds a proposal younger than `HOLD_S` (the SYNC is refused)."""
+        now = self._clock()
+        if len(self.pending) >= self.MAX_PROPOSALS:
+            if now - self.pending[0][0] < self.HOLD_S:
+                self.refused += 1
+                return None
+            self.pending.popleft()
         radar_nonce = new_nonce()
         session = session_bytes(host_nonce, radar_nonce)
         signer = RadarSigner(self.verifier.key, session, self._counter)
-        self.pending.append(signer)
+        self.pending.append((now, signer))
         return radar_nonce, signer
 
     def verify(
         self, arbitration_id: int, payload: bytes, fv_lsb: int, mac: int
     ) -> secoc.AuthResult:
         """Verify a host frame's RADAR_AUTH under the proposed, then the current session."""
-        candidates = [*reversed(self.pending), *([self.current] if self.current else [])]
+        proposed = [signer for _, signer in reversed(self.pending)]
+        candidates = [*proposed, *([self.current] if self.current else [])]
         for signer in candidates:
             self.verifier.session = signer.session
             result = self.verifier.verify(arbitration_id, payload, fv_lsb, mac)

@@ -32,6 +32,7 @@ import can
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import secoc
 from deeperradar.hwconfig import secoc_session as ss
+from deeperradar.hwconfig.drop_log import DropLog
 from deeperradar.hwconfig.errors import CanError, CanTimeoutError, RadarRejectedError
 
 from .can_bus import TrafficLog
@@ -99,6 +100,9 @@ class HostEndpoint:
         self._radar_freshness: tuple[int, int] | None = None  # (value, frame sequence)
         self._session: tuple[int, int] | None = None  # (PROFILE_ID, frame sequence)
         self.unauthenticated = 0  # radar frames dropped for want of a valid authenticator
+        # Anyone on the bus can send bad frames: counted always, logged at a bounded rate.
+        self._drops = DropLog(log, "radar link drops a frame")
+        self._unauthentic_drops = DropLog(log, "radar link drops an unauthenticated radar frame")
         self._frame_seq = 0  # radar frames accepted so far
         self._acks: list[cc.Decoded] = []
         self._ours: set[tuple[int, int]] = set()  # (ACKED_MSG, counter) of the transaction
@@ -290,7 +294,7 @@ class HostEndpoint:
             self.rejected_frames[key] = self.rejected_frames.get(key, 0) + 1
             if self.on_rejected is not None:
                 self.on_rejected(key)
-            log.warning("radar link drops a frame: %s", err)
+            self._drops.drop(key, str(err))
             return True
         if self._gate is not None:
             if frame.name == "RADAR_RAUTH":
@@ -326,7 +330,12 @@ class HostEndpoint:
         self.rejected_frames[reason] = self.rejected_frames.get(reason, 0) + 1
         if self.on_rejected is not None:
             self.on_rejected(reason)
-        log.warning("radar link drops an unauthenticated radar frame: %s", reason)
+        self._unauthentic_drops.drop(reason)
+
+    def flush_drops(self) -> None:
+        """Log the dropped frames not yet summarised (the run ends)."""
+        self._drops.flush()
+        self._unauthentic_drops.flush()
 
     def _on_ack(self, frame: cc.Decoded) -> None:
         ours = (frame.int("ACKED_MSG"), frame.int("CFG_COUNTER_ECHO"))

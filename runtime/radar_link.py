@@ -277,6 +277,7 @@ class RadarLink:
         watcher, self._watcher = self._watcher, None
         if watcher is not None:
             watcher.join(timeout=5.0)
+        self._host.flush_drops()
 
     def __enter__(self) -> RadarLink:
         return self

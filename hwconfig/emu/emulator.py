@@ -11,8 +11,9 @@ with RADAR_CFG_ACK; configurations it cannot run are rejected with an `AckReason
 sent every GenMsgCycleTime (the DBC's heartbeat period) and at once on every state change.
 
 Host sessions: RADAR_CMD SYNC is accepted with any rolling counter and restarts the host
-counter stream there, so a new host session never starts out of sequence. SYNC answers
-with RADAR_SESSION (profile id, a new random radar challenge). With a key
+counter stream there, so a new host session never starts out of sequence (with a key, each
+proposed session has its own stream, checked after the MAC: a stranger's SYNC moves none).
+SYNC answers with RADAR_SESSION (profile id, a new random radar challenge). With a key
 (`hwconfig.secoc`), every other host frame waits for its RADAR_AUTH (at most
 ``auth_timeout_s``) and runs only if the MAC verifies under this session
 (`hwconfig.secoc_session`) and a fresh freshness value; it is otherwise refused with
@@ -42,6 +43,7 @@ from .. import can_codec as cc
 from .. import secoc
 from .. import secoc_session as ss
 from ..channels import indices_of, mask_of
+from ..drop_log import DropLog
 from ..errors import CanError, ConfigError
 from ..profile import Profile
 
@@ -164,6 +166,7 @@ class RadarEmulator:
         self._sessions = ss.RadarSessions(self._verifier) if self._verifier is not None else None
         self._unauthenticated: _Unauthenticated | None = None
         self.rejected: dict[str, int] = {}  # reason name -> count, frames and configurations
+        self._drops = DropLog(log, "radar emulator rejects")  # logged at a bounded rate
         self.reboots = 0
         self._expected_pages = [
             cc.quantized("RADAR_CFG_PROFILE", page) for page in cc.profile_pages(profile)
@@ -188,6 +191,7 @@ class RadarEmulator:
         self._unauthenticated = None
         self._close_session()
         self._host = cc.CounterTracker()
+        self._streams: dict[ss.RadarSigner | None, cc.CounterTracker] = {}  # with a key
         self._ack_counter = cc.RollingCounter()
         self._status_counter = cc.RollingCounter()
         self._next_heartbeat = time.monotonic()
@@ -290,9 +294,11 @@ class RadarEmulator:
                     self._sync(frame)
                     return
                 # One counter stream for all host frames: the host counts every frame it sends.
-                self._host.check("host", frame.counter, arbitration_id)
+                # With a key it is the session's stream, checked once the MAC says which.
+                if self._sessions is None:
+                    self._host.check("host", frame.counter, arbitration_id)
             except cc.CanFrameError as err:
-                log.warning("radar emulator rejects a frame: %s", err)
+                self._drops.drop(err.reason.name, str(err))
                 self._ack(acked, echo, self._reject_frame(_FRAME_TO_ACK[err.reason]))
                 return
             if self._verifier is None:
@@ -317,13 +323,25 @@ class RadarEmulator:
 
     def _sync(self, frame: cc.Decoded) -> None:
         """RADAR_CMD SYNC: a host session begins; its counter stream starts at this frame."""
-        self._expire_unauthenticated(force=True)
-        self._host.reset()
-        self._host.check("host", frame.counter, frame.arbitration_id)
         # The answers to this SYNC are authenticated under the session it proposes.
         signer, radar_nonce = None, ss.new_nonce()
         if self._sessions is not None:
-            radar_nonce, signer = self._sessions.propose(frame.int("HOST_NONCE"))
+            proposal = self._sessions.propose(frame.int("HOST_NONCE"))
+            if proposal is None:  # every slot holds a younger proposal: unanswered, no change
+                self.rejected["SYNC_LIMITED"] = self.rejected.get("SYNC_LIMITED", 0) + 1
+                self._drops.drop("SYNC_LIMITED", "a SYNC while 4 younger proposals are open")
+                return
+            radar_nonce, signer = proposal
+            # Each proposal has its own counter stream, from its SYNC: a stranger's SYNC
+            # does not move the stream of the host whose frames verify.
+            live = {p for _, p in self._sessions.pending} | {self._sessions.current}
+            self._streams = {p: t for p, t in self._streams.items() if p in live}
+            self._streams[signer] = cc.CounterTracker()
+            self._streams[signer].check("host", frame.counter, frame.arbitration_id)
+        self._expire_unauthenticated(force=True)
+        if self._sessions is None:
+            self._host.reset()
+            self._host.check("host", frame.counter, frame.arbitration_id)
         values = {"PROFILE_ID": self.profile.profile_id, "RADAR_NONCE": radar_nonce}
         self._send(*cc.encode("RADAR_SESSION", values, self._session_counter.next()), signer)
         if self._verifier is not None:
@@ -346,7 +364,7 @@ class RadarEmulator:
         try:
             auth = cc.decode(arbitration_id, data)
         except cc.CanFrameError as err:
-            log.warning("radar emulator rejects an authenticator: %s", err)
+            self._drops.drop(err.reason.name, f"RADAR_AUTH: {err}")
             self._ack(cc.AckedMsg.RADAR_AUTH, echo, self._reject_frame(_FRAME_TO_ACK[err.reason]))
             return
         waiting = self._unauthenticated
@@ -366,6 +384,14 @@ class RadarEmulator:
             self._ack(_HOST_MESSAGES[waiting.name], waiting.frame.counter, reason)
             return
         if result is secoc.AuthResult.OK:
+            stream = self._streams.get(self._sessions.current, self._host)
+            try:
+                stream.check("host", waiting.frame.counter, waiting.frame.arbitration_id)
+            except cc.CanFrameError as err:
+                self._drops.drop(err.reason.name, str(err))
+                reason = self._reject_frame(_FRAME_TO_ACK[err.reason])
+                self._ack(_HOST_MESSAGES[waiting.name], waiting.frame.counter, reason)
+                return
             self._execute(waiting.name, waiting.frame)
             return
         reason = _AUTH_TO_ACK[result]
@@ -464,7 +490,7 @@ class RadarEmulator:
         return reason
 
     def _reject(self, reason: cc.AckReason, detail: str) -> cc.AckReason:
-        log.warning("radar emulator rejects: %s (%s)", reason.name, detail)
+        self._drops.drop(reason.name, detail)
         self.rejected[reason.name] = self.rejected.get(reason.name, 0) + 1
         self.error_code = cc.ErrorCode.CONFIG_REJECTED
         return reason
