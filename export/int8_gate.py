@@ -10,7 +10,9 @@ PyTorch), with tolerances fit for 8-bit arithmetic rather than for float roundin
   boxes scoring >= ``min_score - score_margin``; precision the same the other way round;
   both must be >= ``min_matched`` (0.95);
 - **box count**: the fraction of frames whose visible boxes are the same both ways (every box
-  paired, under the same margin) must be >= ``min_same_frames`` (0.9).
+  paired, under the same margin) must be >= ``min_same_frames`` (0.9);
+- **evidence**: at least ``min_frames`` (8) frames and ``min_boxes`` (8) visible fp32 boxes,
+  so that "recall 1.0" never means "1.0 of nothing".
 
 The margin is hysteresis: INT8 moves scores by a few hundredths, so a box at 0.31 in fp32 and
 0.29 in INT8 is the same detection, while a box that INT8 drops to noise or invents is not.
@@ -46,10 +48,18 @@ class Int8Gate:
     centre_tol_m: float = 0.5
     min_matched: float = 0.95  # recall and precision of the visible boxes
     min_same_frames: float = 0.9
+    # A verdict needs evidence: on too few frames, or with (next to) no box the fp32 graph
+    # shows, recall and precision are "1.0" of nothing and the gate would pass anything.
+    min_frames: int = 8
+    min_boxes: int = 8  # fp32 boxes scoring >= min_score, over all frames
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_score <= 1.0:
             raise ConfigError(f"the INT8 gate's min_score must be in [0, 1], got {self.min_score}")
+        for name in ("min_frames", "min_boxes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"the INT8 gate's {name} must be an integer >= 1, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -71,6 +81,17 @@ class Int8Agreement:
     def failures(self) -> list[str]:
         """What the gate refuses, one phrase each; empty when INT8 may ship."""
         g, out = self.gate, []
+        if self.frames < g.min_frames:
+            out.append(
+                f"only {self.frames} held-out frames (a verdict needs >= {g.min_frames}: "
+                "--ap-frames)"
+            )
+        if self.fp32_boxes < g.min_boxes:
+            out.append(
+                f"the fp32 graph shows only {self.fp32_boxes} boxes >= {g.min_score:g} on "
+                f"{self.frames} frames (a verdict needs >= {g.min_boxes}): recall and precision "
+                "would be vacuous (lower --int8-min-score, or more --ap-frames)"
+            )
         gap = self.ap["gap"]
         if gap is None or not gap <= g.ap_tol:
             apart = "one of them undefined" if gap is None else f"{gap:.2f} points apart"

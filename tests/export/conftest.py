@@ -17,14 +17,15 @@ MakeCheckpoint = Callable[[str], Path]
 
 
 def tiny_config(stack: str) -> TrainConfig:
-    """2 steps on 4 simulated `mini` frames, a narrow detector: seconds on one core."""
+    """2 steps on 4 simulated `mini` frames (8 held out: enough for an INT8 verdict), a
+    narrow detector: seconds on one core."""
     return TrainConfig(
         profile="mini",
         model=ModelConfig(
             detector=DetectorConfig(stack=stack, width=8, top_k=16),
             mimo=MimoConfig(mode="budget", n_active=5.0),
         ),
-        data=DataConfig(n_train=4, n_test=4),
+        data=DataConfig(n_train=4, n_test=8),
         steps=2,
         batch_size=2,
         checkpoint_every=2,

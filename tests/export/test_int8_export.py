@@ -18,6 +18,10 @@ from deeperradar.hwconfig.errors import ExportError
 from deeperradar.runtime.manifest import Manifest
 
 FAST = ["--verify-frames", "2", "--ap-frames", "4", "--calib-frames", "2", "--quiet"]
+# Enough evidence for an INT8 verdict from the tiny checkpoint: 8 frames, and a threshold
+# its (barely trained) scores reach (19 fp32 boxes >= 0.05 when this was written).
+VERDICT = ["--verify-frames", "2", "--ap-frames", "8", "--calib-frames", "2", "--quiet",
+           "--int8-min-score", "0.05"]  # fmt: skip
 HEAT_BIAS = "detector.head.heat_out.bias"
 
 
@@ -60,7 +64,7 @@ def test_an_int8_export_reports_int8_figures(
     ckpt_r: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "exp"
-    assert main([str(ckpt_r), "--out", str(out), "--int8", *FAST]) == 0
+    assert main([str(ckpt_r), "--out", str(out), "--int8", *VERDICT]) == 0
     summary = json.loads(capsys.readouterr().out)
     manifest = Manifest.from_json((out / "manifest.json").read_text())
     m = manifest.exported_metrics
@@ -70,7 +74,8 @@ def test_an_int8_export_reports_int8_figures(
     assert summary["ap3d_onnx"] == m["ap_onnx"]["ap3d"] == m["agreement"]["ap"]["ap3d_int8"]
     assert "ap_onnx_fp32" not in m and "ms_per_frame_fp32" not in m
     assert m["fp32_reference"]["agreement"]["unmatched"] == 0  # the graph INT8 was gated on
-    assert m["agreement"]["gate"]["min_score"] == 0.3 and m["ap_gap_int8"] <= 1.0
+    assert m["agreement"]["gate"]["min_score"] == 0.05 and m["ap_gap_int8"] <= 1.0
+    assert m["agreement"]["frames"] >= 8 and m["agreement"]["fp32_boxes"] >= 8  # not vacuous
     ops = {n.op_type for n in onnx.load(str(out / "model.onnx")).graph.node}
     assert "QLinearConv" in ops or "QuantizeLinear" in ops
 

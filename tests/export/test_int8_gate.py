@@ -119,3 +119,17 @@ def test_bad_input_is_refused(fp32: list[np.ndarray]) -> None:
         int8_agreement(bad, fp32, AP, AP)
     with pytest.raises(ConfigError, match="min_score"):
         Int8Gate(min_score=1.5)
+
+
+def test_a_vacuous_verdict_is_refused(fp32: list[np.ndarray]) -> None:
+    """Issue 24.7: ``--int8-min-score 1.0 --ap-frames 2`` gave recall and precision "1.0" of
+    0 boxes and let the graph through."""
+    a = int8_agreement(_copy(fp32), fp32, AP, AP, Int8Gate(min_score=1.0))
+    assert a.fp32_boxes == 0 and a.recall == 1.0 and not a.ok()
+    assert any("would be vacuous" in f for f in a.failures()), a.failures()
+    a = int8_agreement(_copy(fp32[:2]), fp32[:2], AP, AP)
+    assert a.fp32_boxes == 6 and not a.ok()
+    assert any("only 2 held-out frames" in f for f in a.failures()), a.failures()
+    assert int8_agreement(_copy(fp32[:8]), fp32[:8], AP, AP).ok()  # 8 frames, 24 boxes: a verdict
+    with pytest.raises(ConfigError, match="min_frames"):
+        Int8Gate(min_frames=0)
