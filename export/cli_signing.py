@@ -21,7 +21,9 @@ from deeperradar.hwconfig.files import read_private
 from .signing import SigningConfig, is_encrypted
 
 
-def add_passphrase_arguments(p: argparse.ArgumentParser, prefix: str = "") -> None:
+def add_passphrase_arguments(
+    p: argparse.ArgumentParser | argparse._ArgumentGroup, prefix: str = ""
+) -> None:
     """``--{prefix}passphrase-file`` and ``--{prefix}passphrase-env``."""
     p.add_argument(
         f"--{prefix}passphrase-file",

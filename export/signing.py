@@ -125,7 +125,10 @@ def load_signing_key(path: Path, passphrase: bytes | None = None) -> Ed25519Priv
 class Signer(Protocol):
     """Whatever makes the Ed25519 signature of a bundle."""
 
-    counter: Path  # where this signer's bundle version counter lives
+    @property
+    def counter(self) -> Path:
+        """Where this signer's bundle version counter lives."""
+        ...
 
     def public_key(self) -> Ed25519PublicKey: ...
 

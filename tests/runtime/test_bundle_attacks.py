@@ -112,7 +112,7 @@ def test_a_swap_right_after_the_check_never_runs_the_unsigned_model(
 
 
 _FLIPPER = """
-import os, sys
+import os, sys, time
 link, stop, targets = sys.argv[1], sys.argv[2], sys.argv[3:]
 flips = 0
 print("ready", flush=True)
@@ -122,6 +122,7 @@ while not os.path.exists(stop):
         os.symlink(target, tmp)
         os.replace(tmp, link)
         flips += 1
+        time.sleep(0.0002)  # a moment in each state, so the loads meet both
 print(flips)
 """
 
