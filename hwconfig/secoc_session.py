@@ -156,7 +156,10 @@ class RadarSessions:
     """
 
     MAX_PROPOSALS = 4
-    HOLD_S = 1.0  # longer than a host takes from SYNC to its first authenticated frame
+    # Longer than a host takes from its SYNC to its first authenticated frame (milliseconds),
+    # shorter than the SYNC retries of a host whose answers are lost (one per ack timeout,
+    # 0.1 s) take to fill the slots: a host's own retries never lock it out.
+    HOLD_S = 0.25
 
     def __init__(
         self, verifier: secoc.FreshnessVerifier, clock: Callable[[], float] = time.monotonic

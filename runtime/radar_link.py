@@ -40,6 +40,7 @@ from deeperradar.hwconfig.errors import (
     CanTimeoutError,
     ConfigError,
     RadarOutageError,
+    RadarRejectedError,
 )
 from deeperradar.hwconfig.profile import Profile
 
@@ -51,6 +52,7 @@ log = logging.getLogger(__name__)
 HEARTBEAT_MISSES = 3  # periods without a valid status before the heartbeat counts as lost
 STALL_PERIODS = 5  # frame periods a RUNNING radar's FRAME_COUNTER may stand still
 DEFAULT_OUTAGE_BUDGET_S = 5.0  # how long a radar may be unreachable before the run fails
+RESYNCS = 2  # new SYNCs when a session is displaced before its first frame (foreign SYNCs)
 
 
 class RadarMismatchError(CanError):
@@ -381,8 +383,7 @@ class RadarLink:
         self._expect = None
         self._stall = None
         host = self._host
-        host.sync(tries)
-        host.transact("RADAR_CMD", {"CMD": cc.Command.STOP}, "STOP", tries)
+        self._open_session(tries)
         cfg = self.config
         channels = {
             "PROFILE_ID": cfg.profile_id,
@@ -397,6 +398,21 @@ class RadarLink:
         self._readback(expect, self._status_seq)
         self._expect, self._lost = expect, None
         return expect
+
+    def _open_session(self, tries: int | None) -> None:
+        """SYNC, then STOP under the new session; SYNC again (at most `RESYNCS` times) when
+        the radar refuses the STOP as BAD_MAC: the SYNC's answer verified, so the key is
+        right and the proposal was displaced before it was used (foreign SYNCs)."""
+        for attempt in range(1 + RESYNCS):
+            self._host.sync(tries)
+            try:
+                self._host.transact("RADAR_CMD", {"CMD": cc.Command.STOP}, "STOP", tries)
+                return
+            except RadarRejectedError as err:
+                displaced = self.key is not None and err.reason == cc.AckReason.BAD_MAC
+                if not displaced or attempt == RESYNCS:
+                    raise
+                log.warning("radar link: the new session was displaced (BAD_MAC): SYNC again")
 
     def _start(self, configured: _Expect) -> None:
         self._expect = None

@@ -1,16 +1,21 @@
 """The model behind the radar link: an export directory opened, checked and run per frame.
 
-``open_export(DIR, profile)`` reads ``manifest.json``, validates it (schema, profile name and
-hash, channels), checks the sha256 of the .onnx against it and that ``channels.json`` is the
-manifest's channel configuration; with a trust key (``--trust-key``) the bundle's signature
-first (``runtime.bundle_trust``). Every refusal is an `ExportError` raised before anything
-is pushed to the radar. `ModelRunner` then holds one ONNX Runtime session tuned for a small
-CPU (a fixed thread count, sequential execution, no spin waiting), refused unless the
-model's own metadata says it was built for exactly this manifest (``runtime.model_binding``)
-and its inputs and outputs are the manifest's, and warmed up before the first frame;
-`ModelRunner.run` binds the reassembled frame's ADC bytes as the graph's radar input with
-``np.frombuffer(...).reshape`` (the wire layout *is* the input layout: no copy, no
-transpose) and returns the boxes ``(K, 8)`` = score, x, y, z, w, l, h, yaw.
+``load_export(DIR, profile, trust=...)`` reads each file of the bundle once
+(``runtime.bundle_io``): with a ``signature.json`` that signature is verified and judged
+first (``runtime.bundle_trust``: a trusted key, not retired, not expired, not older than
+what already ran, for this target), then those very bytes are compared with the signed
+hashes; only then is the manifest parsed and validated (schema, profile name and hash,
+channels), the .onnx bytes checked against its sha256 and ``channels.json`` against its
+channel configuration. An unsigned bundle runs only under ``TrustPolicy.allow_unsigned``
+and comes back with a ``note`` the caller must show. Every refusal is an `ExportError`
+raised before anything is pushed to the radar. `ModelRunner` then holds one ONNX Runtime
+session made from those same bytes, tuned for a small CPU (a fixed thread count, sequential
+execution, no spin waiting), refused unless the model's own metadata says it was built for
+exactly this manifest (``runtime.model_binding``) and its inputs and outputs are the
+manifest's, and warmed up before the first frame; `ModelRunner.run` binds the reassembled
+frame's ADC bytes as the graph's radar input with ``np.frombuffer(...).reshape`` (the wire
+layout *is* the input layout: no copy, no transpose) and returns the boxes ``(K, 8)`` =
+score, x, y, z, w, l, h, yaw.
 """
 
 from __future__ import annotations

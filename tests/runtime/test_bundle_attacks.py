@@ -14,6 +14,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 from typing import Any
@@ -143,8 +144,12 @@ def test_a_blind_flipper_never_gets_its_model_loaded(
     policy = load_policy(trust_keys=(bundles["pub"],))
     outcomes = {"good": 0, "refused": 0, "evil": 0}
     assert flipper.stdout is not None and flipper.stdout.readline() == "ready\n"
+    deadline = time.monotonic() + 60.0
     try:
-        for _ in range(300):
+        # 300 loads at least, and on until the flipper was met in both states (a loaded
+        # machine may schedule it rarely)
+        while sum(outcomes.values()) < 300 or not (outcomes["good"] and outcomes["refused"]):
+            assert time.monotonic() < deadline, outcomes
             try:
                 _, export = load_export(current, trust=policy)
             except ExportError:
@@ -156,9 +161,7 @@ def test_a_blind_flipper_never_gets_its_model_loaded(
     finally:
         stop.touch()
         flips = int(flipper.communicate(timeout=30)[0])
-    assert flips >= 100  # it really raced (both outcomes below say so too)
-    assert outcomes["evil"] == 0, outcomes
-    assert outcomes["good"] > 0 and outcomes["refused"] > 0, outcomes  # both sides were hit
+    assert flips > 0 and outcomes["evil"] == 0, (flips, outcomes)
 
 
 def _one_line_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> str:

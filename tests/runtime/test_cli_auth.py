@@ -152,3 +152,24 @@ def test_rejected_can_frames_reach_the_stats(
     assert code == 0
     assert stats["can_rejected"] == {"BAD_CRC": 2, "BAD_DLC": 1}
     assert "CAN frames rejected: BAD_CRC" in out
+
+
+def test_a_deleted_host_freshness_file_is_a_reported_event(
+    radar: Radar, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 24.6: deleting the host's freshness file was silent; now the run reports it and
+    goes on above the value it had used."""
+    from deeperradar.hwconfig.freshness_store import host_store
+
+    monkeypatch.setenv("DEEPERRADAR_STATE_DIR", str(tmp_path / "state"))
+    code, stats = _run(radar, tmp_path, "--key-file", str(radar.key_file))
+    assert code == 0 and not any("freshness loss" in e for e in stats["events"])
+    store = host_store(radar.key)
+    used = store.load()
+    assert used > 0
+    store.path.unlink()
+    code, stats = _run(radar, tmp_path, "--key-file", str(radar.key_file))
+    assert code == 0, stats
+    losses = [e for e in stats["events"] if "freshness loss" in e]
+    assert len(losses) == 1 and "was deleted" in losses[0] and f"says {used}" in losses[0]
+    assert host_store(radar.key).load() > used
