@@ -177,6 +177,8 @@ def _checked(bundle: _Bundle, profile: Profile, trust: TrustPolicy) -> Export:
     manifest.check_onnx(bundle.model)
     try:
         raw = parse_json(bundle.channels, f"{root / CHANNELS_FILE}")
+        if not isinstance(raw, dict):
+            raise ConfigError(f"expected a JSON object, got {type(raw).__name__}")
         channels = ChannelConfig.from_dict(raw)
     except ConfigError as err:
         raise ExportError(f"{root / CHANNELS_FILE}: {err}") from err

@@ -208,7 +208,8 @@ def _deep(n: int) -> bytes:
 
 
 @pytest.mark.parametrize(
-    "hostile", ["model_to_dev_zero", "deep_manifest", "deep_signature", "huge_manifest"]
+    "hostile",
+    ["model_to_dev_zero", "deep_manifest", "deep_signature", "huge_manifest", "channels_a_list"],
 )
 def test_hostile_files_are_one_line_and_exit_2(
     bundles: dict[str, Any], hostile: str, capsys: pytest.CaptureFixture[str]
@@ -225,10 +226,13 @@ def test_hostile_files_are_one_line_and_exit_2(
     elif hostile == "deep_signature":
         (good / "signature.json").write_bytes(_deep(200_000))
         target, extra, expect = good, ["--trust-key", str(bundles["pub"])], "nests 200000 deep"
-    else:
+    elif hostile == "huge_manifest":
         with (evil / "manifest.json").open("wb") as f:
             f.truncate(64 << 20)  # sparse: 64 MiB of zeros
         expect = "over the"
+    else:
+        (evil / "channels.json").write_text("[1, 2]")
+        expect = "expected a JSON object, got list"
     line = _one_line_exit_2(
         [str(target), *extra, "--emulate", "--udp-port", "0", "--frames", "1"], capsys
     )
