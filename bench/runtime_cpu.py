@@ -7,11 +7,13 @@ Uses the exports bench/runtime.py prepares (same ``--work``, built here if missi
 Measured per frame, as CPU time of this process (``getrusage``: what a frame costs whatever
 the machine's load, unlike wall time):
 
-- the emulator's side of the link, per step: sealing the record (CRC-32 + copy behind the
-  header, which the streamer now does once per replay frame), cutting it into datagrams,
-  ``sendmsg`` of each;
-- the runtime's side: ``recv_into`` of each datagram and ``Reassembler.push`` (parse, place,
-  the frame's CRC-32 at the end), on real loopback datagrams;
+- the runtime's side, old and new on the same datagrams in the same run: commit 31441bc's
+  receive path (``recv_into`` + a bytes copy per datagram, its ``Reassembler.push`` per
+  datagram, imported from ``git show 31441bc:runtime/reassembly.py``) and today's
+  (``recv_into`` straight into ``DatagramBatch`` slots, ``Reassembler.push_batch``), the
+  latter without and with the SecOC frame MAC, and the MAC's own cost per frame;
+- paced runs at 10 Hz n_R 16 and 20 Hz n_R 7 (``--paced-s``): streamer -> receiver -> ORT
+  in this process, fps, drops, latency p50/p99;
 - ONNX Runtime, the whole exported graph with the runtime's ``SessionConfig``: CPU and wall
   per run at intra-op 1 and 2 threads, interleaved; the per-op profile (1 thread) by op type
   and its top ops.
@@ -22,13 +24,19 @@ Writes bench/results/runtime_cpu.{json,md} with provenance and the load average.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
+import importlib.util
 import json
+import multiprocessing
 import os
 import resource
 import socket
 import statistics
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 import zlib
 from collections import defaultdict
@@ -40,20 +48,29 @@ import onnxruntime as ort
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes
+from deeperradar.hwconfig.adc_auth import AdcMacKey
+from deeperradar.hwconfig.emu.adc_stream import AdcStreamer
+from deeperradar.hwconfig.profile import Profile
 from deeperradar.hwconfig.udp_packets import (
     FrameHeader,
     frame_record,
     indices_to_mask,
-    iter_packets,
+    packetize,
+    record_mac_ok,
 )
+from deeperradar.runtime.datagram_batch import DatagramBatch
+from deeperradar.runtime.frame_queue import FrameQueue
 from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
 from deeperradar.runtime.runner import SessionConfig
+from deeperradar.runtime.stats import DropReason, LinkStats
+from deeperradar.runtime.udp_receiver import UdpReceiver
 from deeperradar.training.experiments.provenance import provenance
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import runtime as rt_bench  # noqa: E402  (bench/runtime.py: its cached exports)
 
 RESULTS = Path(__file__).resolve().parent / "results"
+REPO = Path(__file__).resolve().parent.parent
 
 
 def _cpu() -> float:
@@ -61,58 +78,243 @@ def _cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def link_costs(n_rx: int, frames: int) -> dict[str, float]:
-    """CPU ms per frame of each step of the ADC link at radial ``n_rx``."""
+OLD_COMMIT = "31441bc"  # the receive path before the batch reassembler (issue 25)
+
+
+def old_reassembler(work: Path) -> Any:
+    """``Reassembler`` of ``OLD_COMMIT``'s runtime/reassembly.py (``git show`` into ``work``),
+    imported beside today's package: it parses with today's hwconfig, as it did then."""
+    src = subprocess.run(
+        ["git", "-C", str(REPO), "show", f"{OLD_COMMIT}:runtime/reassembly.py"],
+        check=True, capture_output=True, text=True,
+    ).stdout  # fmt: skip
+    path = work / "reassembly_31441bc.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("deeperradar.runtime._reassembly_old", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod.Reassembler
+
+
+def _datagrams(n_rx: int, frames: int, key: AdcMacKey | None) -> tuple[list[bytes], list[bytes]]:
     p = load_profile("radial")
     rx = tuple(range(n_rx))
     rng = np.random.default_rng(0)
     adc = rng.integers(-400, 400, frame_nbytes(p, n_rx) // 2).astype(np.int16).tobytes()
-    out: dict[str, float] = {}
-    c0 = _cpu()
     records = [
         frame_record(
-            FrameHeader(i, indices_to_mask(rx), (1 << p.n_tx) - 1, len(adc), p.profile_id, i), adc
+            FrameHeader(i, indices_to_mask(rx), (1 << p.n_tx) - 1, len(adc), p.profile_id, i),
+            adc,
+            key,
         )
         for i in range(frames)
     ]
-    out["emulator: seal the record (CRC-32 + copy), now once per replay frame"] = _cpu() - c0
-    c0 = _cpu()
-    packets, seq, byte = [], 0, 0
+    wire, seq, byte = [], 0, 0
     for rec in records:
-        packets.append(list(iter_packets(rec, seq, byte)))
-        seq, byte = seq + len(packets[-1]), byte + len(rec)
-    out["emulator: cut into datagrams"] = _cpu() - c0
+        pk = packetize(rec, seq, byte)
+        seq, byte = seq + len(pk), byte + len(rec)
+        wire += pk
+    return records, wire
+
+
+def _loopback(wire: list[bytes], batch: DatagramBatch | None) -> tuple[float, list[Any]]:
+    """CPU s of receiving ``wire`` over loopback: one recv_into + bytes copy per datagram
+    (the old receiver, ``batch`` None), or recv_into straight into the batch's slots
+    (non-blocking, drained per burst, as ``UdpReceiver._fill``); returns what was received
+    (datagrams, or batches as (slots copy, lengths))."""
     recv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     recv.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 25)
     recv.bind(("127.0.0.1", 0))
+    recv.setblocking(False)
     send = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     buf = bytearray(2048)
-    received: list[bytes] = []
-    t_send = t_recv = 0.0
-    for frame in packets:
-        for i in range(0, len(frame), 64):  # bursts the receive buffer holds
-            c0 = _cpu()
-            for head, payload in frame[i : i + 64]:
-                send.sendmsg([head, payload], [], 0, recv.getsockname())
-            c1 = _cpu()
-            for _ in frame[i : i + 64]:
+    got: list[Any] = []
+    t = 0.0
+    burst = 64 if batch is None else batch.capacity
+    for i in range(0, len(wire), burst):
+        for d in wire[i : i + burst]:
+            send.sendto(d, recv.getsockname())
+        c0 = _cpu()
+        if batch is None:
+            for _ in wire[i : i + burst]:
                 n = recv.recv_into(buf)
-                received.append(bytes(buf[:n]))
-            t_send += c1 - c0
-            t_recv += _cpu() - c1
-    out["emulator: sendmsg per datagram"] = t_send
-    out["runtime: recv_into per datagram (+ the bytes copy)"] = t_recv
-    ra = Reassembler(p, rx)
-    c0 = _cpu()
-    done = sum(isinstance(r, AssembledFrame) for d in received for r in ra.push(d, time.time_ns()))
-    out["runtime: Reassembler.push (parse, place, CRC-32)"] = _cpu() - c0
-    if done != frames:
-        raise SystemExit(f"reassembled {done} of {frames} frames")
-    c0 = _cpu()
-    for rec in records:
-        zlib.crc32(rec)
-    out["  of which the frame's CRC-32"] = _cpu() - c0
+                got.append(bytes(buf[:n]))
+        else:
+            n = 0
+            with contextlib.suppress(BlockingIOError):
+                while n < batch.capacity:
+                    batch.lengths[n] = recv.recv_into(batch.views[n])
+                    n += 1
+            batch.n = n
+        t += _cpu() - c0
+        if batch is not None:
+            got.append((batch.slots[: batch.n].copy(), batch.lengths[: batch.n].copy()))
+    recv.close()
+    send.close()
+    return t, got
+
+
+def link_costs(n_rx: int, frames: int, old: Any) -> dict[str, float]:
+    """CPU ms per frame of the runtime's receive side at radial ``n_rx``: the old path
+    (``OLD_COMMIT``) and the new one on the same datagrams, the MAC's share, in one run."""
+    p = load_profile("radial")
+    rx = tuple(range(n_rx))
+    key = AdcMacKey(os.urandom(16))
+    out: dict[str, float] = {}
+    for mac in (None, key):
+        records, wire = _datagrams(n_rx, frames, mac)
+        tag = " (MAC on)" if mac is not None else ""
+        if mac is None:
+            t_old, got = _loopback(wire, None)
+            out[f"old {OLD_COMMIT}: recv_into per datagram (+ bytes copy)"] = t_old
+            ra_old = old(p, rx)
+            c0 = _cpu()
+            done = sum(type(r).__name__ == "AssembledFrame" for d in got for r in ra_old.push(d, 1))
+            out[f"old {OLD_COMMIT}: Reassembler.push per datagram (parse, place, CRC-32)"] = (
+                _cpu() - c0
+            )
+            if done != frames:
+                raise SystemExit(f"old reassembler: {done} of {frames} frames")
+        t_new, batches = _loopback(wire, DatagramBatch(256))
+        out[f"new: recv_into into batch slots{tag}"] = t_new
+        ra = Reassembler(p, rx)
+        if mac is not None:
+            ra.set_mac_key(mac)
+        c0 = _cpu()
+        done = sum(
+            isinstance(r, AssembledFrame)
+            for slots, lengths in batches
+            for r in ra.push_batch(slots, lengths, time.time_ns())
+        )
+        out[f"new: Reassembler.push_batch (parse, place, CRC-32{', MAC' if mac else ''})"] = (
+            _cpu() - c0
+        )
+        if done != frames:
+            raise SystemExit(f"batch reassembler{tag}: {done} of {frames} frames")
+        if mac is None:
+            c0 = _cpu()
+            for rec in records:
+                zlib.crc32(rec)
+            out["  of which the frame's CRC-32"] = _cpu() - c0
+        else:
+            c0 = _cpu()
+            for rec in records:
+                assert record_mac_ok(rec, mac)
+            out["  of which the frame's MAC (BLAKE2b one-time key + Poly1305)"] = _cpu() - c0
     return {k: 1e3 * v / frames for k, v in out.items()}
+
+
+class _FixedSource:
+    """An ADC source of a few fixed frames (the streamer caches their records)."""
+
+    def __init__(self, profile: Profile, n: int = 4) -> None:
+        self.profile = profile
+        self._rng = np.random.default_rng(1)
+        self._frames: dict[tuple[int, tuple[int, ...]], bytes] = {}
+        self._n = n
+
+    def frame(self, index: int, rx: tuple[int, ...], tx: tuple[int, ...]) -> bytes:
+        key = (index % self._n, rx)
+        if key not in self._frames:
+            size = frame_nbytes(self.profile, len(rx)) // 2
+            self._frames[key] = self._rng.integers(-400, 400, size).astype(np.int16).tobytes()
+        return self._frames[key]
+
+    def transmitters(self, tx: tuple[int, ...]) -> tuple[int, ...]:
+        return tx
+
+    def cache_key(self, index: int, rx: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
+        return index % self._n, rx
+
+
+def _radar_child(
+    rate_hz: float, n_rx: int, key: bytes, dest: tuple[str, int], seconds: float, conn: Any
+) -> None:
+    """The emulated radar in its own process (fork): says its source address, waits for go,
+    streams for ``seconds``, says how many frames it sent."""
+    prof = dataclasses.replace(load_profile("radial"), frame_rate_hz=rate_hz)
+    with AdcStreamer(prof, _FixedSource(prof), dest, rx=tuple(range(n_rx))) as radar:
+        radar.set_mac(AdcMacKey(key))
+        conn.send(radar.source_address)
+        conn.recv()
+        radar.start()
+        time.sleep(seconds)
+        radar.stop()
+        conn.send((radar.frame_counter, radar.overruns))
+
+
+def paced_case(n_rx: int, rate_hz: float, seconds: float, model: bytes) -> dict[str, Any]:
+    """The emulated radar (a forked process) at ``rate_hz`` (radial, ``n_rx``, SecOC MAC on)
+    -> ``UdpReceiver`` (the new path) -> drop-oldest queue of 2 -> ONNX Runtime (1 thread) on
+    every frame: fps through ORT, drops by reason, latency radar timestamp -> ORT done
+    (p50/p99), and the runtime's CPU ms per frame through ORT (this process: receive,
+    reassembly, MAC, ORT; not the radar's)."""
+    prof = dataclasses.replace(load_profile("radial"), frame_rate_hz=rate_hz)
+    rx = tuple(range(n_rx))
+    key = os.urandom(16)
+    stats = LinkStats()
+    queue: FrameQueue[AssembledFrame] = FrameQueue(
+        2, on_drop=lambda _f: stats.record_drop(DropReason.QUEUE_OVERFLOW)
+    )
+    reasm = Reassembler(prof, rx, stats=stats)
+    reasm.set_mac_key(AdcMacKey(key))
+    receiver = UdpReceiver(reasm, queue, stats)
+    ctx = multiprocessing.get_context("fork")  # before any thread or ORT session here
+    conn, child_conn = ctx.Pipe()
+    child = ctx.Process(
+        target=_radar_child, args=(rate_hz, n_rx, key, receiver.address, seconds, child_conn)
+    )
+    child.start()
+    receiver.radar = conn.recv()
+    sess = ort.InferenceSession(
+        model,
+        SessionConfig(intra_op_threads=1).session_options(),
+        providers=["CPUExecutionProvider"],
+    )
+    feeds = _feeds(sess)
+    sess.run(None, feeds)
+    latency: list[float] = []
+    done_ns: list[int] = []
+    stop = threading.Event()
+
+    def consume() -> None:
+        while not stop.is_set():
+            f = queue.get(timeout=0.1)
+            if f is None:
+                continue
+            stats.record_delivered()
+            sess.run(None, feeds)
+            latency.append((time.time_ns() - f.header.timestamp_ns) / 1e6)
+            done_ns.append(time.monotonic_ns())
+
+    worker = threading.Thread(target=consume, daemon=True)
+    with receiver:
+        receiver.start()
+        worker.start()
+        c0 = _cpu()
+        conn.send("go")
+        sent, overruns = conn.recv()
+        time.sleep(0.5)
+        cpu = _cpu() - c0
+        stop.set()
+        worker.join()
+    child.join()
+    span = (done_ns[-1] - done_ns[0]) / 1e9 if len(done_ns) > 1 else 0.0
+    lat = np.array(latency) if latency else np.array([np.nan])
+    return {
+        "n_rx": n_rx,
+        "rate_hz": rate_hz,
+        "frames_sent": sent,
+        "radar_overruns": overruns,
+        "frames_through_ort": len(latency),
+        "fps": (len(done_ns) - 1) / span if span > 0 else None,
+        "drops": {str(k): v for k, v in stats.drops.items() if v},
+        "latency_ms_p50": float(np.percentile(lat, 50)),
+        "latency_ms_p99": float(np.percentile(lat, 99)),
+        "runtime_cpu_ms_per_frame": 1e3 * cpu / max(1, len(latency)),
+    }
 
 
 def _feeds(sess: ort.InferenceSession) -> dict[str, np.ndarray]:
@@ -194,7 +396,9 @@ def markdown(doc: dict[str, Any]) -> str:
     lines = [
         f"CPU per radial frame, end to end; commit {prov.get('commit', '?')[:7]}; load average "
         f"{prov['load_average_start'][0]:.1f} -> {prov['load_average_end'][0]:.1f} (a shared "
-        "machine: CPU times barely move with the load, wall times do).",
+        "machine: CPU times barely move with the load, wall times do); CPU "
+        f"{prov.get('cpu', {}).get('model', '?')} x{prov.get('cpu', {}).get('cpus', '?')}, "
+        f"flags {' '.join(prov.get('cpu', {}).get('flags', []))}.",
         "",
     ]
     for case in doc["cases"]:
@@ -206,6 +410,12 @@ def markdown(doc: dict[str, Any]) -> str:
                 f"| ONNX Runtime, whole graph, intra-op {t} (wall median {r['wall_ms_median']:.0f}"
                 f", min {r['wall_ms_min']:.0f} ms) | {r['cpu_ms_median']:.1f} |"
             )
+        old, new, ratio = _totals(case)
+        lines += [
+            "",
+            f"Runtime CPU per frame (recv + reassembly + ORT 1 thread): old {OLD_COMMIT} "
+            f"{old:.1f} ms, new {new:.1f} ms (MAC on), new/old = {ratio:.2f}.",
+        ]
         ops = case["ops"]
         lines += [
             "",
@@ -219,7 +429,47 @@ def markdown(doc: dict[str, Any]) -> str:
             f"| {o['op']} | `{o['node']}` | {o['output']} | {o['ms']:.2f} |" for o in ops["top_ops"]
         ]
         lines.append("")
+    if doc.get("paced"):
+        lines += [
+            "Paced runs (emulated radar in its own process -> UdpReceiver -> queue of 2 -> ORT "
+            "1 thread, MAC on; latency = radar timestamp -> ORT done; runtime CPU = this "
+            "process per frame through ORT):",
+            "",
+            "| n_R | rate Hz | sent (radar overruns) | through ORT | fps | drops "
+            "| latency p50 / p99 ms | runtime CPU ms / frame |",
+            "|---:|---:|---:|---:|---:|---|---:|---:|",
+        ]
+        for c in doc["paced"]:
+            fps = "-" if c["fps"] is None else f"{c['fps']:.1f}"
+            lines.append(
+                f"| {c['n_rx']} | {c['rate_hz']:g} | {c['frames_sent']} ({c['radar_overruns']}) | "
+                f"{c['frames_through_ort']} | {fps} | {c['drops'] or 0} | "
+                f"{c['latency_ms_p50']:.0f} / {c['latency_ms_p99']:.0f} | "
+                f"{c['runtime_cpu_ms_per_frame']:.0f} |"
+            )
+        lines.append("")
     return "\n".join(lines)
+
+
+def _totals(case: dict[str, Any]) -> tuple[float, float, float]:
+    link, ort1 = case["link"], case["ort"]["threads_1"]["cpu_ms_median"]
+    old = sum(v for k, v in link.items() if k.startswith("old ")) + ort1
+    new = sum(v for k, v in link.items() if k.startswith("new") and "MAC" in k) + ort1
+    return old, new, new / old
+
+
+def cpu_info() -> dict[str, Any]:
+    """CPU model and the flags that matter for these kernels (from /proc/cpuinfo)."""
+    model, flags = "?", set()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name") and model == "?":
+                model = line.split(":", 1)[1].strip()
+            if line.startswith("flags") and not flags:
+                flags = set(line.split(":", 1)[1].split())
+    wanted = ("avx2", "avx512f", "avx512bw", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_tile",
+              "sha_ni", "pclmulqdq", "vpclmulqdq", "aes")  # fmt: skip
+    return {"model": model, "cpus": os.cpu_count(), "flags": [f for f in wanted if f in flags]}
 
 
 def main() -> int:
@@ -230,27 +480,37 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=5, help="link frames per case")
     ap.add_argument("--rounds", type=int, default=8, help="ORT runs per thread count")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--paced-s", type=float, default=6.0, help="seconds per paced case (0: none)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    prov = {**provenance(), "load_average_start": os.getloadavg()}
+    prov = {**provenance(), "cpu": cpu_info(), "load_average_start": os.getloadavg()}
+    work = Path(tempfile.mkdtemp(prefix="runtime_cpu_old_"))
+    old = old_reassembler(work)
     cases = []
+    models: dict[int, bytes] = {}
     for stack in args.stacks.split(","):
         ckpt = rt_bench.checkpoint(args.work, "radial", stack)
         for n_rx in (int(v) for v in args.n_rx.split(",")):
             model = rt_bench.export(args.work, ckpt, "radial", stack, n_rx) / "model.onnx"
             onnx_bytes = model.read_bytes()
+            models.setdefault(n_rx, onnx_bytes)
             case = {
                 "stack": stack,
                 "n_rx": n_rx,
-                "link": link_costs(n_rx, args.frames),
+                "link": link_costs(n_rx, args.frames, old),
                 "ort": ort_threads(onnx_bytes, args.rounds),
                 "ops": ort_ops(onnx_bytes, 5),
             }
             cases.append(case)
             print(markdown({"provenance": {**prov, "load_average_end": os.getloadavg()},
                             "cases": [case]}), flush=True)  # fmt: skip
+    paced = [
+        paced_case(n_rx, rate, args.paced_s, models[n_rx])
+        for n_rx, rate in ((16, 10.0), (7, 20.0))
+        if n_rx in models and args.paced_s > 0
+    ]
     prov["load_average_end"] = os.getloadavg()
-    doc = {"provenance": prov, "cases": cases}
+    doc = {"provenance": prov, "cases": cases, "paced": paced}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "runtime_cpu.json").write_text(json.dumps(doc, indent=1) + "\n")
     (args.out / "runtime_cpu.md").write_text(markdown(doc))

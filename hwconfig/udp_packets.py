@@ -14,7 +14,7 @@ is the sum of the sizes of every earlier record. Each record is one radar frame:
       4  u8  version        2
       5  u8  header_nbytes  36
       6  u8  profile_id     the profile the radar runs (Profile.profile_id)
-      7  u8  reserved       0
+      7  u8  flags          bit 0 FLAG_MAC: a 16-byte MAC trailer follows the ADC; others 0
       8  u32 frame_counter  +1 per frame the radar emits (wraps at 2**32)
      12  u16 rx_mask        bit i = profile Rx i is in the frame (ascending order)
      14  u16 tx_mask        bit t = profile Tx t transmitted
@@ -23,6 +23,13 @@ is the sum of the sizes of every earlier record. Each record is one radar frame:
      28  u32 adc_crc32      zlib CRC-32 of the ADC bytes that follow the header
      32  u32 crc32          zlib CRC-32 of bytes 0..31 (the header itself)
     ADC                     adc_nbytes in the one wire layout of ``hwconfig.adc``
+    MAC (16 bytes)          only with FLAG_MAC: the record's tag under the SecOC session
+                            (``hwconfig.adc_auth``: Poly1305 over header || ADC)
+
+With SecOC on, the radar sets FLAG_MAC on every frame and a host that holds the session key
+delivers only frames whose MAC verifies (``unauthenticated`` drops otherwise, a frame
+without the flag included); the record, and so its packet grid, is 16 bytes longer. A
+header with FLAG_MAC clear is byte for byte the header before the flag existed.
 
 The header is how a receiver finds frame boundaries and each frame's Rx set without
 knowing the sender's state: the record is packetized on its own 1456-byte grid starting
@@ -45,6 +52,7 @@ import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+from .adc_auth import MAC_NBYTES, AdcMacKey
 from .errors import FrameError
 
 DEFAULT_UDP_PORT = 4098  # the DCA1000's data port: where the radar sends ADC by default
@@ -60,6 +68,7 @@ FRAME_VERSION = 2
 _FRAME_HEADER = struct.Struct("<4sBBBBIHHIQII")
 FRAME_HEADER_NBYTES = _FRAME_HEADER.size  # 36
 _CRC_SPAN = FRAME_HEADER_NBYTES - 4  # the header CRC covers everything before itself
+FLAG_MAC = 0x01  # header flags: a MAC trailer follows the ADC bytes
 
 
 @dataclass(frozen=True)
@@ -73,6 +82,7 @@ class FrameHeader:
     profile_id: int
     timestamp_ns: int
     adc_crc32: int = 0  # CRC-32 of the ADC bytes; frame_record() fills it in
+    flags: int = 0  # FLAG_MAC when a MAC trailer follows; frame_record() sets it with a key
 
     @property
     def rx(self) -> tuple[int, ...]:
@@ -84,9 +94,14 @@ class FrameHeader:
         return mask_to_indices(self.tx_mask)
 
     @property
+    def authenticated(self) -> bool:
+        """Whether the record carries a MAC trailer (``FLAG_MAC``)."""
+        return bool(self.flags & FLAG_MAC)
+
+    @property
     def record_nbytes(self) -> int:
-        """Bytes of the whole record in the stream: header + ADC."""
-        return FRAME_HEADER_NBYTES + self.adc_nbytes
+        """Bytes of the whole record in the stream: header + ADC (+ the MAC trailer)."""
+        return FRAME_HEADER_NBYTES + self.adc_nbytes + (MAC_NBYTES if self.authenticated else 0)
 
 
 def indices_to_mask(indices: tuple[int, ...] | list[int]) -> int:
@@ -107,6 +122,8 @@ def mask_to_indices(mask: int) -> tuple[int, ...]:
 def pack_frame_header(header: FrameHeader) -> bytes:
     """Serialise a frame header (36 bytes) with its CRC-32 (``adc_crc32`` as given; use
     ``frame_record`` to compute it from the ADC bytes)."""
+    if header.flags not in (0, FLAG_MAC):
+        raise FrameError(f"frame header flags must be 0 or {FLAG_MAC}, got {header.flags}")
     for name, value, bits in (
         ("frame_counter", header.frame_counter, 32),
         ("rx_mask", header.rx_mask, 16),
@@ -123,7 +140,7 @@ def pack_frame_header(header: FrameHeader) -> bytes:
         FRAME_VERSION,
         FRAME_HEADER_NBYTES,
         header.profile_id,
-        0,
+        header.flags,
         header.frame_counter,
         header.rx_mask,
         header.tx_mask,
@@ -143,14 +160,14 @@ def parse_frame_header(buf: bytes | bytearray | memoryview) -> FrameHeader | Non
     """
     if len(buf) < FRAME_HEADER_NBYTES or bytes(buf[:4]) != FRAME_MAGIC:
         return None
-    (_, version, hdr_len, pid, _, counter, rx_mask, tx_mask, adc_nbytes, ts, adc_crc, crc) = (
+    (_, version, hdr_len, pid, flags, counter, rx_mask, tx_mask, adc_nbytes, ts, adc_crc, crc) = (
         _FRAME_HEADER.unpack_from(buf)
     )
-    if version != FRAME_VERSION or hdr_len != FRAME_HEADER_NBYTES:
+    if version != FRAME_VERSION or hdr_len != FRAME_HEADER_NBYTES or flags & ~FLAG_MAC:
         return None
     if zlib.crc32(buf[:_CRC_SPAN]) != crc:
         return None
-    return FrameHeader(counter, rx_mask, tx_mask, adc_nbytes, pid, ts, adc_crc)
+    return FrameHeader(counter, rx_mask, tx_mask, adc_nbytes, pid, ts, adc_crc, flags)
 
 
 def iter_packets(
@@ -200,13 +217,30 @@ def parse_packet(datagram: bytes | bytearray | memoryview) -> tuple[int, int, me
     return seq, lo | hi << 32, memoryview(datagram)[PACKET_HEADER_NBYTES:]
 
 
-def frame_record(header: FrameHeader, adc: bytes | bytearray | memoryview) -> bytes:
-    """One frame record: header (with ``adc_crc32`` computed here) + ADC bytes; checks the
-    header's length field."""
+def frame_record(
+    header: FrameHeader, adc: bytes | bytearray | memoryview, mac_key: AdcMacKey | None = None
+) -> bytes:
+    """One frame record: header (with ``adc_crc32`` computed here) + ADC bytes, and with
+    ``mac_key`` ``FLAG_MAC`` set and the MAC trailer; checks the header's length field."""
     if len(adc) != header.adc_nbytes:
         raise FrameError(f"header says {header.adc_nbytes} ADC bytes, got {len(adc)}")
-    sealed = dataclasses.replace(header, adc_crc32=zlib.crc32(adc))
-    return pack_frame_header(sealed) + bytes(adc)
+    flags = FLAG_MAC if mac_key is not None else 0
+    head = pack_frame_header(dataclasses.replace(header, adc_crc32=zlib.crc32(adc), flags=flags))
+    tag = mac_key.tag(head, adc) if mac_key is not None else b""
+    return head + bytes(adc) + tag
+
+
+def record_mac_ok(record: bytes | bytearray | memoryview, mac_key: AdcMacKey) -> bool:
+    """Whether a complete record (header, ADC, trailer) carries a valid MAC under ``mac_key``;
+    False for a record without ``FLAG_MAC``."""
+    view = memoryview(record)
+    header = parse_frame_header(view)
+    if header is None or not header.authenticated or len(view) != header.record_nbytes:
+        return False
+    adc_end = FRAME_HEADER_NBYTES + header.adc_nbytes
+    return mac_key.verify(
+        view[:FRAME_HEADER_NBYTES], view[FRAME_HEADER_NBYTES:adc_end], view[adc_end:]
+    )
 
 
 def adc_crc_ok(header: FrameHeader, adc: bytes | bytearray | memoryview) -> bool:

@@ -105,6 +105,11 @@ class HostEndpoint:
         self._unanswered: dict[tuple[int, int], float] = {}  # tries that timed out -> until
         self._foreign: list[str] = []  # acks for frames this host did not send, unreported
 
+    @property
+    def session(self) -> bytes | None:
+        """The open SecOC session's challenges (the ADC MAC's too); None: no key or session."""
+        return self._gate.session if self._gate is not None and self._gate.open else None
+
     # ------------------------------------------------------------------ the protocol
     def sync(self, tries: int | None = None) -> None:
         """SYNC: a new session; the radar counts this host's frames from here, says its

@@ -30,6 +30,7 @@ this process on the same bus channel: the one-command first try.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 import sys
@@ -47,6 +48,19 @@ from .radar_link import add_link_arguments, outage_budget_from_args
 from .session import run
 
 PROG = "deeperradar-run"
+
+
+def _radar_addr(text: str) -> tuple[str, int | None]:
+    """IP or IP:PORT (the radar's source address) for --radar-addr."""
+    host, sep, port = text.rpartition(":") if ":" in text else (text, "", "")
+    try:
+        ipaddress.ip_address(host)
+        number = int(port) if sep else None
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected IP or IP:PORT, got {text!r}") from err
+    if number is not None and not 0 < number < 65536:
+        raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {number}")
+    return host, number
 
 
 def _int_list(text: str) -> list[int]:
@@ -79,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--retries", type=int, default=3)
     p.add_argument("--udp-host", default="127.0.0.1", help="address to receive ADC on")
     p.add_argument("--udp-port", type=int, default=DEFAULT_UDP_PORT)
+    p.add_argument(
+        "--radar-addr",
+        type=_radar_addr,
+        metavar="IP[:PORT]",
+        help="accept ADC datagrams only from this source (default: any; --emulate: its own)",
+    )
     p.add_argument("--queue-size", type=int, default=8)
     stop = p.add_mutually_exclusive_group()
     stop.add_argument("--frames", type=int, help="stop after N delivered frames")
@@ -175,6 +195,7 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         retries=args.retries,
         udp_host=args.udp_host,
         udp_port=args.udp_port,
+        radar_addr=args.radar_addr,
         queue_size=args.queue_size,
         frames=args.frames,
         duration_s=args.duration,

@@ -62,6 +62,9 @@ class RuntimeConfig:
     outage_budget_s: float = 5.0  # the radar may be unreachable this long before an error
     udp_host: str = "127.0.0.1"
     udp_port: int = DEFAULT_UDP_PORT
+    # The radar's source (IP, port or None: any port); datagrams from elsewhere are dropped.
+    # None: any source, except with emulate, where it is the emulated radar's socket.
+    radar_addr: tuple[str, int | None] | None = None
     queue_size: int = 8
     frames: int | None = None  # stop after this many delivered frames
     duration_s: float | None = None  # ... or after this many seconds of streaming

@@ -201,6 +201,11 @@ class RadarLink:
         return self._host.rejected_frames
 
     # ------------------------------------------------------------------ public API
+    @property
+    def session(self) -> bytes | None:
+        """The open SecOC session (``runtime.can_host``); None without a key or session."""
+        return self._host.session
+
     def configure(self) -> float:
         """Push and verify the configuration; returns the seconds it took."""
         with self._lock:

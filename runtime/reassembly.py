@@ -14,7 +14,11 @@ back, each packetized on its own 1456-byte grid. The reassembler
   candidate that completes with a good payload CRC is the frame, the others vanish, and a
   frame that no candidate completes is dropped once;
 - passes on a frame only when every byte arrived, the ADC bytes match the header's CRC-32
-  (else ``corrupt``), the header names this profile, its Rx mask equals the configured
+  (else ``corrupt``), with a MAC source set (SecOC on, ``hwconfig.adc_auth``) the record
+  carries a MAC that verifies under the current session and a sender timestamp newer than
+  every frame delivered so far (else ``unauthenticated``; a bad MAC is handled as a bad
+  CRC: another candidate of the frame may still come), the
+  header names this profile, its Rx mask equals the configured
   one with a length that matches the mask, and its Tx mask (the Tx that transmitted the
   frame) equals the configured Tx set (else ``wrong_tx``: a frame of another Tx set is
   decoded with the wrong DDM gap and the wrong virtual array, so it is never passed on);
@@ -36,13 +40,19 @@ from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from deeperradar.hwconfig.adc import IqArray, frame_nbytes, unpack_frame
+from deeperradar.hwconfig.adc_auth import MAC_NBYTES, MacSource
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.geometry import validate_rx, validate_tx
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.hwconfig.udp_packets import (
     FRAME_HEADER_NBYTES,
+    MAX_DATAGRAM,
     MAX_PAYLOAD,
+    PACKET_HEADER_NBYTES,
     SEQ_MOD,
     FrameHeader,
     adc_crc_ok,
@@ -51,6 +61,7 @@ from deeperradar.hwconfig.udp_packets import (
     parse_packet,
 )
 
+from . import datagram_batch
 from .stats import DropReason, LinkStats
 
 _MAX_TRACKED_GAP = 64  # larger counter gaps are reported at once, not held as pending
@@ -84,8 +95,10 @@ class AssembledFrame:
 
     @property
     def adc_bytes(self) -> memoryview:
-        """The ADC bytes (``hwconfig.adc`` wire layout), zero-copy."""
-        return memoryview(self.record)[FRAME_HEADER_NBYTES:]
+        """The ADC bytes (``hwconfig.adc`` wire layout), zero-copy (no MAC trailer)."""
+        return memoryview(self.record)[
+            FRAME_HEADER_NBYTES : FRAME_HEADER_NBYTES + self.header.adc_nbytes
+        ]
 
     def iq(self, profile: Profile) -> IqArray:
         """int16 I/Q (n_chirp, n_sample, n_rx_active, 2)."""
@@ -119,7 +132,7 @@ class _Partial:
     start: int
     end: int
     buf: bytearray | None  # None when the frame is already condemned (wrong Rx, ...)
-    seen: bytearray  # one flag per packet slot
+    seen: npt.NDArray[np.bool_]  # one flag per packet slot
     first_ns: int
     last_ns: int
     nbytes: int = 0
@@ -156,13 +169,16 @@ class Reassembler:
         self.stats = stats
         self._expected_mask: int | None = None
         self._expected_tx_mask = 0
+        self._mac: MacSource | None = None
+        self._newest_delivered_ts: int | None = None  # sender timestamp of the newest delivery
         self.set_expected(rx, tx)
         self._open: dict[tuple[int, Ident], _Partial] = {}  # (start, ident) -> candidate
         self._orphans: dict[int, tuple[bytes, int]] = {}  # offset -> (payload, ns)
         self._pending: dict[int, tuple[int, int]] = {}  # missing counter -> (deadline, ns)
         self._fate: OrderedDict[Ident, str] = OrderedDict()  # finished frames: outcome
-        # frames whose candidate failed the CRC: reported when no other candidate can come
-        self._corrupt: dict[Ident, tuple[int, int, str]] = {}  # -> (deadline, ns, detail)
+        # frames whose candidate failed the CRC (or MAC): reported when no other candidate can
+        # come
+        self._corrupt: dict[Ident, tuple[int, int, str, DropReason]] = {}  # (deadline, ns, ...)
         self._missing: OrderedDict[int, None] = OrderedDict()  # counters reported missing
         self._done: OrderedDict[int, int] = OrderedDict()  # start -> end of finished records
         self._last_counter: int | None = None
@@ -180,6 +196,11 @@ class Reassembler:
         self._expected_mask = None if rx is None else indices_to_mask(validate_rx(self.profile, rx))
         self._expected_tx_mask = indices_to_mask(validate_tx(self.profile, tx))
 
+    def set_mac_key(self, mac: MacSource | None) -> None:
+        """From now on frames must carry a MAC that verifies under ``mac.current()`` (SecOC
+        on, ``hwconfig.adc_auth``); None: no MAC is required (nor checked)."""
+        self._mac = mac
+
     # ----------------------------------------------------------------- input
     def push(self, datagram: bytes | bytearray | memoryview, now_ns: int) -> list[Result]:
         """Feed one datagram; returns frames completed and drops decided by it."""
@@ -196,6 +217,111 @@ class Reassembler:
         else:
             self._place(off, payload, now_ns, out)
         return out
+
+    def push_batch(
+        self, slots: npt.NDArray[np.uint8], lengths: npt.NDArray[np.int64], now_ns: int
+    ) -> list[Result]:
+        """Feed datagrams ``slots[i, :lengths[i]]`` in order (``runtime.datagram_batch``): the
+        results and counts of ``push`` on each in turn, but the datagrams that land in an
+        open frame are placed a frame at a time with numpy, not one Python step each."""
+        out: list[Result] = []
+        offsets, special = datagram_batch.parse(slots, lengths)
+        i, n = 0, len(lengths)
+        for stop in [*np.flatnonzero(special).tolist(), n]:
+            while i < stop:
+                i += self._place_run(slots, offsets, lengths, i, stop, now_ns, out)
+            if stop < n:  # a header candidate or a malformed datagram: the one-by-one path
+                out += self.push(memoryview(slots[stop])[: int(lengths[stop])], now_ns)
+                i = stop + 1
+        return out
+
+    def _place_run(
+        self,
+        slots: npt.NDArray[np.uint8],
+        offsets: npt.NDArray[np.int64],
+        lengths: npt.NDArray[np.int64],
+        i: int,
+        stop: int,
+        now_ns: int,
+        out: list[Result],
+    ) -> int:
+        """Place datagrams ``i..`` (well formed, no header) until one falls outside exactly
+        one open frame or a frame completes; returns how many were consumed."""
+        offs = offsets[i:stop]
+        parts = list(self._open.values())
+        target = np.full(len(offs), -1, dtype=np.int64)
+        hits = np.zeros(len(offs), dtype=np.int64)
+        for k, p in enumerate(parts):
+            inside = (offs > p.start) & (offs < p.end)
+            hits += inside
+            target[inside] = k
+        outside = np.flatnonzero(hits != 1)
+        m = int(outside[0]) if len(outside) else len(offs)
+        if m == 0:  # an orphan, or a datagram two candidates share: the one-by-one path
+            out += self.push(memoryview(slots[i])[: int(lengths[i])], now_ns)
+            return 1
+        plan = []
+        cut = m  # a frame that completes ends the run there: later datagrams see it done
+        for k in np.unique(target[:m]).tolist():
+            p = parts[k]
+            idx = np.flatnonzero(target[:m] == k)
+            off = offs[idx]
+            slot, misaligned = np.divmod(off - p.start, MAX_PAYLOAD)
+            size = lengths[i + idx] - PACKET_HEADER_NBYTES
+            fit = (misaligned == 0) & (size == np.minimum(MAX_PAYLOAD, p.end - off))
+            new = fit & ~p.seen[np.where(fit, slot, 0)]
+            first = np.zeros(int(new.sum()), dtype=np.bool_)  # a repeat in the run: duplicate
+            first[np.unique(slot[new], return_index=True)[1]] = True
+            new[np.flatnonzero(new)[~first]] = False
+            missing = len(p.seen) - p.n_packets
+            done = np.cumsum(new)
+            if len(done) and done[-1] >= missing:
+                cut = min(cut, int(idx[np.searchsorted(done, missing)]) + 1)
+            plan.append((p, idx, slot, fit, new, size))
+        self._count("received", cut)
+        for p, idx, slot, fit, new, size in plan:
+            before = idx < cut
+            self._count("malformed", int(np.count_nonzero(before & ~fit)))
+            self._count("duplicate", int(np.count_nonzero(before & fit & ~new)))
+            add = before & new
+            if add.any():
+                self._fill(p, slots, i + idx[add], slot[add], size[add], now_ns, out)
+        return cut
+
+    def _fill(
+        self,
+        p: _Partial,
+        slots: npt.NDArray[np.uint8],
+        rows: npt.NDArray[np.int64],
+        slot: npt.NDArray[np.int64],
+        size: npt.NDArray[np.int64],
+        now_ns: int,
+        out: list[Result],
+    ) -> None:
+        """New datagrams ``slots[rows]`` into slots ``slot`` of ``p``: full ones by one copy."""
+        p.seen[slot] = True
+        p.nbytes += int(size.sum())
+        p.n_packets += len(rows)
+        p.last_ns = now_ns
+        self._high = max(self._high, p.start + int((slot * MAX_PAYLOAD + size).max()))
+        if p.buf is not None:
+            flat = np.frombuffer(p.buf, dtype=np.uint8)
+            full = size == MAX_PAYLOAD
+            n_full = len(flat) // MAX_PAYLOAD
+            grid = flat[: n_full * MAX_PAYLOAD].reshape(n_full, MAX_PAYLOAD)
+            rows_f, slot_f = rows[full], slot[full]
+            k = len(rows_f)
+            body = slice(PACKET_HEADER_NBYTES, MAX_DATAGRAM)
+            if k and rows_f[-1] - rows_f[0] == k - 1 and bool(np.all(np.diff(slot_f) == 1)):
+                # in order (the usual case): one strided copy, no gather
+                grid[slot_f[0] : slot_f[0] + k] = slots[rows_f[0] : rows_f[0] + k, body]
+            else:
+                grid[slot_f] = slots[rows_f, body]
+            for r, s, n in zip(rows[~full], slot[~full], size[~full], strict=True):
+                rel = int(s) * MAX_PAYLOAD  # the record's short last datagram
+                flat[rel : rel + n] = slots[r, PACKET_HEADER_NBYTES : PACKET_HEADER_NBYTES + n]
+        if p.nbytes == p.end - p.start:
+            self._complete(p, now_ns, out)
 
     def expire(self, now_ns: int) -> list[Result]:
         """Give up on frames and orphans idle for longer than the timeout (call periodically)."""
@@ -259,7 +385,7 @@ class Reassembler:
             start=off,
             end=off + h.record_nbytes,
             buf=None if reason is not None else bytearray(h.record_nbytes),
-            seen=bytearray(n_slots),
+            seen=np.zeros(n_slots, dtype=np.bool_),
             first_ns=now_ns,
             last_ns=now_ns,
         )
@@ -300,6 +426,8 @@ class Reassembler:
             )
         if self._expected_mask is None:
             return DropReason.NOT_CONFIGURED, "no verified channel configuration yet"
+        if self._mac is not None and not h.authenticated:
+            return DropReason.UNAUTHENTICATED, "frame carries no MAC (SecOC is on)"
         if h.rx_mask != self._expected_mask:
             return DropReason.WRONG_RX, (
                 f"frame carries Rx {list(h.rx)} (mask {h.rx_mask:#06x}), configured mask "
@@ -340,7 +468,7 @@ class Reassembler:
             return _MISFIT
         if p.seen[slot]:
             return _DUPLICATE
-        p.seen[slot] = 1
+        p.seen[slot] = True
         if p.buf is not None:
             p.buf[rel : rel + n] = payload
         p.nbytes += n
@@ -363,7 +491,9 @@ class Reassembler:
             return
         if ident in self._fate:
             return  # another candidate of this frame settled it
-        if adc_crc_ok(p.header, memoryview(p.buf)[FRAME_HEADER_NBYTES:]):
+        refused = self._verdict(p.header, p.buf, p.n_packets)
+        if refused is None:
+            self._newest_delivered_ts = max(self._newest_delivered_ts or 0, p.header.timestamp_ns)
             self._settle(ident, "delivered")
             self._mark_done(p)
             for other in [q for q in self._open.values() if q.ident == ident]:
@@ -372,12 +502,34 @@ class Reassembler:
             return
         # Not reported yet: the frame's true header may still come at another byte count
         # (this candidate was a copy of it), until the stream has moved on past the window.
-        self._corrupt[ident] = (
-            p.end + self.window,
-            now_ns,
-            f"every byte arrived but the ADC payload fails the header's CRC-32 "
-            f"{p.header.adc_crc32:#010x} ({p.n_packets} datagrams)",
-        )
+        reason, why = refused
+        self._corrupt[ident] = (p.end + self.window, now_ns, why, reason)
+
+    def _verdict(
+        self, h: FrameHeader, record: bytearray, n_packets: int
+    ) -> tuple[DropReason, str] | None:
+        """Why a complete record is refused (its CRC-32, then its MAC), None: deliver it."""
+        view = memoryview(record)
+        adc_end = FRAME_HEADER_NBYTES + h.adc_nbytes
+        if not adc_crc_ok(h, view[FRAME_HEADER_NBYTES:adc_end]):
+            return DropReason.CORRUPT, (
+                f"every byte arrived but the ADC payload fails the header's CRC-32 "
+                f"{h.adc_crc32:#010x} ({n_packets} datagrams)"
+            )
+        if self._mac is None:
+            return None
+        key = self._mac.current()
+        if key is None:
+            return DropReason.UNAUTHENTICATED, "no SecOC session yet to verify the frame's MAC"
+        if len(view) != adc_end + MAC_NBYTES or not key.verify(
+            view[:FRAME_HEADER_NBYTES], view[FRAME_HEADER_NBYTES:adc_end], view[adc_end:]
+        ):
+            return DropReason.UNAUTHENTICATED, "the frame's MAC does not verify (SecOC session)"
+        newest = self._newest_delivered_ts
+        if newest is not None and h.timestamp_ns <= newest:
+            # a genuine frame of this session, sent before one already delivered: a replay
+            return DropReason.UNAUTHENTICATED, "replayed: older than a frame already delivered"
+        return None
 
     def _settle(self, ident: Ident, outcome: str) -> None:
         self._fate[ident] = outcome
@@ -437,9 +589,9 @@ class Reassembler:
         )
 
     def _report_corrupt(self, ident: Ident, out: list[Result]) -> None:
-        _, _, detail = self._corrupt[ident]
-        self._settle(ident, str(DropReason.CORRUPT))
-        out.append(FrameDrop(DropReason.CORRUPT, ident[0], detail))
+        _, _, detail, reason = self._corrupt[ident]
+        self._settle(ident, str(reason))
+        out.append(FrameDrop(reason, ident[0], detail))
 
     def _report_missing(self, counter: int, detail: str, out: list[Result]) -> None:
         self._missing[counter] = None
@@ -464,7 +616,7 @@ class Reassembler:
             del self._pending[c]
             self._report_missing(c, "header never arrived", out)
         open_idents = {p.ident for p in self._open.values()}
-        for ident in [i for i, (dl, t, _) in self._corrupt.items() if stale(dl, t)]:
+        for ident in [i for i, (dl, t, *_) in self._corrupt.items() if stale(dl, t)]:
             if ident not in open_idents:
                 self._report_corrupt(ident, out)
 

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import can
 
+from deeperradar.hwconfig.adc_auth import SessionMac
 from deeperradar.hwconfig.can_options import hands_back_own_frames
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.cli_common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
@@ -188,6 +189,7 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 stats,
                 config.udp_port,
                 config.udp_host,
+                radar=config.radar_addr,
             )
             parts.append(("ADC receiver", receiver, False))
             processor, sinks = stages(config, profile, channels, export)
@@ -200,6 +202,8 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
             if config.emulate is not None:
                 emulated = _Emulated(config, config.emulate, profile, receiver.address)
                 parts.append(("emulated radar", emulated, False))
+                if config.radar_addr is None:  # the radar is the emulator's socket, nothing else
+                    receiver.radar = emulated.streamer.source_address
             bus = open_bus(config.can_interface, config.bus_channel, config.can_bitrate)
             parts.append(("CAN bus", _BusCloser(bus), False))
             # udp_multicast hands us our own frames back: the log keeps each one once.
@@ -230,6 +234,8 @@ def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) ->
                 ),
             )
             parts.append(("radar link", link, False))
+            if config.can_key is not None:  # SecOC on: every ADC frame must carry its MAC
+                receiver.set_mac_key(SessionMac(config.can_key, _session_of(link)))
             took = link.configure()
             receiver.set_expected(channels.rx, channels.tx)
             started = True  # from here on the radar may be streaming: stop it on the way out
@@ -380,6 +386,10 @@ def _signals_to(handler: Callable[[int, FrameType | None], None]) -> Iterator[No
 
 def _describe(event: LinkEvent | None) -> str | None:
     return None if event is None else str(event)  # "kind: detail[; re-pushed in N ms]"
+
+
+def _session_of(link: RadarLink) -> Callable[[], bytes | None]:
+    return lambda: link.session
 
 
 class _Emulated:

@@ -30,9 +30,11 @@ class DropReason(StrEnum):
     UNCONSUMED = "unconsumed"  # complete, but still queued when the run ended
     CORRUPT = "corrupt"  # every byte arrived, but the payload fails the header's CRC
     STALLED = "stalled"  # frame periods of a stall still going on at exit (estimated)
+    UNAUTHENTICATED = "unauthenticated"  # ADC MAC configured: the frame's is missing or bad
 
 
-PACKET_KINDS = ("received", "duplicate", "late", "orphan_dropped", "malformed")
+# foreign_source: a datagram from another address than the configured radar's (never parsed)
+PACKET_KINDS = ("received", "duplicate", "late", "orphan_dropped", "malformed", "foreign_source")
 
 
 class LinkStats:

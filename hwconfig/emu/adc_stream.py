@@ -30,6 +30,10 @@ Every frame header carries the Rx in the frame and the Tx that transmitted it, a
 source reports them (``AdcSource.transmitters``: the enabled Tx for the simulator, the
 recorded ones for a replay), never merely the configured set.
 
+With SecOC on, the emulator hands the streamer its session's ADC key (``set_mac``,
+``hwconfig.adc_auth``): every frame then carries FLAG_MAC and the MAC trailer, computed per
+send (the header, and so the tag, is new each time; a cached record keeps room for it).
+
 Fault injection for tests (``StreamFaults``, seeded): drop, duplicate or reorder
 datagrams, send chosen frames with one Rx missing, or transmitted by another Tx set (one
 Tx fewer, or one more when a single Tx is enabled); the header tells the truth, so a
@@ -49,11 +53,13 @@ from typing import TypeVar
 
 import numpy as np
 
+from ..adc_auth import MAC_NBYTES, MacSource
 from ..errors import ConfigError, FrameError
 from ..geometry import validate_rx
 from ..profile import Profile
 from ..udp_packets import (
     BYTE_COUNT_MOD,
+    FLAG_MAC,
     FRAME_HEADER_NBYTES,
     SEQ_MOD,
     FrameHeader,
@@ -174,6 +180,7 @@ class AdcStreamer:
         self._tx: tuple[int, ...] = self._check_tx(tx)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, sndbuf_bytes)
+        self._sock.bind((self.dest[0], 0))  # a fixed source: the receiver knows the radar by it
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._closed = False
@@ -195,7 +202,13 @@ class AdcStreamer:
         # sealed records of replay frames: cache key -> (record, the ADC bytes' CRC-32)
         self._records: dict[Hashable, tuple[bytearray, int]] = {}
         self._cached_bytes = 0
-        self._cached_for: tuple[tuple[int, ...], tuple[int, ...]] | None = None
+        self._cached_for: tuple[tuple[int, ...], tuple[int, ...], bool] | None = None
+        self._mac: MacSource | None = None
+
+    def set_mac(self, mac: MacSource | None) -> None:
+        """Seal every frame with a MAC under ``mac.current()`` from the next frame on (while
+        it is None, no session: frames go out without one); None: no MAC."""
+        self._mac = mac
 
     def _check_tx(self, tx: Sequence[int] | None) -> tuple[int, ...]:
         out = tuple(range(self.profile.n_tx)) if tx is None else tuple(int(t) for t in tx)
@@ -220,6 +233,12 @@ class AdcStreamer:
         """The (rx, tx) being streamed."""
         with self._lock:
             return self._rx, self._tx
+
+    @property
+    def source_address(self) -> tuple[str, int]:
+        """The (IP, port) every datagram comes from: the radar's address for a receiver."""
+        host, port = self._sock.getsockname()[:2]
+        return str(host), int(port)
 
     @property
     def frame_counter(self) -> int:
@@ -295,9 +314,10 @@ class AdcStreamer:
         index = self._index
         self._index += 1  # an unreadable source frame is skipped, never retried
         key = self._cache_key(index, rx, tx, counter)
-        if key is not None and (rx, tx) != self._cached_for:  # new channels: new records
-            self._records.clear()
-            self._cached_bytes, self._cached_for = 0, (rx, tx)
+        mac_key = self._mac.current() if self._mac is not None else None
+        if key is not None and (rx, tx, mac_key is not None) != self._cached_for:
+            self._records.clear()  # new channels or MAC on/off: new records
+            self._cached_bytes, self._cached_for = 0, (rx, tx, mac_key is not None)
         cached = self._records.get(key) if key is not None else None
         if cached is None:
             try:
@@ -310,16 +330,23 @@ class AdcStreamer:
             frame_counter=counter,
             rx_mask=indices_to_mask(rx),
             tx_mask=indices_to_mask(self.source.transmitters(tx)),  # what really transmitted
-            adc_nbytes=len(cached[0]) - FRAME_HEADER_NBYTES if cached else len(adc),
+            adc_nbytes=len(cached[0]) - FRAME_HEADER_NBYTES - (MAC_NBYTES if mac_key else 0)
+            if cached
+            else len(adc),
             profile_id=self.profile.profile_id,
             timestamp_ns=time.time_ns(),
         )
         record: bytes | bytearray
         if cached is not None:  # the same source frame again: only the header is new
             record, crc = cached
-            record[:FRAME_HEADER_NBYTES] = pack_frame_header(replace(header, adc_crc32=crc))
+            flags = FLAG_MAC if mac_key is not None else 0
+            head = pack_frame_header(replace(header, adc_crc32=crc, flags=flags))
+            record[:FRAME_HEADER_NBYTES] = head
+            if mac_key is not None:
+                view = memoryview(record)
+                record[-MAC_NBYTES:] = mac_key.tag(head, view[FRAME_HEADER_NBYTES:-MAC_NBYTES])
         else:
-            record = frame_record(header, adc)
+            record = frame_record(header, adc, mac_key)
             if key is not None and self._cached_bytes + len(record) <= self.record_cache_bytes:
                 record = bytearray(record)
                 self._remember(key, record)

@@ -41,6 +41,7 @@ import can
 from .. import can_codec as cc
 from .. import secoc
 from .. import secoc_session as ss
+from ..adc_auth import SessionMac
 from ..channels import indices_of, mask_of
 from ..errors import CanError, ConfigError
 from ..profile import Profile
@@ -162,6 +163,9 @@ class RadarEmulator:
         self._freshness_counter = cc.RollingCounter()
         self._session_counter = cc.RollingCounter()
         self._sessions = ss.RadarSessions(self._verifier) if self._verifier is not None else None
+        set_mac = getattr(streamer, "set_mac", None)  # SecOC on: the ADC frames carry a MAC
+        if key is not None and set_mac is not None:
+            set_mac(SessionMac(key, self._adc_session))
         self._unauthenticated: _Unauthenticated | None = None
         self.rejected: dict[str, int] = {}  # reason name -> count, frames and configurations
         self.reboots = 0
@@ -332,6 +336,11 @@ class RadarEmulator:
                 *cc.encode("RADAR_FRESHNESS", values, self._freshness_counter.next()), signer
             )
         self._ack(cc.AckedMsg.RADAR_CMD, frame.counter, cc.AckReason.NONE, signer)
+
+    def _adc_session(self) -> bytes | None:
+        """The session the ADC MAC is under: the current one (a host proved the key in it)."""
+        current = self._sessions.current if self._sessions is not None else None
+        return None if current is None else current.session
 
     def _close_session(self) -> None:
         """A reboot ends the session: host MACs cannot verify until the next SYNC."""
