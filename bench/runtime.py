@@ -3,6 +3,8 @@
     python bench/runtime.py                      # the table: mini + radial, R + R+C, n_R 3/7/16
     python bench/runtime.py --soak 10000         # the mini soak (runs ~17 min at 10 Hz)
     python bench/runtime.py --quick              # few frames per case, smoke test
+    python bench/runtime.py --profiles radial --stacks R --n-rx 7,16 --old 31441bc
+                                                 # each case again on 31441bc's code
 
 Preparation (cached under ``--work``, default /tmp/deeperradar-bench-runtime): per profile
 and stack a tiny checkpoint from ``training.loop.train`` (the weights do not change the
@@ -27,6 +29,10 @@ cycles them, re-packing only the frame header) and ``deeperradar-run DIR
 - the emulator's CPU ms per frame it sent (its CPU from its ready line to the runtime's
   exit over the span of radar frame counters the runtime saw): what the emulated radar
   takes from the same cores, which a real radar does not.
+
+With ``--old COMMIT`` each case runs a second time right after, both processes on that
+commit's package (``git archive`` into ``--work``, first on PYTHONPATH), so the two codes
+are compared on the same machine at nearly the same load.
 
 The soak runs one mini R export for ``--soak`` frames, samples the runtime's VmRSS every
 second, and checks that every frame between the first and the last is accounted for
@@ -159,7 +165,9 @@ def netns() -> Iterator[str]:
 
 
 @contextlib.contextmanager
-def emulator(ns: str, profile: str, source: Path) -> Iterator[subprocess.Popen[str]]:
+def emulator(
+    ns: str, profile: str, source: Path, env: dict[str, str] | None = None
+) -> Iterator[subprocess.Popen[str]]:
     from deeperradar.hwconfig.emu.process import emulator_process
 
     args = [
@@ -167,7 +175,7 @@ def emulator(ns: str, profile: str, source: Path) -> Iterator[subprocess.Popen[s
         "--udp-dest", f"127.0.0.1:{PORT}", "--source", str(source), "--log-level", "WARNING",
     ]  # fmt: skip
     prefix = ["ip", "netns", "exec", ns]
-    with emulator_process(args, env=KEY_ENV, prefix=prefix, stop_timeout_s=20) as emu:
+    with emulator_process(args, env=env or KEY_ENV, prefix=prefix, stop_timeout_s=20) as emu:
         yield emu
 
 
@@ -195,10 +203,35 @@ def _vm_mib(pid: int) -> tuple[float, float] | None:
     return values["VmRSS"], values["VmHWM"]
 
 
+def old_code(work: Path, commit: str) -> dict[str, str]:
+    """The environment that runs ``commit``'s package instead of this checkout's: its tree
+    (``git archive``) under ``work``, put first on PYTHONPATH for both processes."""
+    root = work / f"old_{commit}"
+    tree, link = root / "tree", root / "link"
+    if not (tree / "runtime").is_dir():
+        shutil.rmtree(root, ignore_errors=True)
+        tree.mkdir(parents=True)
+        archive = subprocess.run(
+            ["git", "-C", str(REPO), "archive", commit], check=True, capture_output=True
+        ).stdout
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+        link.mkdir()
+        (link / "deeperradar").symlink_to(tree)
+    return {**KEY_ENV, "PYTHONPATH": str(link)}
+
+
 def run_case(
-    ns: str, export_dir: Path, replay_dir: Path, frames: int, threads: int, out: Path
+    ns: str,
+    export_dir: Path,
+    replay_dir: Path,
+    frames: int,
+    threads: int,
+    out: Path,
+    env: dict[str, str] | None = None,
 ) -> dict[str, Any]:
-    """One deeperradar-run against the emulator process; returns its measurements."""
+    """One deeperradar-run against the emulator process; returns its measurements (``env``:
+    both processes' environment, e.g. ``old_code``'s)."""
+    env = KEY_ENV if env is None else env
     from deeperradar.runtime.manifest import Manifest, uses
 
     manifest = Manifest.from_json((export_dir / "manifest.json").read_text())
@@ -217,11 +250,11 @@ def run_case(
         cmd += ["--sensors", str(replay_dir)]
     rss: list[tuple[float, float]] = []
     hwm = [0.0]
-    with emulator(ns, manifest.profile_name, replay_dir) as emu:
+    with emulator(ns, manifest.profile_name, replay_dir, env) as emu:
         emu_cpu0 = _cpu_s(emu.pid)
         t0 = time.monotonic()
         proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=KEY_ENV
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
         )
         done = threading.Event()
 
@@ -313,6 +346,10 @@ def _f(value: float | None, digits: int = 1) -> str:
     return "-" if value is None or value != value else f"{value:.{digits}f}"
 
 
+def _cpu_ms(r: dict[str, Any]) -> float:
+    return 1e3 * (r["cpu_user_s"] + r["cpu_sys_s"]) / max(1, r["frames_delivered"])
+
+
 def table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| profile | stack | n_R | frames | fps | drops | latency p50 / p99 (ms) | "
@@ -322,13 +359,13 @@ def table(rows: list[dict[str, Any]]) -> str:
     )
     body = ""
     for r in rows:
-        rate = 5.0 if r["profile"] == "radial" else 10.0
+        rate = 5.0 if r["profile"].startswith("radial") else 10.0
         budget = 1e3 / rate
         ok = r.get("error") is None and r["frames_dropped"] == 0 and r["latency_p99_ms"] < budget
         drops = ", ".join(f"{k} {v}" for k, v in r["drops"].items()) or "0"
         # CPU time of the runtime process (all threads: receive, reassembly, ORT, sinks)
         # per delivered frame: what the run cost, however busy the machine was.
-        cpu_ms = 1e3 * (r["cpu_user_s"] + r["cpu_sys_s"]) / max(1, r["frames_delivered"])
+        cpu_ms = _cpu_ms(r)
         # the emulator's per frame it sent (the span of radar counters the run saw)
         emu = r.get("emulator_cpu_s")
         emu_ms = None if emu is None else 1e3 * emu / max(1, r["frame_span"])
@@ -358,6 +395,11 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="20 frames per case")
     ap.add_argument("--tag", default="", help="suffix of the results files (runtime_TAG.json)")
     ap.add_argument("--table-from", type=Path, metavar="JSON", help="only print a results table")
+    ap.add_argument(
+        "--old",
+        metavar="COMMIT",
+        help="also run each case on COMMIT's code (both processes), right after this one",
+    )
     args = ap.parse_args()
     if args.table_from is not None:
         print(table(json.loads(args.table_from.read_text())["cases"]))
@@ -392,6 +434,12 @@ def main() -> int:
             row = run_case(ns, exp, rep, frames, args.ort_threads, args.work / f"run_{exp.name}")
             rows.append(row)
             print(table([row]).splitlines()[-1], flush=True)
+            if args.old:
+                env = old_code(args.work, args.old)
+                old = run_case(ns, exp, rep, frames, args.ort_threads, args.work / "run_old", env)
+                old["code"] = args.old
+                row["old"] = old
+                print(table([old]).splitlines()[-1] + f" <- {args.old}", flush=True)
     prov["load_average_end"] = os.getloadavg()
     name = "runtime_soak" if args.soak else ("runtime_quick" if args.quick else "runtime")
     if args.tag:
@@ -402,6 +450,22 @@ def main() -> int:
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
     md = table(rows)
+    old_rows = [
+        {**r["old"], "profile": f"{r['profile']} @{r['old']['code']}"} for r in rows if "old" in r
+    ]
+    if old_rows:
+        md += "\nThe same cases on the old code, each run right after the new one:\n\n"
+        md += (
+            table(old_rows)
+            + "\n"
+            + "\n".join(
+                f"- {r['profile']} {r['stack']} n_R {r['n_rx']}: CPU ms / frame new/old = "
+                f"{_cpu_ms(r) / _cpu_ms(r['old']):.2f}"
+                for r in rows
+                if "old" in r
+            )
+            + "\n"
+        )
     if args.soak:
         md += "\n" + "\n".join(f"- {k}: {v}" for k, v in doc["soak"].items()) + "\n"
     (RESULTS / f"{name}.md").write_text(md)

@@ -7,10 +7,11 @@ Uses the exports bench/runtime.py prepares (same ``--work``, built here if missi
 Measured per frame, as CPU time of this process (``getrusage``: what a frame costs whatever
 the machine's load, unlike wall time):
 
-- the runtime's side, old and new on the same datagrams in the same run: commit 31441bc's
+- the runtime's side (median over frames), old and new on the same datagrams in the same
+  run: commit 31441bc's
   receive path (``recv_into`` + a bytes copy per datagram, its ``Reassembler.push`` per
   datagram, imported from ``git show 31441bc:runtime/reassembly.py``) and today's
-  (``recv_into`` straight into ``DatagramBatch`` slots, ``Reassembler.push_batch``), the
+  (``recvmmsg`` straight into ``DatagramBatch`` slots, ``Reassembler.push_batch``), the
   latter without and with the SecOC frame MAC, and the MAC's own cost per frame;
 - paced runs at 10 Hz n_R 16 and 20 Hz n_R 7 (``--paced-s``): streamer -> receiver -> ORT
   in this process, fps, drops, latency p50/p99;
@@ -58,7 +59,7 @@ from deeperradar.hwconfig.udp_packets import (
     packetize,
     record_mac_ok,
 )
-from deeperradar.runtime.datagram_batch import DatagramBatch
+from deeperradar.runtime.datagram_batch import HAVE_RECVMMSG, SLOT_NBYTES, DatagramBatch
 from deeperradar.runtime.frame_queue import FrameQueue
 from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
 from deeperradar.runtime.runner import SessionConfig
@@ -98,7 +99,10 @@ def old_reassembler(work: Path) -> Any:
     return mod.Reassembler
 
 
-def _datagrams(n_rx: int, frames: int, key: AdcMacKey | None) -> tuple[list[bytes], list[bytes]]:
+def _datagrams(
+    n_rx: int, frames: int, key: AdcMacKey | None
+) -> tuple[list[bytes], list[list[bytes]]]:
+    """``frames`` radial records of ``n_rx`` Rx (sealed with ``key``) and their datagrams."""
     p = load_profile("radial")
     rx = tuple(range(n_rx))
     rng = np.random.default_rng(0)
@@ -113,34 +117,41 @@ def _datagrams(n_rx: int, frames: int, key: AdcMacKey | None) -> tuple[list[byte
     ]
     wire, seq, byte = [], 0, 0
     for rec in records:
-        pk = packetize(rec, seq, byte)
-        seq, byte = seq + len(pk), byte + len(rec)
-        wire += pk
+        wire.append(packetize(rec, seq, byte))
+        seq, byte = seq + len(wire[-1]), byte + len(rec)
     return records, wire
 
 
-def _loopback(wire: list[bytes], batch: DatagramBatch | None) -> tuple[float, list[Any]]:
-    """CPU s of receiving ``wire`` over loopback: one recv_into + bytes copy per datagram
-    (the old receiver, ``batch`` None), or recv_into straight into the batch's slots
-    (non-blocking, drained per burst, as ``UdpReceiver._fill``); returns what was received
-    (datagrams, or batches as (slots copy, lengths))."""
+def _loopback(frame: list[bytes], batch: DatagramBatch | None) -> tuple[float, list[Any]]:
+    """CPU s of receiving one frame's datagrams over loopback: one recv_into per datagram
+    into a buffer (the old receiver, ``batch`` None), or recvmmsg straight into the batch's
+    slots (non-blocking, drained per burst, as ``UdpReceiver._fill``); returns what was
+    received (datagrams, or batches as (slots copy, lengths))."""
     recv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     recv.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 25)
     recv.bind(("127.0.0.1", 0))
-    recv.setblocking(False)
+    if batch is None:
+        recv.settimeout(0.05)  # as the old UdpReceiver: CPython polls before each recv
+    else:
+        recv.setblocking(False)
     send = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    buf = bytearray(2048)
     got: list[Any] = []
     t = 0.0
     burst = 64 if batch is None else batch.capacity
-    for i in range(0, len(wire), burst):
-        for d in wire[i : i + burst]:
+    for i in range(0, len(frame), burst):
+        for d in frame[i : i + burst]:
             send.sendto(d, recv.getsockname())
+        if batch is None:  # one buffer per datagram, made before the clock starts
+            bufs = [bytearray(SLOT_NBYTES) for _ in frame[i : i + burst]]
+            sizes = []
         c0 = _cpu()
         if batch is None:
-            for _ in wire[i : i + burst]:
-                n = recv.recv_into(buf)
-                got.append(bytes(buf[:n]))
+            for b in bufs:
+                sizes.append(recv.recv_into(b))
+        elif HAVE_RECVMMSG:  # as UdpReceiver._fill: one system call per batch
+            batch.clear()
+            while batch.receive(recv.fileno()) and batch.n < batch.capacity:
+                pass
         else:
             n = 0
             with contextlib.suppress(BlockingIOError):
@@ -149,61 +160,93 @@ def _loopback(wire: list[bytes], batch: DatagramBatch | None) -> tuple[float, li
                     n += 1
             batch.n = n
         t += _cpu() - c0
-        if batch is not None:
+        if batch is None:
+            got += [memoryview(b)[:n] for b, n in zip(bufs, sizes, strict=True)]
+        else:
             got.append((batch.slots[: batch.n].copy(), batch.lengths[: batch.n].copy()))
     recv.close()
     send.close()
     return t, got
 
 
+def _per_frame(name: str, frames: int, step: Any) -> list[float]:
+    """CPU s of ``step(i)`` for each frame ``i``; ``step`` returns the frames it completed."""
+    times, done = [], 0
+    for i in range(frames):
+        c0 = _cpu()
+        done += step(i)
+        times.append(_cpu() - c0)
+    if done != frames:
+        raise SystemExit(f"{name}: {done} of {frames} frames")
+    return times
+
+
+def _old_side(
+    p: Profile, rx: tuple[int, ...], wire: list[list[bytes]], old: Any
+) -> dict[str, list[float]]:
+    received = [_loopback(f, None) for f in wire]
+    ra = old(p, rx)
+
+    def push(i: int) -> int:
+        return sum(
+            type(r).__name__ == "AssembledFrame" for d in received[i][1] for r in ra.push(d, 1)
+        )
+
+    return {
+        f"old {OLD_COMMIT}: recv_into per datagram (socket with timeout)": [t for t, _ in received],
+        f"old {OLD_COMMIT}: Reassembler.push per datagram (parse, place, CRC-32)": _per_frame(
+            "old reassembler", len(wire), push
+        ),
+    }
+
+
+def _new_side(
+    p: Profile, rx: tuple[int, ...], records: list[bytes], wire: list[list[bytes]],
+    mac: AdcMacKey | None,
+) -> dict[str, list[float]]:  # fmt: skip
+    received = [_loopback(f, DatagramBatch(256)) for f in wire]
+    ra = Reassembler(p, rx)
+    if mac is not None:
+        ra.set_mac_key(mac)
+
+    def push(i: int) -> int:
+        batches = received[i][1]
+        now = time.time_ns()
+        return sum(
+            isinstance(r, AssembledFrame) for s, n in batches for r in ra.push_batch(s, n, now)
+        )
+
+    def check(i: int) -> int:
+        return record_mac_ok(records[i], mac) if mac is not None else zlib.crc32(records[i]) >= 0
+
+    tag = " (MAC on)" if mac is not None else ""
+    return {
+        f"new: {'recvmmsg' if HAVE_RECVMMSG else 'recv_into'} into batch slots{tag}": [
+            t for t, _ in received
+        ],
+        f"new: Reassembler.push_batch (parse, place, CRC-32{', MAC' if mac else ''})": _per_frame(
+            "batch reassembler" + tag, len(wire), push
+        ),
+        (
+            "  of which the frame's MAC (BLAKE2b one-time key + Poly1305)"
+            if mac is not None
+            else "  of which the frame's CRC-32"
+        ): _per_frame("check", len(wire), check),
+    }
+
+
 def link_costs(n_rx: int, frames: int, old: Any) -> dict[str, float]:
-    """CPU ms per frame of the runtime's receive side at radial ``n_rx``: the old path
-    (``OLD_COMMIT``) and the new one on the same datagrams, the MAC's share, in one run."""
+    """CPU ms per frame (median over ``frames``: robust to a loaded machine's spikes) of the
+    runtime's receive side at radial ``n_rx``: the old path (``OLD_COMMIT``) and the new one
+    on the same datagrams, the MAC's share, in one run."""
     p = load_profile("radial")
     rx = tuple(range(n_rx))
     key = AdcMacKey(os.urandom(16))
-    out: dict[str, float] = {}
-    for mac in (None, key):
-        records, wire = _datagrams(n_rx, frames, mac)
-        tag = " (MAC on)" if mac is not None else ""
-        if mac is None:
-            t_old, got = _loopback(wire, None)
-            out[f"old {OLD_COMMIT}: recv_into per datagram (+ bytes copy)"] = t_old
-            ra_old = old(p, rx)
-            c0 = _cpu()
-            done = sum(type(r).__name__ == "AssembledFrame" for d in got for r in ra_old.push(d, 1))
-            out[f"old {OLD_COMMIT}: Reassembler.push per datagram (parse, place, CRC-32)"] = (
-                _cpu() - c0
-            )
-            if done != frames:
-                raise SystemExit(f"old reassembler: {done} of {frames} frames")
-        t_new, batches = _loopback(wire, DatagramBatch(256))
-        out[f"new: recv_into into batch slots{tag}"] = t_new
-        ra = Reassembler(p, rx)
-        if mac is not None:
-            ra.set_mac_key(mac)
-        c0 = _cpu()
-        done = sum(
-            isinstance(r, AssembledFrame)
-            for slots, lengths in batches
-            for r in ra.push_batch(slots, lengths, time.time_ns())
-        )
-        out[f"new: Reassembler.push_batch (parse, place, CRC-32{', MAC' if mac else ''})"] = (
-            _cpu() - c0
-        )
-        if done != frames:
-            raise SystemExit(f"batch reassembler{tag}: {done} of {frames} frames")
-        if mac is None:
-            c0 = _cpu()
-            for rec in records:
-                zlib.crc32(rec)
-            out["  of which the frame's CRC-32"] = _cpu() - c0
-        else:
-            c0 = _cpu()
-            for rec in records:
-                assert record_mac_ok(rec, mac)
-            out["  of which the frame's MAC (BLAKE2b one-time key + Poly1305)"] = _cpu() - c0
-    return {k: 1e3 * v / frames for k, v in out.items()}
+    records, wire = _datagrams(n_rx, frames, None)
+    out = {**_old_side(p, rx, wire, old), **_new_side(p, rx, records, wire, None)}
+    records, wire = _datagrams(n_rx, frames, key)
+    out.update(_new_side(p, rx, records, wire, key))
+    return {k: 1e3 * statistics.median(v) for k, v in out.items()}
 
 
 class _FixedSource:

@@ -1,7 +1,8 @@
 """The socket edge of the ADC stream: bind, receive datagrams, reassemble, queue frames.
 
-A thread drains the socket into a ``DatagramBatch`` (``recv_into`` straight into one
-preallocated buffer, up to ``batch_size`` datagrams, without blocking; once one datagram is
+A thread drains the socket into a ``DatagramBatch`` (``recvmmsg`` straight into one
+preallocated buffer, up to ``batch_size`` datagrams in one system call, without blocking;
+``recv_into`` per datagram where there is no ``recvmmsg``; once one datagram is
 there it gathers bursts for at most ``linger_s``, 2 ms, so a paced sender still fills
 batches of hundreds), hands the batch to
 ``Reassembler.push_batch`` (numpy: the headers parsed at once, a frame's payloads placed by
@@ -32,10 +33,12 @@ import socket
 import threading
 import time
 
+import numpy as np
+
 from deeperradar.hwconfig.adc_auth import MacSource
 from deeperradar.hwconfig.errors import ConfigError
 
-from .datagram_batch import DatagramBatch
+from .datagram_batch import HAVE_RECVMMSG, DatagramBatch
 from .frame_queue import FrameQueue
 from .reassembly import AssembledFrame, FrameDrop, Reassembler, Result
 from .stats import DropReason, LinkStats
@@ -166,6 +169,7 @@ class UdpReceiver:
             self._sock.close()
             raise ConfigError(f"cannot bind the ADC stream socket to {host}:{port}: {err}") from err
         self._sock.setblocking(False)  # drained until empty; waits happen in poll()
+        self._fd = self._sock.fileno()
         self._lock = threading.Lock()  # guards the reassembler against set_expected
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -216,7 +220,27 @@ class UdpReceiver:
         self.close()
 
     def _fill(self, batch: DatagramBatch) -> None:
-        """Receive what the socket holds into the batch's free slots (up to its capacity)."""
+        """Receive what the socket holds into the batch's free slots (up to its capacity):
+        one ``recvmmsg`` where the C library has it, else one ``recv_into`` per datagram."""
+        if not HAVE_RECVMMSG:
+            self._fill_one_by_one(batch)
+            return
+        start = batch.n
+        while batch.receive(self._fd) and batch.n < batch.capacity:
+            pass
+        if self.radar is not None and batch.n > start:
+            names = batch.names[start : batch.n].astype(np.int64)
+            host, port = self.radar
+            keep = np.all(names[:, 4:8] == np.frombuffer(socket.inet_aton(host), np.uint8), axis=1)
+            keep &= names[:, 0] | names[:, 1] << 8 == socket.AF_INET
+            if port is not None:
+                keep &= names[:, 2] << 8 | names[:, 3] == port
+            foreign = len(keep) - int(np.count_nonzero(keep))
+            if foreign:
+                batch.drop(keep, start)
+                self._count_foreign(foreign)
+
+    def _fill_one_by_one(self, batch: DatagramBatch) -> None:
         views, lengths, radar = batch.views, batch.lengths, self.radar
         n, foreign = batch.n, 0
         try:

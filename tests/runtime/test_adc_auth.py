@@ -32,6 +32,7 @@ from deeperradar.hwconfig.udp_packets import (
     parse_frame_header,
     record_mac_ok,
 )
+from deeperradar.runtime import udp_receiver
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.frame_queue import FrameQueue
 from deeperradar.runtime.reassembly import AssembledFrame, FrameDrop, Reassembler
@@ -138,7 +139,13 @@ def _collect(queue: FrameQueue[AssembledFrame], want: int, timeout_s: float = 5.
         time.sleep(0.02)
 
 
-def test_over_udp_only_the_radars_sealed_frames_are_delivered() -> None:
+@pytest.mark.parametrize("recvmmsg", [True, False], ids=["recvmmsg", "recv_into"])
+def test_over_udp_only_the_radars_sealed_frames_are_delivered(
+    recvmmsg: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if recvmmsg and not udp_receiver.HAVE_RECVMMSG:
+        pytest.skip("no recvmmsg in this C library")
+    monkeypatch.setattr(udp_receiver, "HAVE_RECVMMSG", recvmmsg)
     stats = LinkStats()
     queue: FrameQueue[AssembledFrame] = FrameQueue(256)
     src = SimulatedSource(MINI, seed=0)

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, SimulatedSource, StreamFaults
+from deeperradar.runtime import udp_receiver
 from deeperradar.runtime.frame_queue import FrameQueue
 from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
 from deeperradar.runtime.stats import DropReason, LinkStats
@@ -15,7 +18,13 @@ MINI = load_profile("mini")
 RX = (1, 4, 6)
 
 
-def test_loopback_stream_with_faults_is_fully_accounted() -> None:
+@pytest.mark.parametrize("recvmmsg", [True, False], ids=["recvmmsg", "recv_into"])
+def test_loopback_stream_with_faults_is_fully_accounted(
+    recvmmsg: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if recvmmsg and not udp_receiver.HAVE_RECVMMSG:
+        pytest.skip("no recvmmsg in this C library")
+    monkeypatch.setattr(udp_receiver, "HAVE_RECVMMSG", recvmmsg)
     stats = LinkStats()
     queue: FrameQueue[AssembledFrame] = FrameQueue(64)
     rx = UdpReceiver(Reassembler(MINI, RX, stats=stats), queue, stats, port=0)
