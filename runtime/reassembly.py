@@ -31,28 +31,25 @@ back, each packetized on its own 1456-byte grid. The reassembler
   copy and is ignored.
 
 Time is passed in (``now_ns``, the receiver's ``time.time_ns()``), so everything here is
-testable with scripted datagram sequences.
+testable with scripted datagram sequences. ``push`` takes one datagram; ``push_batch``
+(``runtime.batch_placement``) a batch of them with the same results, placed with numpy.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
-from deeperradar.hwconfig.adc import IqArray, frame_nbytes, unpack_frame
+from deeperradar.hwconfig.adc import frame_nbytes
 from deeperradar.hwconfig.adc_auth import MAC_NBYTES, MacSource
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.geometry import validate_rx, validate_tx
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.hwconfig.udp_packets import (
     FRAME_HEADER_NBYTES,
-    MAX_DATAGRAM,
     MAX_PAYLOAD,
-    PACKET_HEADER_NBYTES,
     SEQ_MOD,
     FrameHeader,
     adc_crc_ok,
@@ -61,93 +58,19 @@ from deeperradar.hwconfig.udp_packets import (
     parse_packet,
 )
 
-from . import datagram_batch
+from .batch_placement import BatchPlacement
+from .frame_records import AssembledFrame, FrameDrop, Ident, Partial, Result
 from .stats import DropReason, LinkStats
+
+__all__ = ["AssembledFrame", "FrameDrop", "Reassembler", "Result"]
 
 _MAX_TRACKED_GAP = 64  # larger counter gaps are reported at once, not held as pending
 _RECENT = 256  # finished frames remembered, to recognise late copies of them
 _MAX_OPEN = 8  # frame candidates at once (more: the oldest goes); bounds memory to 8 records
-
-
-@dataclass(frozen=True)
-class AssembledFrame:
-    """One complete frame record as it came off the wire, with receive-time stamps."""
-
-    header: FrameHeader
-    record: bytearray  # header + ADC, wire layout
-    byte_offset: int  # stream offset of the record's first byte
-    first_ns: int  # receiver time.time_ns() of the frame's first datagram
-    complete_ns: int  # ... of its last datagram
-    n_packets: int
-
-    @property
-    def frame_counter(self) -> int:
-        return self.header.frame_counter
-
-    @property
-    def rx(self) -> tuple[int, ...]:
-        return self.header.rx
-
-    @property
-    def tx(self) -> tuple[int, ...]:
-        """The Tx that transmitted the frame (header ``tx_mask``), ascending."""
-        return self.header.tx
-
-    @property
-    def adc_bytes(self) -> memoryview:
-        """The ADC bytes (``hwconfig.adc`` wire layout), zero-copy (no MAC trailer)."""
-        return memoryview(self.record)[
-            FRAME_HEADER_NBYTES : FRAME_HEADER_NBYTES + self.header.adc_nbytes
-        ]
-
-    def iq(self, profile: Profile) -> IqArray:
-        """int16 I/Q (n_chirp, n_sample, n_rx_active, 2)."""
-        return unpack_frame(self.adc_bytes, profile, len(self.rx))
-
-    @property
-    def transport_latency_s(self) -> float:
-        """Sender timestamp to last datagram (same-host clocks, or synchronised ones)."""
-        return (self.complete_ns - self.header.timestamp_ns) / 1e9
-
-
-@dataclass(frozen=True)
-class FrameDrop:
-    """A frame that will never be delivered, and why (``count`` > 1 for a counter gap)."""
-
-    reason: DropReason
-    frame_counter: int | None
-    detail: str
-    count: int = 1
-
-
-Result = AssembledFrame | FrameDrop
-Ident = tuple[int, int]  # (frame counter, sender timestamp): one frame of the stream
-
 _ADDED, _DUPLICATE, _MISFIT = "added", "duplicate", "misfit"
 
 
-@dataclass
-class _Partial:
-    header: FrameHeader
-    start: int
-    end: int
-    buf: bytearray | None  # None when the frame is already condemned (wrong Rx, ...)
-    seen: npt.NDArray[np.bool_]  # one flag per packet slot
-    first_ns: int
-    last_ns: int
-    nbytes: int = 0
-    n_packets: int = 0
-
-    @property
-    def ident(self) -> Ident:
-        return self.header.frame_counter, self.header.timestamp_ns
-
-    @property
-    def key(self) -> tuple[int, Ident]:
-        return self.start, self.ident
-
-
-class Reassembler:
+class Reassembler(BatchPlacement):
     """Datagrams in, ``AssembledFrame`` / ``FrameDrop`` out (see the module doc)."""
 
     def __init__(
@@ -172,7 +95,7 @@ class Reassembler:
         self._mac: MacSource | None = None
         self._newest_delivered_ts: int | None = None  # sender timestamp of the newest delivery
         self.set_expected(rx, tx)
-        self._open: dict[tuple[int, Ident], _Partial] = {}  # (start, ident) -> candidate
+        self._open: dict[tuple[int, Ident], Partial] = {}  # (start, ident) -> candidate
         self._orphans: dict[int, tuple[bytes, int]] = {}  # offset -> (payload, ns)
         self._pending: dict[int, tuple[int, int]] = {}  # missing counter -> (deadline, ns)
         self._fate: OrderedDict[Ident, str] = OrderedDict()  # finished frames: outcome
@@ -217,111 +140,6 @@ class Reassembler:
         else:
             self._place(off, payload, now_ns, out)
         return out
-
-    def push_batch(
-        self, slots: npt.NDArray[np.uint8], lengths: npt.NDArray[np.int64], now_ns: int
-    ) -> list[Result]:
-        """Feed datagrams ``slots[i, :lengths[i]]`` in order (``runtime.datagram_batch``): the
-        results and counts of ``push`` on each in turn, but the datagrams that land in an
-        open frame are placed a frame at a time with numpy, not one Python step each."""
-        out: list[Result] = []
-        offsets, special = datagram_batch.parse(slots, lengths)
-        i, n = 0, len(lengths)
-        for stop in [*np.flatnonzero(special).tolist(), n]:
-            while i < stop:
-                i += self._place_run(slots, offsets, lengths, i, stop, now_ns, out)
-            if stop < n:  # a header candidate or a malformed datagram: the one-by-one path
-                out += self.push(memoryview(slots[stop])[: int(lengths[stop])], now_ns)
-                i = stop + 1
-        return out
-
-    def _place_run(
-        self,
-        slots: npt.NDArray[np.uint8],
-        offsets: npt.NDArray[np.int64],
-        lengths: npt.NDArray[np.int64],
-        i: int,
-        stop: int,
-        now_ns: int,
-        out: list[Result],
-    ) -> int:
-        """Place datagrams ``i..`` (well formed, no header) until one falls outside exactly
-        one open frame or a frame completes; returns how many were consumed."""
-        offs = offsets[i:stop]
-        parts = list(self._open.values())
-        target = np.full(len(offs), -1, dtype=np.int64)
-        hits = np.zeros(len(offs), dtype=np.int64)
-        for k, p in enumerate(parts):
-            inside = (offs > p.start) & (offs < p.end)
-            hits += inside
-            target[inside] = k
-        outside = np.flatnonzero(hits != 1)
-        m = int(outside[0]) if len(outside) else len(offs)
-        if m == 0:  # an orphan, or a datagram two candidates share: the one-by-one path
-            out += self.push(memoryview(slots[i])[: int(lengths[i])], now_ns)
-            return 1
-        plan = []
-        cut = m  # a frame that completes ends the run there: later datagrams see it done
-        for k in np.unique(target[:m]).tolist():
-            p = parts[k]
-            idx = np.flatnonzero(target[:m] == k)
-            off = offs[idx]
-            slot, misaligned = np.divmod(off - p.start, MAX_PAYLOAD)
-            size = lengths[i + idx] - PACKET_HEADER_NBYTES
-            fit = (misaligned == 0) & (size == np.minimum(MAX_PAYLOAD, p.end - off))
-            new = fit & ~p.seen[np.where(fit, slot, 0)]
-            first = np.zeros(int(new.sum()), dtype=np.bool_)  # a repeat in the run: duplicate
-            first[np.unique(slot[new], return_index=True)[1]] = True
-            new[np.flatnonzero(new)[~first]] = False
-            missing = len(p.seen) - p.n_packets
-            done = np.cumsum(new)
-            if len(done) and done[-1] >= missing:
-                cut = min(cut, int(idx[np.searchsorted(done, missing)]) + 1)
-            plan.append((p, idx, slot, fit, new, size))
-        self._count("received", cut)
-        for p, idx, slot, fit, new, size in plan:
-            before = idx < cut
-            self._count("malformed", int(np.count_nonzero(before & ~fit)))
-            self._count("duplicate", int(np.count_nonzero(before & fit & ~new)))
-            add = before & new
-            if add.any():
-                self._fill(p, slots, i + idx[add], slot[add], size[add], now_ns, out)
-        return cut
-
-    def _fill(
-        self,
-        p: _Partial,
-        slots: npt.NDArray[np.uint8],
-        rows: npt.NDArray[np.int64],
-        slot: npt.NDArray[np.int64],
-        size: npt.NDArray[np.int64],
-        now_ns: int,
-        out: list[Result],
-    ) -> None:
-        """New datagrams ``slots[rows]`` into slots ``slot`` of ``p``: full ones by one copy."""
-        p.seen[slot] = True
-        p.nbytes += int(size.sum())
-        p.n_packets += len(rows)
-        p.last_ns = now_ns
-        self._high = max(self._high, p.start + int((slot * MAX_PAYLOAD + size).max()))
-        if p.buf is not None:
-            flat = np.frombuffer(p.buf, dtype=np.uint8)
-            full = size == MAX_PAYLOAD
-            n_full = len(flat) // MAX_PAYLOAD
-            grid = flat[: n_full * MAX_PAYLOAD].reshape(n_full, MAX_PAYLOAD)
-            rows_f, slot_f = rows[full], slot[full]
-            k = len(rows_f)
-            body = slice(PACKET_HEADER_NBYTES, MAX_DATAGRAM)
-            if k and rows_f[-1] - rows_f[0] == k - 1 and bool(np.all(np.diff(slot_f) == 1)):
-                # in order (the usual case): one strided copy, no gather
-                grid[slot_f[0] : slot_f[0] + k] = slots[rows_f[0] : rows_f[0] + k, body]
-            else:
-                grid[slot_f] = slots[rows_f, body]
-            for r, s, n in zip(rows[~full], slot[~full], size[~full], strict=True):
-                rel = int(s) * MAX_PAYLOAD  # the record's short last datagram
-                flat[rel : rel + n] = slots[r, PACKET_HEADER_NBYTES : PACKET_HEADER_NBYTES + n]
-        if p.nbytes == p.end - p.start:
-            self._complete(p, now_ns, out)
 
     def expire(self, now_ns: int) -> list[Result]:
         """Give up on frames and orphans idle for longer than the timeout (call periodically)."""
@@ -380,7 +198,7 @@ class Reassembler:
             self._account_counter(h.frame_counter, off, now_ns, out)
         reason, detail = self._judge(h)
         n_slots = -(-h.record_nbytes // MAX_PAYLOAD)
-        p = _Partial(
+        p = Partial(
             header=h,
             start=off,
             end=off + h.record_nbytes,
@@ -402,7 +220,7 @@ class Reassembler:
             self._drop_partial(self._least_needed(), DropReason.INCOMPLETE, out)
         self._evict(out)
 
-    def _least_needed(self) -> _Partial:
+    def _least_needed(self) -> Partial:
         """The candidate to give up first: the newest copy of a frame that has another
         candidate (a header copy), else the oldest candidate."""
         seen: dict[Ident, int] = {}
@@ -459,7 +277,7 @@ class Reassembler:
         self._last_counter = c
 
     def _add(
-        self, p: _Partial, off: int, payload: memoryview, now_ns: int, out: list[Result]
+        self, p: Partial, off: int, payload: memoryview, now_ns: int, out: list[Result]
     ) -> str:
         rel = off - p.start
         n = len(payload)
@@ -483,7 +301,7 @@ class Reassembler:
             self._complete(p, now_ns, out)
         return _ADDED
 
-    def _complete(self, p: _Partial, now_ns: int, out: list[Result]) -> None:
+    def _complete(self, p: Partial, now_ns: int, out: list[Result]) -> None:
         del self._open[p.key]
         ident = p.ident
         if p.buf is None:  # condemned at its header (reported then): its bytes are done
@@ -537,7 +355,7 @@ class Reassembler:
         while len(self._fate) > _RECENT:
             self._fate.popitem(last=False)
 
-    def _mark_done(self, p: _Partial) -> None:
+    def _mark_done(self, p: Partial) -> None:
         self._done[p.start] = p.end
         while len(self._done) > _RECENT:
             self._done.popitem(last=False)
@@ -568,7 +386,7 @@ class Reassembler:
                 del self._orphans[o]
             self._count("orphan_dropped", excess)
 
-    def _drop_partial(self, p: _Partial, reason: DropReason, out: list[Result]) -> None:
+    def _drop_partial(self, p: Partial, reason: DropReason, out: list[Result]) -> None:
         del self._open[p.key]
         ident = p.ident
         if p.buf is None or ident in self._fate:
