@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 import zlib
 
 import numpy as np
 import pytest
 
+from deeperradar.hwconfig.adc_auth import AdcMacKey
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.udp_packets import (
+    FLAG_MAC,
     FRAME_HEADER_NBYTES,
+    MAC_NBYTES,
     MAX_DATAGRAM,
     MAX_PAYLOAD,
     FrameHeader,
@@ -23,6 +27,7 @@ from deeperradar.hwconfig.udp_packets import (
     packetize,
     parse_frame_header,
     parse_packet,
+    record_mac_ok,
 )
 
 
@@ -114,3 +119,20 @@ def test_masks() -> None:
     assert mask_to_indices(0x8005) == (0, 2, 15)
     with pytest.raises(FrameError):
         indices_to_mask([16])
+
+
+def test_mac_flag_round_trips_and_other_flag_bits_are_not_headers() -> None:
+    key = AdcMacKey(bytes(range(16)))
+    h = FrameHeader(7, 0b101, 0b11, 8, 1, 123)
+    rec = frame_record(h, b"abcdefgh", key)
+    parsed = parse_frame_header(rec)
+    assert parsed is not None and parsed.flags == FLAG_MAC and parsed.authenticated
+    assert parsed.record_nbytes == len(rec) == 36 + 8 + MAC_NBYTES and record_mac_ok(rec, key)
+    plain = frame_record(h, b"abcdefgh")
+    assert parse_frame_header(plain).flags == 0 and len(plain) == 44  # type: ignore[union-attr]
+    with pytest.raises(FrameError, match="flags"):
+        pack_frame_header(dataclasses.replace(h, flags=2))
+    bad = bytearray(plain[:36])
+    bad[7] = 0x02  # an unknown flag, header CRC recomputed: not a header of this version
+    bad[32:36] = zlib.crc32(bytes(bad[:32])).to_bytes(4, "little")
+    assert parse_frame_header(bytes(bad)) is None

@@ -220,3 +220,40 @@ def test_a_genuine_frame_replayed_after_a_newer_one_is_refused() -> None:
         2,
     )
     assert not [o for o in out[1:] if isinstance(o, AssembledFrame)]
+
+
+class _CachedSource:
+    """Two fixed frames with a cache key: the streamer seals each once and re-packs it."""
+
+    profile = MINI
+
+    def frame(self, index: int, rx: tuple[int, ...], tx: tuple[int, ...]) -> bytes:
+        return bytes([index % 2 + 1]) * frame_nbytes(MINI, len(rx))
+
+    def transmitters(self, tx: tuple[int, ...]) -> tuple[int, ...]:
+        return tx
+
+    def cache_key(self, index: int, rx: tuple[int, ...]) -> tuple[int, tuple[int, ...]]:
+        return index % 2, rx
+
+
+def test_cached_records_get_a_fresh_mac_on_every_send() -> None:
+    stats = LinkStats()
+    queue: FrameQueue[AssembledFrame] = FrameQueue(64)
+    with (
+        UdpReceiver(Reassembler(MINI, RX, tx=ALL_TX, stats=stats), queue, stats) as rx,
+        AdcStreamer(MINI, _CachedSource(), rx.address, rx=RX) as radar,  # type: ignore[arg-type]
+    ):
+        rx.radar = radar.source_address
+        rx.set_mac_key(GOOD)
+        radar.set_mac(GOOD)
+        rx.start()
+        radar.start()
+        _collect(queue, 5)
+        radar.stop()
+    frames = queue.drain()
+    assert len(frames) >= 5 and radar.cached_records[0] == 2
+    for f in frames:
+        assert record_mac_ok(f.record, GOOD)
+        assert bytes(f.adc_bytes) == bytes([f.frame_counter % 2 + 1]) * frame_nbytes(MINI, 3)
+    assert stats.drops[DropReason.UNAUTHENTICATED] == 0
