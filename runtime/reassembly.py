@@ -14,7 +14,11 @@ back, each packetized on its own 1456-byte grid. The reassembler
   candidate that completes with a good payload CRC is the frame, the others vanish, and a
   frame that no candidate completes is dropped once;
 - passes on a frame only when every byte arrived, the ADC bytes match the header's CRC-32
-  (else ``corrupt``), the header names this profile, its Rx mask equals the configured
+  (else ``corrupt``), with a MAC source set (SecOC on, ``hwconfig.adc_auth``) the record
+  carries a MAC that verifies under the current session and a sender timestamp newer than
+  every frame delivered so far (else ``unauthenticated``; a bad MAC is handled as a bad
+  CRC: another candidate of the frame may still come), the
+  header names this profile, its Rx mask equals the configured
   one with a length that matches the mask, and its Tx mask (the Tx that transmitted the
   frame) equals the configured Tx set (else ``wrong_tx``: a frame of another Tx set is
   decoded with the wrong DDM gap and the wrong virtual array, so it is never passed on);
@@ -27,16 +31,19 @@ back, each packetized on its own 1456-byte grid. The reassembler
   copy and is ignored.
 
 Time is passed in (``now_ns``, the receiver's ``time.time_ns()``), so everything here is
-testable with scripted datagram sequences.
+testable with scripted datagram sequences. ``push`` takes one datagram; ``push_batch``
+(``runtime.batch_placement``) a batch of them with the same results, placed with numpy.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass
 
-from deeperradar.hwconfig.adc import IqArray, frame_nbytes, unpack_frame
+import numpy as np
+
+from deeperradar.hwconfig.adc import frame_nbytes
+from deeperradar.hwconfig.adc_auth import MAC_NBYTES, MacSource
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.geometry import validate_rx, validate_tx
 from deeperradar.hwconfig.profile import Profile
@@ -51,90 +58,19 @@ from deeperradar.hwconfig.udp_packets import (
     parse_packet,
 )
 
+from .batch_placement import BatchPlacement
+from .frame_records import AssembledFrame, FrameDrop, Ident, Partial, Result
 from .stats import DropReason, LinkStats
+
+__all__ = ["AssembledFrame", "FrameDrop", "Reassembler", "Result"]
 
 _MAX_TRACKED_GAP = 64  # larger counter gaps are reported at once, not held as pending
 _RECENT = 256  # finished frames remembered, to recognise late copies of them
 _MAX_OPEN = 8  # frame candidates at once (more: the oldest goes); bounds memory to 8 records
-
-
-@dataclass(frozen=True)
-class AssembledFrame:
-    """One complete frame record as it came off the wire, with receive-time stamps."""
-
-    header: FrameHeader
-    record: bytearray  # header + ADC, wire layout
-    byte_offset: int  # stream offset of the record's first byte
-    first_ns: int  # receiver time.time_ns() of the frame's first datagram
-    complete_ns: int  # ... of its last datagram
-    n_packets: int
-
-    @property
-    def frame_counter(self) -> int:
-        return self.header.frame_counter
-
-    @property
-    def rx(self) -> tuple[int, ...]:
-        return self.header.rx
-
-    @property
-    def tx(self) -> tuple[int, ...]:
-        """The Tx that transmitted the frame (header ``tx_mask``), ascending."""
-        return self.header.tx
-
-    @property
-    def adc_bytes(self) -> memoryview:
-        """The ADC bytes (``hwconfig.adc`` wire layout), zero-copy."""
-        return memoryview(self.record)[FRAME_HEADER_NBYTES:]
-
-    def iq(self, profile: Profile) -> IqArray:
-        """int16 I/Q (n_chirp, n_sample, n_rx_active, 2)."""
-        return unpack_frame(self.adc_bytes, profile, len(self.rx))
-
-    @property
-    def transport_latency_s(self) -> float:
-        """Sender timestamp to last datagram (same-host clocks, or synchronised ones)."""
-        return (self.complete_ns - self.header.timestamp_ns) / 1e9
-
-
-@dataclass(frozen=True)
-class FrameDrop:
-    """A frame that will never be delivered, and why (``count`` > 1 for a counter gap)."""
-
-    reason: DropReason
-    frame_counter: int | None
-    detail: str
-    count: int = 1
-
-
-Result = AssembledFrame | FrameDrop
-Ident = tuple[int, int]  # (frame counter, sender timestamp): one frame of the stream
-
 _ADDED, _DUPLICATE, _MISFIT = "added", "duplicate", "misfit"
 
 
-@dataclass
-class _Partial:
-    header: FrameHeader
-    start: int
-    end: int
-    buf: bytearray | None  # None when the frame is already condemned (wrong Rx, ...)
-    seen: bytearray  # one flag per packet slot
-    first_ns: int
-    last_ns: int
-    nbytes: int = 0
-    n_packets: int = 0
-
-    @property
-    def ident(self) -> Ident:
-        return self.header.frame_counter, self.header.timestamp_ns
-
-    @property
-    def key(self) -> tuple[int, Ident]:
-        return self.start, self.ident
-
-
-class Reassembler:
+class Reassembler(BatchPlacement):
     """Datagrams in, ``AssembledFrame`` / ``FrameDrop`` out (see the module doc)."""
 
     def __init__(
@@ -156,13 +92,16 @@ class Reassembler:
         self.stats = stats
         self._expected_mask: int | None = None
         self._expected_tx_mask = 0
+        self._mac: MacSource | None = None
+        self._newest_delivered_ts: int | None = None  # sender timestamp of the newest delivery
         self.set_expected(rx, tx)
-        self._open: dict[tuple[int, Ident], _Partial] = {}  # (start, ident) -> candidate
+        self._open: dict[tuple[int, Ident], Partial] = {}  # (start, ident) -> candidate
         self._orphans: dict[int, tuple[bytes, int]] = {}  # offset -> (payload, ns)
         self._pending: dict[int, tuple[int, int]] = {}  # missing counter -> (deadline, ns)
         self._fate: OrderedDict[Ident, str] = OrderedDict()  # finished frames: outcome
-        # frames whose candidate failed the CRC: reported when no other candidate can come
-        self._corrupt: dict[Ident, tuple[int, int, str]] = {}  # -> (deadline, ns, detail)
+        # frames whose candidate failed the CRC (or MAC): reported when no other candidate can
+        # come
+        self._corrupt: dict[Ident, tuple[int, int, str, DropReason]] = {}  # (deadline, ns, ...)
         self._missing: OrderedDict[int, None] = OrderedDict()  # counters reported missing
         self._done: OrderedDict[int, int] = OrderedDict()  # start -> end of finished records
         self._last_counter: int | None = None
@@ -179,6 +118,11 @@ class Reassembler:
         everything as not configured."""
         self._expected_mask = None if rx is None else indices_to_mask(validate_rx(self.profile, rx))
         self._expected_tx_mask = indices_to_mask(validate_tx(self.profile, tx))
+
+    def set_mac_key(self, mac: MacSource | None) -> None:
+        """From now on frames must carry a MAC that verifies under ``mac.current()`` (SecOC
+        on, ``hwconfig.adc_auth``); None: no MAC is required (nor checked)."""
+        self._mac = mac
 
     # ----------------------------------------------------------------- input
     def push(self, datagram: bytes | bytearray | memoryview, now_ns: int) -> list[Result]:
@@ -254,12 +198,12 @@ class Reassembler:
             self._account_counter(h.frame_counter, off, now_ns, out)
         reason, detail = self._judge(h)
         n_slots = -(-h.record_nbytes // MAX_PAYLOAD)
-        p = _Partial(
+        p = Partial(
             header=h,
             start=off,
             end=off + h.record_nbytes,
             buf=None if reason is not None else bytearray(h.record_nbytes),
-            seen=bytearray(n_slots),
+            seen=np.zeros(n_slots, dtype=np.bool_),
             first_ns=now_ns,
             last_ns=now_ns,
         )
@@ -276,7 +220,7 @@ class Reassembler:
             self._drop_partial(self._least_needed(), DropReason.INCOMPLETE, out)
         self._evict(out)
 
-    def _least_needed(self) -> _Partial:
+    def _least_needed(self) -> Partial:
         """The candidate to give up first: the newest copy of a frame that has another
         candidate (a header copy), else the oldest candidate."""
         seen: dict[Ident, int] = {}
@@ -300,6 +244,8 @@ class Reassembler:
             )
         if self._expected_mask is None:
             return DropReason.NOT_CONFIGURED, "no verified channel configuration yet"
+        if self._mac is not None and not h.authenticated:
+            return DropReason.UNAUTHENTICATED, "frame carries no MAC (SecOC is on)"
         if h.rx_mask != self._expected_mask:
             return DropReason.WRONG_RX, (
                 f"frame carries Rx {list(h.rx)} (mask {h.rx_mask:#06x}), configured mask "
@@ -331,7 +277,7 @@ class Reassembler:
         self._last_counter = c
 
     def _add(
-        self, p: _Partial, off: int, payload: memoryview, now_ns: int, out: list[Result]
+        self, p: Partial, off: int, payload: memoryview, now_ns: int, out: list[Result]
     ) -> str:
         rel = off - p.start
         n = len(payload)
@@ -340,7 +286,7 @@ class Reassembler:
             return _MISFIT
         if p.seen[slot]:
             return _DUPLICATE
-        p.seen[slot] = 1
+        p.seen[slot] = True
         if p.buf is not None:
             p.buf[rel : rel + n] = payload
         p.nbytes += n
@@ -355,7 +301,7 @@ class Reassembler:
             self._complete(p, now_ns, out)
         return _ADDED
 
-    def _complete(self, p: _Partial, now_ns: int, out: list[Result]) -> None:
+    def _complete(self, p: Partial, now_ns: int, out: list[Result]) -> None:
         del self._open[p.key]
         ident = p.ident
         if p.buf is None:  # condemned at its header (reported then): its bytes are done
@@ -363,7 +309,9 @@ class Reassembler:
             return
         if ident in self._fate:
             return  # another candidate of this frame settled it
-        if adc_crc_ok(p.header, memoryview(p.buf)[FRAME_HEADER_NBYTES:]):
+        refused = self._verdict(p.header, p.buf, p.n_packets)
+        if refused is None:
+            self._newest_delivered_ts = max(self._newest_delivered_ts or 0, p.header.timestamp_ns)
             self._settle(ident, "delivered")
             self._mark_done(p)
             for other in [q for q in self._open.values() if q.ident == ident]:
@@ -372,12 +320,34 @@ class Reassembler:
             return
         # Not reported yet: the frame's true header may still come at another byte count
         # (this candidate was a copy of it), until the stream has moved on past the window.
-        self._corrupt[ident] = (
-            p.end + self.window,
-            now_ns,
-            f"every byte arrived but the ADC payload fails the header's CRC-32 "
-            f"{p.header.adc_crc32:#010x} ({p.n_packets} datagrams)",
-        )
+        reason, why = refused
+        self._corrupt[ident] = (p.end + self.window, now_ns, why, reason)
+
+    def _verdict(
+        self, h: FrameHeader, record: bytearray, n_packets: int
+    ) -> tuple[DropReason, str] | None:
+        """Why a complete record is refused (its CRC-32, then its MAC), None: deliver it."""
+        view = memoryview(record)
+        adc_end = FRAME_HEADER_NBYTES + h.adc_nbytes
+        if not adc_crc_ok(h, view[FRAME_HEADER_NBYTES:adc_end]):
+            return DropReason.CORRUPT, (
+                f"every byte arrived but the ADC payload fails the header's CRC-32 "
+                f"{h.adc_crc32:#010x} ({n_packets} datagrams)"
+            )
+        if self._mac is None:
+            return None
+        key = self._mac.current()
+        if key is None:
+            return DropReason.UNAUTHENTICATED, "no SecOC session yet to verify the frame's MAC"
+        if len(view) != adc_end + MAC_NBYTES or not key.verify(
+            view[:FRAME_HEADER_NBYTES], view[FRAME_HEADER_NBYTES:adc_end], view[adc_end:]
+        ):
+            return DropReason.UNAUTHENTICATED, "the frame's MAC does not verify (SecOC session)"
+        newest = self._newest_delivered_ts
+        if newest is not None and h.timestamp_ns <= newest:
+            # a genuine frame of this session, sent before one already delivered: a replay
+            return DropReason.UNAUTHENTICATED, "replayed: older than a frame already delivered"
+        return None
 
     def _settle(self, ident: Ident, outcome: str) -> None:
         self._fate[ident] = outcome
@@ -385,7 +355,7 @@ class Reassembler:
         while len(self._fate) > _RECENT:
             self._fate.popitem(last=False)
 
-    def _mark_done(self, p: _Partial) -> None:
+    def _mark_done(self, p: Partial) -> None:
         self._done[p.start] = p.end
         while len(self._done) > _RECENT:
             self._done.popitem(last=False)
@@ -416,7 +386,7 @@ class Reassembler:
                 del self._orphans[o]
             self._count("orphan_dropped", excess)
 
-    def _drop_partial(self, p: _Partial, reason: DropReason, out: list[Result]) -> None:
+    def _drop_partial(self, p: Partial, reason: DropReason, out: list[Result]) -> None:
         del self._open[p.key]
         ident = p.ident
         if p.buf is None or ident in self._fate:
@@ -437,9 +407,9 @@ class Reassembler:
         )
 
     def _report_corrupt(self, ident: Ident, out: list[Result]) -> None:
-        _, _, detail = self._corrupt[ident]
-        self._settle(ident, str(DropReason.CORRUPT))
-        out.append(FrameDrop(DropReason.CORRUPT, ident[0], detail))
+        _, _, detail, reason = self._corrupt[ident]
+        self._settle(ident, str(reason))
+        out.append(FrameDrop(reason, ident[0], detail))
 
     def _report_missing(self, counter: int, detail: str, out: list[Result]) -> None:
         self._missing[counter] = None
@@ -464,7 +434,7 @@ class Reassembler:
             del self._pending[c]
             self._report_missing(c, "header never arrived", out)
         open_idents = {p.ident for p in self._open.values()}
-        for ident in [i for i, (dl, t, _) in self._corrupt.items() if stale(dl, t)]:
+        for ident in [i for i, (dl, t, *_) in self._corrupt.items() if stale(dl, t)]:
             if ident not in open_idents:
                 self._report_corrupt(ident, out)
 
