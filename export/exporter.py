@@ -53,6 +53,7 @@ from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.selection import dataset_for
 
 from .graph import DeployModel, deploy_feeds, source_boxes
+from .graph_passes import optimise
 from .int8_gate import Int8Gate, int8_agreement
 from .onnx_io import (
     check_deploy_graph,
@@ -282,7 +283,8 @@ def run_export(config: ExportConfig) -> ExportResult:
     ]
 
     log.info("export: tracing the deploy model to ONNX")
-    fp32 = export_onnx(deploy, feeds[0])
+    fp32, rewrites = optimise(export_onnx(deploy, feeds[0]))  # exact rewrites for ORT
+    log.info("export: graph rewrites %s", rewrites)
     check_model(fp32)
     check_deploy_graph(fp32, deploy)
     log.info("export: ONNX Runtime against PyTorch on %d frames, then the AP of both", len(feeds))

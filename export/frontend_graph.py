@@ -42,6 +42,7 @@ class RadarFrontendGraph(nn.Module):
     steering: Tensor  # (T*2R, 2A)
     tx_slots: Tensor  # (T,) int64
     splice: Tensor  # (N,) int64: map column of each natural range bin in [main | side]
+    candidate_sum: Tensor  # (1, W) ones: the sum over the W candidates as one product
 
     def __init__(
         self,
@@ -77,6 +78,7 @@ class RadarFrontendGraph(nn.Module):
         splice = np.arange(n, dtype=np.int64)
         splice[consts.dc_bins] = n + np.arange(len(consts.dc_bins))
         self.register_buffer("splice", torch.from_numpy(splice))
+        self.register_buffer("candidate_sum", torch.ones(1, profile.slot_width))
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
@@ -125,8 +127,12 @@ class RadarFrontendGraph(nn.Module):
         rows = (q * s + tx_slot) * m + rng  # (W, M, T) rows of (q, s, range)
         x = rd.reshape(w * s * m, 2 * n_r).index_select(0, rows.flatten())  # the DDM gather
         y = x.reshape(w * m, -1) @ self.steering  # (W*M, 2A) [re | im]
-        y = y.reshape(w, m, 2, -1)
-        return torch.sqrt(y[:, :, 0].square() + y[:, :, 1].square()).sum(dim=0)  # (M, A)
+        n_a = y.shape[1] // 2
+        re, im = y[:, :n_a], y[:, n_a:]  # one Split of the two contiguous halves
+        mag = torch.sqrt(re * re + im * im)  # (W*M, A): Mul, not Pow; no ReduceSum over re/im
+        # the sum over the W candidates as one GEMV: ORT's ReduceSum over the leading axis
+        # ran at a tenth of copy speed (bench/graph_speed.py profiles it)
+        return (self.candidate_sum @ mag.reshape(w, -1)).reshape(m, -1)  # (M, A)
 
     def forward(self, adc: Tensor) -> Tensor:
         na, nb = self.range_split

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from deeperradar.export.frontend_graph import RadarFrontendGraph
+from deeperradar.export.graph_passes import optimise
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import pack_frame, quantize, to_complex
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
@@ -49,7 +50,8 @@ def _export(module: torch.nn.Module, wire: np.ndarray, path: Path) -> ort.Infere
         opset_version=18,
         dynamo=True,
     )
-    prog.save(str(path))
+    model, _ = optimise(prog.model_proto)  # the exporter's exact rewrites: what ships
+    onnx.save(model, str(path))
     onnx.checker.check_model(onnx.load(str(path)), full_check=True)
     return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
