@@ -116,8 +116,54 @@ def beamform(snapshots: Complex64Array, steering: Complex64Array) -> Complex64Ar
     return beamform_t(snapshots, np.ascontiguousarray(steering.T))
 
 
+@dataclass(frozen=True)
+class SharedRows:
+    """Virtual channels whose steering rows are equal (one azimuth position), for summing first.
+
+    ``first`` (U,): one channel of each of the U distinct rows of S^T, in order of appearance;
+    ``levels``: for the 2nd, 3rd, ... channel of every row that has one, (channels, their
+    row's index in ``first``). A TI cascade's 12 x 16 channels sit at 86 positions.
+    """
+
+    first: IntArray
+    levels: tuple[tuple[IntArray, IntArray], ...]
+
+
+def shared_rows(steering_t: Complex64Array) -> SharedRows:
+    """The channels of S^T (D, A) that share a row, compared exactly (a calibrated matrix,
+    whose rows all differ, gives U = D and no levels)."""
+    index: dict[bytes, int] = {}
+    member: list[tuple[int, int, int]] = []  # (level, channel, row)
+    count: list[int] = []
+    for v, row in enumerate(np.ascontiguousarray(steering_t)):
+        k = index.setdefault(row.tobytes(), len(index))
+        if k == len(count):
+            count.append(0)
+        member.append((count[k], v, k))
+        count[k] += 1
+    first = np.array([v for lvl, v, _ in member if lvl == 0], dtype=np.int64)
+    levels = tuple(
+        (
+            np.array([v for lvl, v, _ in member if lvl == j], dtype=np.int64),
+            np.array([k for lvl, _, k in member if lvl == j], dtype=np.int64),
+        )
+        for j in range(1, max(count, default=1))
+    )
+    return SharedRows(first=first, levels=levels)
+
+
+# Summing shared channels first pays when it cuts the GEMM's K by at least this much: the
+# sums are fancy-indexed column copies (bench/dsp.py: 86 of 192 rows for radial's 16 Rx).
+_SHARED_MIN_SAVING = 0.25
+
+
 def beamform_t(snapshots: Complex64Array, steering_t: Complex64Array) -> Complex64Array:
-    """``beamform`` with S^T (n_tx * n_rx, n_angle) given: one cgemm, (n_range, n_cand, A)."""
+    """``beamform`` with S^T (n_tx * n_rx, n_angle) given: one cgemm, (n_range, n_cand, A).
+
+    Channels at one azimuth position have equal steering rows: their snapshots are summed
+    first (``shared_rows``), so the cgemm runs over the U distinct rows instead of all D;
+    the same sum of the same products, in another order.
+    """
     n_range, n_cand, n_tx, n_rx = snapshots.shape
     if steering_t.shape[0] != n_rx * n_tx:
         raise ConfigError(
@@ -125,7 +171,14 @@ def beamform_t(snapshots: Complex64Array, steering_t: Complex64Array) -> Complex
             f"{n_tx}*{n_rx}={n_rx * n_tx} virtual channels"
         )
     x = snapshots.reshape(n_range * n_cand, n_tx * n_rx)  # contiguous from the gather
-    y: Complex64Array = np.matmul(x, steering_t)  # (M, A) via BLAS cgemm
+    shared = shared_rows(steering_t)
+    if len(shared.first) <= (1.0 - _SHARED_MIN_SAVING) * x.shape[1]:
+        xs = x[:, shared.first]  # (M, U) the first channel of each position
+        for cols, rows in shared.levels:
+            xs[:, rows] += x[:, cols]  # rows are distinct within a level
+        y: Complex64Array = np.matmul(xs, steering_t[shared.first])  # (M, A), K = U
+    else:
+        y = np.matmul(x, steering_t)  # (M, A) via BLAS cgemm
     return y.reshape(n_range, n_cand, -1)
 
 
