@@ -12,6 +12,8 @@ peak measured in the same run; and the `gap` vs `full` methods side by side (spe
 sharpness of a point target: peak-to-mean and the 3 dB width in angle bins).
 
 Usage: python bench/dsp.py [--profile radial] [--repeats 7] [--threads 1] [--out bench/results]
+       python bench/dsp.py --baseline 31441bc --tag 31441bc   # beside another commit's chain,
+                                                              # written as dsp_31441bc.{json,md}
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -35,8 +38,6 @@ from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, range_azimuth, set_fft_workers
 from deeperradar.training.experiments.provenance import provenance
-
-BASELINE = load_old_package("runtime/dsp", "baseline_dsp")
 
 N_RS = (3, 5, 7, 9, 12, 16)
 STAGES = ("range_fft", "doppler_fft", "ddm_decode", "beamform")
@@ -138,7 +139,9 @@ def sharpness(ra: np.ndarray, a_idx: int, r_idx: int) -> dict[str, float]:
     }
 
 
-def run(profile_name: str, repeats: int, full_repeats: int) -> dict[str, Any]:
+def run(
+    profile_name: str, repeats: int, full_repeats: int, baseline: ModuleType, commit: str
+) -> dict[str, Any]:
     p = load_profile(profile_name)
     sc, a_idx, r_idx = scene(p)
     rng = np.random.default_rng(0)
@@ -162,11 +165,11 @@ def run(profile_name: str, repeats: int, full_repeats: int) -> dict[str, Any]:
             sink.append(st)
 
         def old(rx: list[int] = rx, adc: np.ndarray = adc) -> None:
-            BASELINE.range_azimuth(adc, p, rx=rx)
+            baseline.range_azimuth(adc, p, rx=rx)
 
         totals, base = paired(one, old, repeats)
         diff = float(
-            np.abs(BASELINE.range_azimuth(adc, p, rx=rx) - range_azimuth(adc, p, rx=rx)).max()
+            np.abs(baseline.range_azimuth(adc, p, rx=rx) - range_azimuth(adc, p, rx=rx)).max()
         )
         stage_runs = stage_runs[1:]  # drop the warm-up
         med = {s: statistics.median(r[s] for r in stage_runs) for s in STAGES}
@@ -225,8 +228,8 @@ def run(profile_name: str, repeats: int, full_repeats: int) -> dict[str, Any]:
         "profile_hash": p.hash,
         "repeats": repeats,
         "provenance": provenance(),
-        "baseline_commit": BASELINE_COMMIT,
-        "baseline_fft_backend": BASELINE.FFT_BACKEND,
+        "baseline_commit": commit,
+        "baseline_fft_backend": baseline.FFT_BACKEND,
         "fft_backend": FFT_BACKEND,
         "blas": blas_info(),
         "numpy": np.__version__,
@@ -302,18 +305,25 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=2, help="whole runs; the quietest is kept")
     ap.add_argument("--threads", type=int, default=1, help="FFT workers and BLAS threads")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results"))
+    ap.add_argument("--baseline", default=BASELINE_COMMIT, help="the commit timed beside")
+    ap.add_argument("--tag", default="", help="write dsp_TAG.{json,md} instead of dsp.*")
     args = ap.parse_args()
+    baseline = load_old_package("runtime/dsp", "baseline_dsp", args.baseline)
     set_fft_workers(args.threads)
-    BASELINE.spectra.set_fft_workers(args.threads)
+    baseline.spectra.set_fft_workers(args.threads)
     with threadpool_limits(args.threads):
-        runs = [run(args.profile, args.repeats, args.full_repeats) for _ in range(args.runs)]
+        runs = [
+            run(args.profile, args.repeats, args.full_repeats, baseline, args.baseline)
+            for _ in range(args.runs)
+        ]
     res = quietest(runs)
     res["threads"] = args.threads
     md = markdown(res)
     print(md)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "dsp.json").write_text(json.dumps(res, indent=2) + "\n")
-    (args.out / "dsp.md").write_text(md)
+    name = f"dsp_{args.tag}" if args.tag else "dsp"
+    (args.out / f"{name}.json").write_text(json.dumps(res, indent=2) + "\n")
+    (args.out / f"{name}.md").write_text(md)
 
 
 if __name__ == "__main__":
