@@ -152,9 +152,11 @@ def shared_rows(steering_t: Complex64Array) -> SharedRows:
     return SharedRows(first=first, levels=levels)
 
 
-# Summing shared channels first pays when it cuts the GEMM's K by at least this much: the
-# sums are fancy-indexed column copies (bench/dsp.py: 86 of 192 rows for radial's 16 Rx).
-_SHARED_MIN_SAVING = 0.25
+# Summing shared channels first pays when it cuts the GEMM's K by at least this much: the sums
+# are fancy-indexed column copies of every channel. Radial, bench/dsp.py's Rx spreads, paired
+# in one process (load ~6): 16 Rx (86 of 192 rows) 17.7 vs 20.8 ms, 12 Rx (76 of 144) 14.9 vs
+# 17.1, 9 Rx (66 of 108) 17.3 vs 18.6, 7 Rx (62 of 84) 8.7 vs 8.3, 5 Rx (40 of 60) 10.3 vs 7.1.
+_SHARED_MIN_SAVING = 0.45
 
 
 def beamform_t(snapshots: Complex64Array, steering_t: Complex64Array) -> Complex64Array:
