@@ -43,8 +43,8 @@ from deeperradar.runtime.dsp import range_azimuth
 from deeperradar.training.data import SceneConfig, SyntheticDataset
 from deeperradar.training.data.boxes import box_corners
 from deeperradar.training.eval.boxes3d import iou_pairs
-from deeperradar.training.experiments.provenance import provenance
 from deeperradar.training.mimo import heuristic_pool
+from deeperradar.training.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 BANDS = {"0_50": (0.0, 50.0), "50_100": (50.0, 100.0)}

@@ -31,7 +31,7 @@ RESULTS = REPO / "bench" / "results"
 def provenance() -> dict[str, Any]:
     import torch  # noqa: F401  (imported first, so the record names its thread count)
 
-    from deeperradar.training.experiments.provenance import provenance as common
+    from deeperradar.training.provenance import provenance as common
 
     return common(REPO)
 

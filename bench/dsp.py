@@ -34,7 +34,7 @@ from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, range_azimuth, set_fft_workers
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 BASELINE = load_old_package("runtime/dsp", "baseline_dsp")
 

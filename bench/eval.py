@@ -29,7 +29,7 @@ import numpy as np
 from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.eval.bootstrap import bootstrap_ap
 from deeperradar.training.eval.boxes3d import iou_3d, iou_bev, iou_pairs
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 
 def cars(rng: np.random.Generator, n: int) -> np.ndarray:

@@ -53,8 +53,8 @@ from deeperradar.hwconfig.adc import quantize, to_complex
 from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
 from deeperradar.training.data.synthetic import SyntheticDataset
 from deeperradar.training.detector import DetectorConfig
-from deeperradar.training.experiments.provenance import provenance
 from deeperradar.training.model import DeeperRadarModel, ModelConfig
+from deeperradar.training.provenance import provenance
 
 
 def cpu_model() -> str:

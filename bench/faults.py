@@ -337,7 +337,7 @@ def provenance() -> dict[str, Any]:
     import can
     import cantools
 
-    from deeperradar.training.experiments.provenance import provenance as common
+    from deeperradar.training.provenance import provenance as common
 
     return {
         **common(REPO),

@@ -74,7 +74,7 @@ def main() -> int:
     ap.add_argument("--name", default="first_run", help="results file name (first_run)")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO))
-    from deeperradar.training.experiments.provenance import provenance
+    from deeperradar.training.provenance import provenance
 
     prov = provenance(REPO)
     work = args.work or Path(tempfile.mkdtemp(prefix="first-run-"))

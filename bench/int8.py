@@ -56,8 +56,8 @@ from deeperradar.training.checkpoint import load_checkpoint
 from deeperradar.training.data.synthetic import SyntheticDataset
 from deeperradar.training.detector import DetectorConfig
 from deeperradar.training.eval.ap import evaluate
-from deeperradar.training.experiments.provenance import provenance
 from deeperradar.training.model import DeeperRadarModel, ModelConfig
+from deeperradar.training.provenance import provenance
 
 ALL = {"ops": QUANTIZED_OPS, "keep_fp32": (FRONTEND_PREFIX,)}  # every detector Conv/MatMul/Gemm
 CONV = {"ops": ("Conv",), "keep_fp32": (FRONTEND_PREFIX,)}

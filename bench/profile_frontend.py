@@ -40,7 +40,7 @@ from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import to_complex
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 FLOOR_DB = 0.0
 # Buffers of the graph -> the stage their MatMul belongs to (the rest is grouped by op type).

@@ -56,7 +56,7 @@ from deeperradar.training.data.realism import (
     map_metrics,
     point_target_gain_db,
 )
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from realism_physics import markdown as physics_markdown  # noqa: E402

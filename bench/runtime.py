@@ -298,7 +298,7 @@ def provenance(threads: int) -> dict[str, Any]:
     import can
     import cantools
 
-    from deeperradar.training.experiments.provenance import provenance as common
+    from deeperradar.training.provenance import provenance as common
 
     return {
         **common(REPO),

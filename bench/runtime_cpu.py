@@ -48,7 +48,7 @@ from deeperradar.hwconfig.udp_packets import (
 )
 from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
 from deeperradar.runtime.runner import SessionConfig
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import runtime as rt_bench  # noqa: E402  (bench/runtime.py: its cached exports)

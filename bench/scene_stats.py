@@ -33,7 +33,7 @@ from deeperradar.training.data.scene_stats import (
     radial_car_boxes,
     simulated_boxes,
 )
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 _KIND_MIX = {"highway": (1.0, 0.0, 0.0), "rural": (0.0, 1.0, 0.0), "urban": (0.0, 0.0, 1.0)}

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from deeperradar.training.detector import STACKS
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 COMMON = ["--n-train", "64", "--n-test", "0", "--batch-size", "8", "--quiet", "--log-every", "5"]
 

@@ -62,7 +62,7 @@ from deeperradar.hwconfig.emu.adc_sources import default_scene
 from deeperradar.hwconfig.physics import simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.provenance import provenance
 
 FLOOR_DB = 0.0
 # Spread along the azimuth line first (Tx 3..11 are azimuth-only), the elevated Tx last.

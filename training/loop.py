@@ -40,11 +40,11 @@ from .dist import (
     resolve_device,
     shutdown,
 )
-from .experiments.provenance import provenance
 from .mimo import MimoDesign, temperature_at
 from .model import DeeperRadarModel
 from .predict import evaluate_model
 from .progress import Progress, progress_for
+from .provenance import provenance
 from .selection import batch_order, check_stack_data, frames_for, to_tensors
 
 log = logging.getLogger(__name__)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from deeperradar.training import loop, selection, splits
-from deeperradar.training.experiments import receiver
+from deeperradar.training.experiments import receiver, receiver_plan
 from deeperradar.training.experiments.dumps import ap_of_dump, compact, score_frames, write_dump
 from deeperradar.training.experiments.receiver_plan import Plan
 from deeperradar.training.splits import SplitPlan
@@ -40,7 +40,7 @@ def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
     events: list[tuple[str, str]] = []
     real_frames_for = selection.frames_for
     real_dataset_for = selection.dataset_for
-    real_save = receiver._save_selection
+    real_save = receiver.save_selection
 
     def frames_for(config: Any, profile: Any, split: str, *args: Any, **kw: Any) -> Any:
         events.append(("read", split))
@@ -57,7 +57,7 @@ def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
     monkeypatch.setattr(loop, "frames_for", frames_for)  # the loop's own reads
     monkeypatch.setattr(selection, "frames_for", frames_for)  # everyone else's
     monkeypatch.setattr(selection, "dataset_for", dataset_for)
-    monkeypatch.setattr(receiver, "_save_selection", save)
+    monkeypatch.setattr(receiver, "save_selection", save)
     yield events
     splits.seal_test()
     splits.set_access_log(None)
@@ -85,7 +85,7 @@ def test_test_split_is_read_only_after_every_choice(
     assert sel["provenance"]["commit"] and sel["provenance"]["versions"]["torch"]
     val_boxes = splits.load_split(
         receiver.train_config(receiver.Run("R+C", "budget", None, 0), TINY, 1, 0.0, 1),
-        receiver._profile(TINY), "val", "report", dirs.cache,
+        receiver_plan.plan_profile(TINY), "val", "report", dirs.cache,
     ).boxes  # fmt: skip
     n_val_boxes = sum(len(b) for b in val_boxes)
     assert sel["training"]["steps"] in (1, 2) and len(sel["lambdas"]["lambdas"]) == 2

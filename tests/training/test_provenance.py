@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from deeperradar.hwconfig.errors import ConfigError
-from deeperradar.training.experiments.provenance import (
+from deeperradar.training.provenance import (
     git_state,
     paired_differences,
     provenance,

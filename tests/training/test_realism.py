@@ -10,10 +10,11 @@ import pytest
 from deeperradar.hwconfig import ConfigError, load_profile
 from deeperradar.training.data import SceneConfig, SyntheticDataset
 from deeperradar.training.data.clutter import ClutterConfig
+from deeperradar.training.data.layouts import random_scene
 from deeperradar.training.data.link_budget import LinkBudget, processing_gain_db
 from deeperradar.training.data.propagation import GhostParams, ghosts, occlusion
 from deeperradar.training.data.radar_scene import RadarSceneConfig
-from deeperradar.training.data.scenes import LayoutConfig, random_scene
+from deeperradar.training.data.scenes import LayoutConfig
 
 MINI = load_profile("mini")
 RADIAL = load_profile("radial")

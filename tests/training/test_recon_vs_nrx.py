@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from deeperradar.training.experiments import recon_vs_nrx
-from deeperradar.training.experiments.provenance import paired_differences
+from deeperradar.training.provenance import paired_differences
 
 
 def _argv(tmp_path: Path, *extra: str) -> list[str]:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from deeperradar.training.data.boxes import box_corners
+from deeperradar.training.data.layouts import random_scene
 from deeperradar.training.data.scenes import (
     BUILDING,
     POLE,
@@ -17,7 +18,6 @@ from deeperradar.training.data.scenes import (
     boxes_in_radar_view,
     find_radial_labels,
     frames_of_split,
-    random_scene,
     scene_from_boxes,
     split_of_frame,
 )

@@ -9,7 +9,7 @@ depends on the aspect angle (``car_rcs``).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -17,17 +17,38 @@ import numpy.typing as npt
 from .boxes import box_axes, half_extents, visible_faces
 from .scenes import Scene
 
-if TYPE_CHECKING:
-    from .radar_scene import RadarSceneConfig
-
 FloatArray = npt.NDArray[np.float64]
+
+
+class CarModel(Protocol):
+    """The knobs of the car model this module reads (``RadarSceneConfig`` carries them)."""
+
+    @property
+    def car_rcs_model(self) -> str: ...
+    @property
+    def car_rcs_m2(self) -> tuple[float, float]: ...
+    @property
+    def car_rcs_dbsm(self) -> float: ...
+    @property
+    def car_aspect_db(self) -> float: ...
+    @property
+    def car_rcs_spread_db(self) -> float: ...
+    @property
+    def points_per_face(self) -> int: ...
+    @property
+    def scatter_model(self) -> str: ...
+    @property
+    def dominant_share(self) -> float: ...
+    @property
+    def n_dominant(self) -> tuple[int, int]: ...
+
 
 _VERTICAL_FACES = np.array([0, 1, 2, 3])  # front, back, left, right
 _FACE_AXIS = np.array([0, 0, 1, 1])
 _FACE_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
 
 
-def car_rcs(scene: Scene, rng: np.random.Generator, config: RadarSceneConfig) -> FloatArray:
+def car_rcs(scene: Scene, rng: np.random.Generator, config: CarModel) -> FloatArray:
     """Total RCS (M,) in m^2 of each car as the radar sees it."""
     m = len(scene.boxes)
     if config.car_rcs_model == "uniform":
@@ -43,7 +64,7 @@ def car_rcs(scene: Scene, rng: np.random.Generator, config: RadarSceneConfig) ->
 
 
 def car_points(
-    scene: Scene, rng: np.random.Generator, config: RadarSceneConfig
+    scene: Scene, rng: np.random.Generator, config: CarModel
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
     """Scatterer positions (K, 3), RCS (K,) and owning car index (K,) on the visible faces."""
     boxes = scene.boxes
@@ -105,7 +126,7 @@ def _dominant_centres(
     world: FloatArray,
     weight: FloatArray,
     total_rcs: FloatArray,
-    config: RadarSceneConfig,
+    config: CarModel,
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.int64]]:
     """A few bright scattering centres per car that hold ``dominant_share`` of its RCS.
 

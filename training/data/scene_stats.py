@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .boxes import check_boxes
-from .scenes import random_scene
+from .layouts import random_scene
 
 FloatArray = npt.NDArray[np.float64]
 

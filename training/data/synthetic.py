@@ -28,6 +28,7 @@ from deeperradar.hwconfig.geometry import validate_tx
 from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .camera import CameraConfig, render_image
+from .layouts import random_scene
 from .lidar import LidarConfig, polar_pillars, scan_lidar
 from .observability import ignore_flags
 from .radar_scene import PRESETS, RadarSceneConfig, simulate_radar
@@ -38,7 +39,6 @@ from .scenes import (
     boxes_in_radar_view,
     find_radial_labels,
     frames_of_split,
-    random_scene,
     scene_from_boxes,
 )
 from .weather import Weather

@@ -33,7 +33,7 @@ from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
 from .. import splits
-from .receiver import read_json, write_json
+from .records import read_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -148,8 +148,8 @@ def run_candidate(c: Candidate, grid: Grid, dirs: Dirs) -> dict[str, Any]:
     from ..eval.bootstrap import bootstrap_ap
     from ..loop import mimo_summary, train
     from ..predict import predict
+    from ..provenance import provenance
     from .dumps import score_frames, write_dump
-    from .provenance import provenance
 
     done = read_json(dirs.record(c))
     if done is not None:
@@ -209,7 +209,7 @@ def _manifest(grid: Grid, dirs: Dirs) -> dict[str, Any]:
     """The splits' manifest: read after the choice is written (it hashes the test frames)."""
     from deeperradar.hwconfig.profile import load_profile
 
-    from .provenance import provenance
+    from ..provenance import provenance
 
     splits.unseal_test()
     cfg = split_config(grid)
@@ -256,7 +256,7 @@ def run(grid_name: str, dirs: Dirs) -> dict[str, Any]:
     """Every candidate (resumable), the choice, then the splits' manifest; the results."""
     import torch
 
-    from .provenance import provenance
+    from ..provenance import provenance
 
     grid = GRIDS[grid_name]
     torch.set_num_threads(1)

@@ -150,7 +150,7 @@ def ensure_frames(plan: Plan, width: int, cache: Path, workers: int) -> None:
 
 # --------------------------------------------------------------------------- summaries
 def summarise_runs(runs: list[Run], metrics: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    from .provenance import paired_differences, summarise
+    from ..provenance import paired_differences, summarise
 
     def ap(r: Run, key: str = "ap3d") -> float:
         return float(metrics[r.name]["test"][key])
@@ -377,7 +377,7 @@ def main(argv: list[str] | None = None) -> int:
             metrics[r.name] = json.loads(f.read_text())
     import torch  # noqa: F401  (so provenance records torch's threads)
 
-    from .provenance import provenance
+    from ..provenance import provenance
 
     summary = summarise_runs(runs, metrics)
     previous = args.out / "results.json"

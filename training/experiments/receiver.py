@@ -36,22 +36,22 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from deeperradar.hwconfig.errors import DeeperRadarError
-from deeperradar.hwconfig.files import write_atomic
 
 from .. import splits
-from .receiver_plan import PLANS, Plan, Run, budget_runs, key_runs, other_runs, train_config
+from .receiver_plan import (
+    PLANS,
+    Plan,
+    Run,
+    budget_runs,
+    key_runs,
+    other_runs,
+    plan_profile,
+    train_config,
+)
+from .receiver_report import report
+from .records import read_json, write_json
 
 log = logging.getLogger(__name__)
-
-
-def write_json(path: Path, obj: Any) -> None:
-    """Write JSON atomically (``hwconfig.files.write_atomic``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, json.dumps(obj, indent=1), unique=True)
-
-
-def read_json(path: Path) -> Any:
-    return json.loads(path.read_text()) if path.exists() else None
 
 
 class RunLike(Protocol):
@@ -95,17 +95,11 @@ class Dirs:
         return self.work / run.name
 
 
-def _setup_worker(dirs: Dirs) -> None:
+def setup_worker(dirs: Dirs) -> None:
     import torch
 
     torch.set_num_threads(1)
     splits.set_access_log(dirs.access_log)
-
-
-def _profile(plan: Plan) -> Any:
-    from deeperradar.hwconfig.profile import load_profile
-
-    return load_profile(train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1).profile)
 
 
 def _score(model: Any, frames: Any, protocol: str) -> dict[str, Any]:
@@ -130,8 +124,8 @@ def pilot_curve(plan: Plan, wd: float, dirs: Dirs) -> list[dict[str, Any]]:
     from ..checkpoint import load_checkpoint
     from ..loop import train
 
-    _setup_worker(dirs)
-    profile = _profile(plan)
+    setup_worker(dirs)
+    profile = plan_profile(plan)
     run = Run("R+C", "heuristic", profile.n_rx, plan.pilot_seed)
     cfg = train_config(run, plan, plan.max_steps, wd, plan.step_every)
     run_dir = dirs.work / "pilot" / f"wd{wd:g}"
@@ -208,7 +202,7 @@ def train_run(
         return dict(done)
     if until is not None and time.time() > until:
         return None
-    _setup_worker(dirs)
+    setup_worker(dirs)
     cfg = config_of(run, plan, choice["steps"], choice["weight_decay"], 100)
     profile = load_profile(cfg.profile)
     run_dir = dirs.work / "pilot" / run.name if purpose == "select" else dirs.ckpt_dir(run)
@@ -308,13 +302,13 @@ def final_run(run: Run, dirs: Dirs, protocol: str) -> dict[str, Any]:
     from ..checkpoint import load_checkpoint
     from ..eval.ap import evaluate
     from ..predict import predict
+    from ..provenance import provenance
     from .dumps import score_frames, write_dump
-    from .provenance import provenance
 
     rec = dict(read_json(dirs.result(run)))
     if rec.get("test_protocol") == protocol and dirs.dump(run).exists():
         return rec
-    _setup_worker(dirs)
+    setup_worker(dirs)
     splits.unseal_test()
     ck = load_checkpoint(dirs.ckpt_dir(run) / "checkpoint.pt")
     test = splits.load_split(ck.config, ck.profile, "test", "final", dirs.cache, run=run.name)
@@ -332,12 +326,12 @@ def final_run(run: Run, dirs: Dirs, protocol: str) -> dict[str, Any]:
 def manifest(plan: Plan, dirs: Dirs) -> dict[str, Any]:
     """The splits' manifest (read after the seal is lifted: it hashes the test frames), with
     the provenance of the process that hashed them."""
-    from .provenance import provenance
+    from ..provenance import provenance
 
-    _setup_worker(dirs)
+    setup_worker(dirs)
     splits.unseal_test()
     cfg = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
-    profile = _profile(plan)
+    profile = plan_profile(plan)
     frames = {
         s: splits.load_split(
             cfg, profile, s, "final" if s == "test" else "report", dirs.cache, run="manifest"
@@ -363,7 +357,7 @@ class InlinePool:
         return None
 
 
-def _pool(jobs: int) -> Any:
+def process_pool(jobs: int) -> Any:
     if jobs <= 1:
         return InlinePool()
     import multiprocessing as mp
@@ -371,8 +365,8 @@ def _pool(jobs: int) -> Any:
     return ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"))
 
 
-def _save_selection(dirs: Dirs, sel: dict[str, Any], what: str) -> None:
-    from .provenance import provenance
+def save_selection(dirs: Dirs, sel: dict[str, Any], what: str) -> None:
+    from ..provenance import provenance
 
     write_json(dirs.selection, {**sel, "provenance": provenance()})  # who wrote this choice
     splits.record_event("chose", what=what)
@@ -382,10 +376,10 @@ def _choose(plan: Plan, dirs: Dirs, pool: Any, sel: dict[str, Any]) -> None:
     if "training" not in sel:
         futs = [pool.submit(pilot_curve, plan, wd, dirs) for wd in plan.weight_decays]
         sel["training"] = choose_training([f.result() for f in futs], plan.tol_ap)
-        _save_selection(dirs, sel, "training")
+        save_selection(dirs, sel, "training")
 
 
-def _full_array_val(sel: dict[str, Any]) -> float:
+def full_array_val(sel: dict[str, Any]) -> float:
     t = sel["training"]
     for curve in t["curves"]:
         for p in curve:
@@ -399,7 +393,7 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
     out of the final evaluation and listed in the selection as not trained."""
     dirs.out.mkdir(parents=True, exist_ok=True)
     splits.set_access_log(dirs.access_log)
-    profile = _profile(plan)
+    profile = plan_profile(plan)
     n_full = int(profile.n_rx)
     cfg0 = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
     from ..selection import frames_for
@@ -408,7 +402,7 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
         frames_for(cfg0, profile, s, dirs.cache, max(1, jobs))
     sel: dict[str, Any] = read_json(dirs.selection) or {}
     sel["plan"] = asdict(plan)  # the plan of the latest call: the runs it lists
-    with _pool(jobs) as pool:
+    with process_pool(jobs) as pool:
         _choose(plan, dirs, pool, sel)
         choice = sel["training"]
         lam_futs = {}
@@ -420,8 +414,8 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
         futs = [pool.submit(train_run, r, plan, choice, dirs, "report", until) for r in runs]
         if "lambdas" not in sel:
             pilots = {lam: f.result() for lam, f in lam_futs.items()}
-            sel["lambdas"] = choose_lambdas(pilots, _full_array_val(sel), plan.tol_ap, plan.metric)
-            _save_selection(dirs, sel, "lambdas")
+            sel["lambdas"] = choose_lambdas(pilots, full_array_val(sel), plan.tol_ap, plan.metric)
+            save_selection(dirs, sel, "lambdas")
         lams = tuple(sel["lambdas"]["lambdas"])
         more = budget_runs(plan, lams) + other_runs(plan, n_full, lams[0])
         futs += [pool.submit(train_run, r, plan, choice, dirs, "report", until) for r in more]
@@ -430,13 +424,13 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
     sel["n_rx_star"] = read_off(done, n_full, plan.tol_ap, plan.metric)
     sel["trained"] = sorted(done)
     sel["not_trained"] = sorted(r.name for r in runs if r.name not in done)
-    _save_selection(dirs, sel, "n_rx_star")
+    save_selection(dirs, sel, "n_rx_star")
     # Every choice is written down: only now is the test split simulated and read.
     splits.unseal_test()
     test = splits.load_split(cfg0, profile, "test", "final", dirs.cache, run="build", workers=jobs)
     protocol = test_protocol(test)
     finished = [r for r in runs if r.name in done]
-    with _pool(jobs) as pool:
+    with process_pool(jobs) as pool:
         m = pool.submit(manifest, plan, dirs)
         for f in [pool.submit(final_run, r, dirs, protocol) for r in finished]:
             f.result()
@@ -444,7 +438,7 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
     return sel
 
 
-def _clock(text: str | None) -> float | None:
+def until_clock(text: str | None) -> float | None:
     """Today's epoch time of a clock time HH:MM (None passes through)."""
     if text is None:
         return None
@@ -467,11 +461,9 @@ def main(argv: list[str] | None = None) -> int:
     plan = PLANS[args.plan]
     dirs = Dirs(args.out, args.work, args.cache_dir)
     args.out.mkdir(parents=True, exist_ok=True)
-    from .receiver_report import report
-
     try:
         if not args.report_only:
-            run_experiment(plan, dirs, args.jobs, _clock(args.train_until))
+            run_experiment(plan, dirs, args.jobs, until_clock(args.train_until))
         report(plan, dirs)
     except (DeeperRadarError, OSError, ValueError) as err:
         log.error("receiver: error: %s", err)

@@ -188,3 +188,10 @@ def train_config(run: Run, plan: Plan, steps: int, weight_decay: float, every: i
         checkpoint_every=every,
         log_every=max(1, min(50, steps)),
     )
+
+
+def plan_profile(plan: Plan) -> Any:
+    """The radar profile every run of the plan trains on."""
+    from deeperradar.hwconfig.profile import load_profile
+
+    return load_profile(train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1).profile)

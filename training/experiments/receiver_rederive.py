@@ -32,16 +32,14 @@ from deeperradar.hwconfig.errors import DataError, DeeperRadarError
 
 from .receiver import (
     Dirs,
-    _full_array_val,
-    _profile,
     choose_lambdas,
     choose_training,
+    full_array_val,
     manifest,
-    read_json,
     read_off,
-    write_json,
 )
-from .receiver_plan import PLANS, Plan, budget_runs, key_runs, other_runs
+from .receiver_plan import PLANS, Plan, budget_runs, key_runs, other_runs, plan_profile
+from .records import read_json, write_json
 
 log = logging.getLogger(__name__)
 WRITTEN_BY = "training.experiments.receiver_rederive"
@@ -54,7 +52,7 @@ def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 def _stamped(new: dict[str, Any], old: dict[str, Any], **note: Any) -> dict[str, Any]:
     """``new`` in ``old``'s key order, with this process's provenance (and ``note``)."""
-    from .provenance import provenance
+    from ..provenance import provenance
 
     ordered = {k: new[k] for k in old if k in new} | new
     return {**ordered, "provenance": {**provenance(), "written_by": WRITTEN_BY, **note}}
@@ -69,14 +67,14 @@ def selection(plan: Plan, dirs: Dirs) -> dict[str, Any]:
     for path in sorted((dirs.out / "runs").glob("*/run.json")):
         rec = json.loads(path.read_text())
         recs[rec["run"]["name"]] = rec
-    n_full = int(_profile(plan).n_rx)
+    n_full = int(plan_profile(plan).n_rx)
     training = choose_training(old["training"]["curves"], plan.tol_ap)
     recorded = old["lambdas"]
     pilots = {
         float(lam): {"val": {plan.metric: ap}, "mimo": {"n_rx": recorded["n_rx_star"][lam]}}
         for lam, ap in recorded["val_ap"].items()
     }
-    full = _full_array_val({"training": training})
+    full = full_array_val({"training": training})
     lambdas = choose_lambdas(pilots, full, plan.tol_ap, plan.metric)
     lams = tuple(lambdas["lambdas"])
     planned = key_runs(plan, n_full) + budget_runs(plan, lams) + other_runs(plan, n_full, lams[0])
@@ -139,7 +137,7 @@ def splits_manifest(plan: Plan, dirs: Dirs) -> tuple[dict[str, Any], list[str], 
         raise DataError(f"{dirs.out / 'splits.json'} does not exist")
     new = json.loads(json.dumps(manifest(plan, dirs)))
     cfg = train_config(Run("R+C", "budget", None, 0), plan, 1, 0.0, 1)
-    test = splits.load_split(cfg, _profile(plan), "test", "final", dirs.cache, run="rederive")
+    test = splits.load_split(cfg, plan_profile(plan), "test", "final", dirs.cache, run="rederive")
     n = check_test_flags(plan, dirs, test)
     return _stamped(new, old), field_differences(old, new), n
 

@@ -19,9 +19,10 @@ import numpy as np
 from deeperradar.hwconfig.errors import DataError
 
 from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds_frames_interval
+from ..provenance import provenance
 from .dumps import read_dump
-from .provenance import provenance
-from .receiver_plan import Plan
+from .receiver_plan import Plan, plan_profile
+from .records import read_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -394,15 +395,13 @@ def plot(s: dict[str, Any], n_full: int, steps: int, n_test: int, metric: str, o
 
 def report(plan: Plan, dirs: Any) -> dict[str, Any]:
     """Recompute every test AP from its dump, the intervals, and write the report files."""
-    from .receiver import _profile, read_json, write_json
-
     sel = read_json(dirs.selection)
     if sel is None or "training" not in sel or "lambdas" not in sel:
         raise DataError(f"{dirs.selection} holds no choices yet: run the experiment first")
     recs = load_runs(dirs.out)
     if not recs:
         raise DataError(f"no finished runs under {dirs.out / 'runs'}")
-    n_full = int(_profile(plan).n_rx)
+    n_full = int(plan_profile(plan).n_rx)
     draws = draws_of(dirs.out, recs, plan.n_boot, keys_of(plan.metric))
     summary = summarise(recs, draws, n_full, plan.tol_ap, plan.metric)
     result = {

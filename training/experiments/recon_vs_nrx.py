@@ -38,11 +38,11 @@ from deeperradar.hwconfig.files import write_atomic
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, load_profile
 
 from ..mimo import N_UNIFORM, POOL_SIZE, heuristic_pool
+from ..provenance import paired_differences, provenance
+from ..provenance import summarise as _stats
 from ..recon import source_fingerprint
 from ..recon_config import ReconTrainConfig
 from ..recon_loop import load_or_build_cache, train
-from .provenance import paired_differences, provenance
-from .provenance import summarise as _stats
 
 log = logging.getLogger(__name__)
 _COMMAND = "python -m deeperradar.training.experiments.recon_vs_nrx"

@@ -36,14 +36,13 @@ from deeperradar.hwconfig.errors import DeeperRadarError
 from .. import splits
 from .receiver import (
     Dirs,
-    _clock,
-    _pool,
-    _save_selection,
-    _setup_worker,
-    read_json,
+    process_pool,
+    save_selection,
+    setup_worker,
     train_run,
-    write_json,
+    until_clock,
 )
+from .records import read_json, write_json
 from .transmitter_plan import (
     PLANS,
     RECEIVER_RESULTS,
@@ -134,14 +133,14 @@ def final_tx_run(run: TxRun, plan: TxPlan, dirs: Dirs) -> dict[str, Any]:
     twin view (all Tx, hard masks); each view's dump, and its AP from the dump."""
     from ..checkpoint import load_checkpoint
     from ..predict import predict
+    from ..provenance import provenance
     from .dumps import score_frames, write_dump
-    from .provenance import provenance
 
     rec = dict(read_json(dirs.result(run)))
     run_dir = dirs.result(run).parent
     if "test" in rec and "test_twin" in rec and (run_dir / "test.jsonl.gz").exists():
         return rec
-    _setup_worker(dirs)
+    setup_worker(dirs)
     splits.unseal_test()
     ck = load_checkpoint(dirs.work / run.name / "checkpoint.pt")
     tx = ck.model.selected_tx()
@@ -195,7 +194,7 @@ def run_experiment(
 
     for s in ("train", "val"):
         frames_for(cfg0, profile, s, dirs.cache, max(1, jobs))
-    with _pool(jobs) as pool:
+    with process_pool(jobs) as pool:
         if "tx_lambda" not in sel:
             pilots = {
                 lam: pool.submit(
@@ -215,7 +214,7 @@ def run_experiment(
             full_val = choice["full_array_val_ap"]
             res = {lam: f.result() for lam, f in pilots.items()}
             sel["tx_lambda"] = choose_tx_lambda(res, full_val, plan.tol_ap, plan.metric)
-            _save_selection(dirs, sel, "tx_lambda")
+            save_selection(dirs, sel, "tx_lambda")
         runs = runs_of(plan, n_full, float(sel["tx_lambda"]["tx_lambda"]))
         futs = [
             pool.submit(train_run, r, plan, choice, dirs, "report", until, tx_train_config)
@@ -225,11 +224,11 @@ def run_experiment(
     sel["n_tx_star"] = read_off_tx(done, reused, plan.tol_ap, plan.metric, profile.n_tx)
     sel["trained"] = sorted(done)
     sel["not_trained"] = sorted(r.name for r in runs if r.name not in done)
-    _save_selection(dirs, sel, "n_tx_star")
+    save_selection(dirs, sel, "n_tx_star")
     splits.unseal_test()
     splits.load_split(cfg0, profile, "test", "final", dirs.cache, run="build", workers=jobs)
     finished = [r for r in runs if r.name in done]
-    with _pool(jobs) as pool:
+    with process_pool(jobs) as pool:
         for f in [pool.submit(final_tx_run, r, plan, dirs) for r in finished]:
             f.result()
     return sel
@@ -254,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if not args.report_only:
-            run_experiment(plan, dirs, args.receiver, args.jobs, _clock(args.train_until))
+            run_experiment(plan, dirs, args.receiver, args.jobs, until_clock(args.train_until))
         if args.report_dir is not None:
             args.report_dir.mkdir(parents=True, exist_ok=True)
         report(plan, dirs, args.receiver, args.report_dir)

@@ -19,10 +19,10 @@ from deeperradar.hwconfig.errors import DataError
 from deeperradar.hwconfig.profile import Profile
 
 from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds_frames_interval
+from ..provenance import provenance
 from .dumps import read_dump
-from .provenance import provenance
-from .receiver import read_json, write_json
 from .receiver_report import _same_frames, keys_of
+from .records import read_json, write_json
 from .transmitter_plan import TxPlan, plan_profile, reused_runs
 
 log = logging.getLogger(__name__)
