@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from record import provenance, write_results
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.profile import Profile
@@ -44,7 +45,6 @@ from deeperradar.training.data import SceneConfig, SyntheticDataset
 from deeperradar.training.data.boxes import box_corners
 from deeperradar.training.eval.boxes3d import iou_pairs
 from deeperradar.training.mimo import heuristic_pool
-from deeperradar.training.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 BANDS = {"0_50": (0.0, 50.0), "50_100": (50.0, 100.0)}
@@ -280,7 +280,7 @@ def main() -> None:
     )
     layouts = layout_set(profile, learned)
     result: dict[str, Any] = {
-        "provenance": provenance(REPO),
+        "provenance": provenance(threads=1),
         "load_average": load,
         "frames": args.frames,
         "learned_source": str(args.learned.relative_to(REPO))
@@ -291,10 +291,8 @@ def main() -> None:
         "runs": {t: measure(p, args.frames, layouts) for t, p in SCENE_SETS.items()},
     }
     result["seconds"] = time.perf_counter() - t0
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "ceiling.json").write_text(json.dumps(result, indent=1))
     md = markdown(result)
-    (args.out / "ceiling.md").write_text(md)
+    write_results("ceiling", result, md, args.out)
     print(md)
 
 

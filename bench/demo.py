@@ -24,16 +24,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from record import provenance, write_results
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
-
-
-def provenance() -> dict[str, Any]:
-    import torch  # noqa: F401  (imported first, so the record names its thread count)
-
-    from deeperradar.training.provenance import provenance as common
-
-    return common(REPO)
 
 
 def table(doc: dict[str, Any]) -> str:
@@ -55,7 +49,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, help="run directory (default: a temporary one)")
     ap.add_argument("demo_args", nargs="*", help="extra deeperradar-demo flags (after --)")
     args = ap.parse_args()
-    prov = provenance()
+    import torch  # noqa: F401  (imported first, so the record names its thread count)
+
+    prov = provenance(threads="deeperradar-demo's defaults")
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp) / "demo-run"
         cmd = [sys.executable, "-m", "deeperradar.demo.cli", "--out", str(out)]
@@ -71,7 +67,7 @@ def main() -> int:
             return 1
         summary = json.loads((out / "stream-1" / "summary.json").read_text())
     doc = {
-        **prov,
+        "provenance": prov,
         "command": " ".join(["deeperradar-demo", "--out", "DIR", *args.demo_args]),
         "wall_s": wall,
         "cpu_s": usage.ru_utime + usage.ru_stime,
@@ -88,16 +84,14 @@ def main() -> int:
         "latency_p99_ms": summary["latency_p99_ms"],
         "ort_p50_ms": summary["ort_p50_ms"],
         "frames_dropped": summary["frames_dropped"],
-        "stdout": done.stdout.splitlines()[-14:],
+        "stdout": [line.replace(str(out), "DIR") for line in done.stdout.splitlines()[-14:]],
     }
     md = table(doc) + (
         f"\n`{doc['command']}` on {prov['cpu_model']} ({prov['logical_cores']} cores, torch "
         f"{prov['torch_threads']} threads), commit {prov['commit'][:10]}"
         f"{' (dirty)' if prov['dirty'] else ''}.\n"
     )
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "demo.json").write_text(json.dumps(doc, indent=1) + "\n")
-    (RESULTS / "demo.md").write_text(md)
+    write_results("demo", doc, md, RESULTS)
     print(md)
     return 0
 

@@ -17,7 +17,6 @@ Usage: python bench/dsp.py [--profile radial] [--repeats 7] [--threads 1] [--out
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -28,13 +27,13 @@ from typing import Any
 
 import numpy as np
 from baseline import BASELINE_COMMIT, load_old_package
+from record import provenance, write_results
 from threadpoolctl import threadpool_limits
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.physics import Scatterers, simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, range_azimuth, set_fft_workers
-from deeperradar.training.provenance import provenance
 
 BASELINE = load_old_package("runtime/dsp", "baseline_dsp")
 
@@ -311,9 +310,7 @@ def main() -> None:
     res["threads"] = args.threads
     md = markdown(res)
     print(md)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "dsp.json").write_text(json.dumps(res, indent=2) + "\n")
-    (args.out / "dsp.md").write_text(md)
+    write_results("dsp", res, md, args.out)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,6 @@ Writes bench/results/eval.json and bench/results/eval.md and prints the Markdown
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
@@ -25,11 +24,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from record import provenance, write_results
 
 from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.eval.bootstrap import bootstrap_ap
 from deeperradar.training.eval.boxes3d import iou_3d, iou_bev, iou_pairs
-from deeperradar.training.provenance import provenance
 
 
 def cars(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -116,6 +115,7 @@ def main() -> int:
         r["ratio_to_batched_iou"] = r["ms_median"] / base
     result = evaluate(preds, gts)
     results = {
+        "provenance": provenance(threads={"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS")}),
         "frames": args.frames,
         "preds_per_frame": args.preds,
         "gts_per_frame": args.gts,
@@ -124,7 +124,6 @@ def main() -> int:
         "load_avg_1min": [load_before, os.getloadavg()[0]],
         "ap": {k: result[k] for k in ("ap3d", "apbev", "ap3d_0_50", "ap3d_50_100")},
         "rows": rows,
-        "provenance": provenance(),
     }
     head = (
         f"training.eval on {args.frames} frames x {args.preds} predictions x {args.gts} GT "
@@ -143,9 +142,7 @@ def main() -> int:
         for r in rows
     ]
     md = head + "\n".join(lines) + "\n"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "eval.json").write_text(json.dumps(results, indent=1) + "\n")
-    (args.out / "eval.md").write_text(md)
+    write_results("eval", results, md, args.out)
     print(md)
     return 0
 

@@ -27,9 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
-import subprocess
 import time
 import warnings
 from collections.abc import Callable
@@ -37,9 +35,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import onnx
-import onnxruntime as ort
 import torch
+from record import provenance, write_markdown, write_results
 from threadpoolctl import threadpool_limits
 
 from deeperradar.export.frontend_graph import RadarFrontendGraph
@@ -54,38 +51,6 @@ from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, se
 from deeperradar.training.data.synthetic import SyntheticDataset
 from deeperradar.training.detector import DetectorConfig
 from deeperradar.training.model import DeeperRadarModel, ModelConfig
-from deeperradar.training.provenance import provenance
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def commit() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).parent,
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).parent,
-        )
-        return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def round_robin(
@@ -228,10 +193,12 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
 
 
 def markdown(res: dict[str, Any]) -> str:
+    prov = res["provenance"]
     lines = [
         f"Per-frame latency over {res['repeats']} interleaved rounds, {res['threads']} "
         f"thread(s) for torch and ONNX Runtime (numpy FFT: {res['fft_backend']}, "
-        f"{res['fft_workers']} workers); CPU {res['cpu']}; commit {res['commit']}; load average "
+        f"{res['fft_workers']} workers); CPU {prov['cpu_model']}; commit {str(prov['commit'])[:10]}"
+        f"{' (dirty)' if prov['dirty'] else ''}; load average "
         f"{res['loadavg_before'][0]:.1f} -> {res['loadavg_after'][0]:.1f} (a shared machine: "
         "absolute times carry its load, ratios within this run hold). Random weights of the "
         "default architecture; `budget` = round(kappa) of the design module.",
@@ -280,7 +247,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.markdown_only:
         md = markdown(json.loads((args.out / "export.json").read_text()))
-        (args.out / "export.md").write_text(md)
+        write_markdown("export", md, args.out)
         print(md)
         return
     torch.set_num_threads(args.threads)
@@ -293,30 +260,18 @@ def main() -> None:
             for stack in args.stacks
         ]
     res = {
-        "commit": commit(),
-        "cpu": cpu_model(),
-        "cpu_count": os.cpu_count(),
+        "provenance": provenance(threads=args.threads),
         "threads": args.threads,
         "repeats": args.repeats,
         "fft_backend": FFT_BACKEND,
         "fft_workers": args.threads,
-        "provenance": provenance(),
-        "versions": {
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-            "torch": torch.__version__,
-            "onnx": onnx.__version__,
-            "onnxruntime": ort.__version__,
-        },
         "loadavg_before": load_before,
         "loadavg_after": os.getloadavg(),
         "cases": cases,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "export.json").write_text(json.dumps(res, indent=2) + "\n")
     md = markdown(res)
     print(md)
-    (args.out / "export.md").write_text(md)
+    write_results("export", res, md, args.out)
 
 
 if __name__ == "__main__":

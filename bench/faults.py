@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from record import provenance, write_results
 
 from deeperradar.hwconfig.can_options import DEFAULT_CHANNELS
 from deeperradar.hwconfig.emu.process import emulator_process
@@ -333,21 +334,6 @@ def _corrupt(record: Path) -> tuple[int, int]:
 
 
 # --------------------------------------------------------------------------- reporting
-def provenance() -> dict[str, Any]:
-    import can
-    import cantools
-
-    from deeperradar.training.provenance import provenance as common
-
-    return {
-        **common(REPO),
-        "python_can": can.__version__,
-        "cantools": cantools.__version__,
-        "threads": "runtime defaults (--fft-threads all cores, one receive thread)",
-        "load_average_start": os.getloadavg(),
-    }
-
-
 def table(rows: list[dict[str, Any]]) -> str:
     head = (
         "| fault | sent | delivered | dropped by reason | corrupt delivered | unaccounted "
@@ -411,7 +397,7 @@ def main() -> int:
     if os.geteuid() != 0:
         print("bench/faults.py: needs root for a network namespace", file=sys.stderr)
         return 2
-    meta = provenance()
+    meta = provenance(threads="runtime defaults (--fft-threads all cores, one receive thread)")
     with tempfile.NamedTemporaryFile(suffix=".json") as tmp, netns() as ns:
         cmd = [
             "ip", "netns", "exec", ns, sys.executable, __file__, "--inside", "--out", tmp.name,
@@ -419,18 +405,15 @@ def main() -> int:
         ]  # fmt: skip
         subprocess.run(cmd, check=True)
         rows = json.loads(Path(tmp.name).read_text())
-    meta["load_average_end"] = os.getloadavg()
-    meta["seconds_per_fault"] = args.seconds
     md = table(rows)
     print(md)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "faults.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     note = (
         f"\n{args.seconds:g} s per fault, mini profile, Rx {list(RX)}, commit "
         f"{meta['commit'][:10]}, {meta['cpu_model']} ({meta['logical_cores']} cores), load "
         f"{meta['load_average_start'][0]:.1f}.\n"
     )
-    (RESULTS / "faults.md").write_text(md + note)
+    doc = {"provenance": meta, "seconds_per_fault": args.seconds, "rows": rows}
+    write_results("faults", doc, md + note, RESULTS)
     return 0
 
 

@@ -29,6 +29,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from record import provenance, write_results
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
 INSTALL = 'python -m pip install -e ".[train,viz]"'
@@ -45,7 +47,7 @@ def _timed(cmd: list[str], cwd: Path, env: dict[str, str], log: Path) -> dict[st
     with log.open("w") as out:
         done = subprocess.run(cmd, cwd=cwd, env=env, stdout=out, stderr=subprocess.STDOUT)
     return {
-        "command": " ".join(cmd),
+        "command": " ".join(cmd).replace(f"{cwd.parent}/", ""),  # relative to the work folder
         "wall_s": time.perf_counter() - t0,
         "cpu_s": _cpu() - cpu0,
         "load_average_start": list(load),
@@ -73,10 +75,7 @@ def main() -> int:
     ap.add_argument("--no-cache", action="store_true", help="pip without its download cache")
     ap.add_argument("--name", default="first_run", help="results file name (first_run)")
     args = ap.parse_args()
-    sys.path.insert(0, str(REPO))
-    from deeperradar.training.provenance import provenance
-
-    prov = provenance(REPO)
+    prov = provenance(threads="the demo's defaults")
     work = args.work or Path(tempfile.mkdtemp(prefix="first-run-"))
     clone, venv = work / "deeperradar", work / "venv"
     shutil.rmtree(work, ignore_errors=True)
@@ -106,7 +105,7 @@ def main() -> int:
         return 1
     summary = json.loads((clone / "demo-run" / "stream-1" / "summary.json").read_text())
     doc = {
-        **prov,
+        "provenance": prov,
         "readme_command": f"{INSTALL} && {DEMO}",
         "cloned_commit": cloned,
         "no_cache": args.no_cache,
@@ -120,9 +119,7 @@ def main() -> int:
         f"\n`{doc['readme_command']}` in a fresh clone of commit {cloned[:10]} and a fresh venv "
         f"on {prov['cpu_model']} ({prov['logical_cores']} cores).\n"
     )
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(doc, indent=1) + "\n")
-    (RESULTS / f"{args.name}.md").write_text(md)
+    write_results(args.name, doc, md, RESULTS)
     print(md)
     return 0
 

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 import torch
+from record import provenance, write_markdown, write_results
 
 from deeperradar.export.exporter import CALIBRATION_SPLIT, VERIFY_SPLIT, held_out_frames
 from deeperradar.export.graph import DeployModel, deploy_feeds
@@ -57,7 +58,6 @@ from deeperradar.training.data.synthetic import SyntheticDataset
 from deeperradar.training.detector import DetectorConfig
 from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.model import DeeperRadarModel, ModelConfig
-from deeperradar.training.provenance import provenance
 
 ALL = {"ops": QUANTIZED_OPS, "keep_fp32": (FRONTEND_PREFIX,)}  # every detector Conv/MatMul/Gemm
 CONV = {"ops": ("Conv",), "keep_fp32": (FRONTEND_PREFIX,)}
@@ -185,7 +185,7 @@ def gate_case(path: Path, n_rx: int, frames: int, calib_frames: int, args: Any) 
             }
         )
     return {
-        "checkpoint": str(path),
+        "checkpoint": path.name,
         "checkpoint_metrics": ckpt.metrics,
         "profile": ckpt.profile.name,
         "stack": model.stack,
@@ -307,7 +307,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.markdown_only:
         md = markdown(json.loads((args.out / "int8.json").read_text()))
-        (args.out / "int8.md").write_text(md + "\n")
+        write_markdown("int8", md, args.out)
         print(md)
         return
     torch.set_num_threads(args.threads)
@@ -320,7 +320,7 @@ def main() -> None:
         speed_case(prof, width, args.n_rx, args) for prof in args.profiles for width in args.widths
     ]
     res = {
-        "provenance": provenance(),
+        "provenance": provenance(threads=args.threads),
         "cpu_int8_flags": cpu_int8_flags(),
         "threads": args.threads,
         "repeats": args.repeats,
@@ -329,11 +329,9 @@ def main() -> None:
         "gate": gate,
         "speed": speed,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "int8.json").write_text(json.dumps(res, indent=2, default=str) + "\n")
     md = markdown(res)
     print(md)
-    (args.out / "int8.md").write_text(md + "\n")
+    write_results("int8", res, md, args.out)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import platform
 import resource
 import statistics
 import subprocess
@@ -41,6 +40,8 @@ import time
 import uuid
 from pathlib import Path
 from typing import Any
+
+from record import provenance, write_results
 
 RESULTS = Path(__file__).resolve().parent / "results"
 N_RX = (3, 7, 16)
@@ -234,59 +235,6 @@ def mac_timing(n: int = 20_000) -> dict[str, float]:
     return {"mac_us": (t1 - t0) / n * 1e6, "verify_us": (t3 - t2) / n * 1e6, "n": n}
 
 
-def host_info(quick: bool) -> dict[str, Any]:
-    """Commit, library versions, CPU model and threads: what a number depends on."""
-    import importlib.metadata as md
-    import os
-
-    def version(dist: str) -> str | None:
-        try:
-            return md.version(dist)
-        except md.PackageNotFoundError:
-            return None
-
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).resolve().parents[1],
-        ).stdout.strip()
-        dirty = bool(
-            subprocess.run(
-                ["git", "status", "--porcelain", "--", "bench", "hwconfig", "runtime"],
-                capture_output=True,
-                text=True,
-                check=True,
-                cwd=Path(__file__).resolve().parents[1],
-            ).stdout.strip()
-        )
-    except (OSError, subprocess.CalledProcessError):
-        commit, dirty = None, None
-    cpu = None
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {
-        "commit": commit,
-        "dirty": dirty,
-        "python": platform.python_version(),
-        "versions": {
-            d: version(d) for d in ("numpy", "python-can", "cantools", "cryptography", "msgpack")
-        },
-        "cpu_model": cpu or platform.processor() or platform.machine(),
-        "cpus": mp.cpu_count(),
-        "threads": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")},
-        "load_avg": os.getloadavg(),
-        "quick": quick,
-    }
-
-
 def config_markdown(config: dict[str, Any], mac: dict[str, float]) -> str:
     lines = [
         "| profile | auth | configure() verified, median / max ms "
@@ -369,24 +317,23 @@ def main() -> int:
 
     if args.config_only:
         results = {
+            "provenance": provenance(threads="one CAN reader, one receive thread"),
             "config": config_timing(args.trials),
             "mac": mac_timing(),
-            "host": host_info(args.quick),
+            "host": {"quick": args.quick},
         }
         table = config_markdown(results["config"], results["mac"])
         print(table)
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "link_config.json").write_text(json.dumps(results, indent=1) + "\n")
-        (args.out / "link_config.md").write_text(
-            "# CAN configuration time (virtual bus)\n\n" + table + "\n"
-        )
+        md = "# CAN configuration time (virtual bus)\n\n" + table + "\n"
+        write_results("link_config", results, md, args.out)
         return 0
 
     fault_spec = {"drop": 0.002, "duplicate": 0.01, "reorder": 0.02, "seed": 1}
     plan = [("radial", n, 2.0 if args.quick else 10.0, {}) for n in N_RX]
     plan += [("mini", n, 2.0 if args.quick else 5.0, {}) for n in N_RX]
     plan += [("mini", n, 2.0 if args.quick else 4.0, fault_spec) for n in N_RX]
-    results: dict[str, Any] = {"throughput": [], "faults": []}
+    prov = provenance(threads="one CAN reader, one receive thread")
+    results: dict[str, Any] = {"provenance": prov, "throughput": [], "faults": []}
     for name, n, secs, faults in plan:
         spec = f"{name}:{n}:{secs}:{json.dumps(faults)}"
         proc = subprocess.run(
@@ -406,15 +353,13 @@ def main() -> int:
     results["config"] = config_timing(args.trials)
     results["mac"] = mac_timing()
     results["host"] = {
-        **host_info(args.quick),
+        "quick": args.quick,
         "rss_source": "resource.getrusage ru_maxrss (peak, per process)",
         "latency": "frame header timestamp (sender time.time_ns) -> consumer dequeue",
     }
     table = markdown(results)
     print(table)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "link.json").write_text(json.dumps(results, indent=1) + "\n")
-    (args.out / "link.md").write_text("# Radar link benchmark\n\n" + table + "\n")
+    write_results("link", results, "# Radar link benchmark\n\n" + table + "\n", args.out)
     return 0
 
 

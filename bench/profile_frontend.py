@@ -33,6 +33,7 @@ import onnx
 import onnxruntime as ort
 import torch
 from onnx import helper, numpy_helper
+from record import provenance, write_results
 
 from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.export.onnx_io import to_bytes
@@ -40,7 +41,6 @@ from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import to_complex
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
-from deeperradar.training.provenance import provenance
 
 FLOOR_DB = 0.0
 # Buffers of the graph -> the stage their MatMul belongs to (the rest is grouped by op type).
@@ -345,7 +345,7 @@ def main() -> None:
         cases = [run_case(p, n, args.repeats, limits) for n in args.n_rx]
     res = {
         "profile": p.name,
-        "provenance": provenance(),
+        "provenance": provenance(threads=1),
         "fft_backend": FFT_BACKEND,
         "threads": 1,
         "loadavg_before": load_before,
@@ -354,10 +354,8 @@ def main() -> None:
         "cases": cases,
         "argv": sys.argv,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "profile_frontend.json").write_text(json.dumps(res, indent=2) + "\n")
     md = markdown(res)
-    (args.out / "profile_frontend.md").write_text(md)
+    write_results("profile_frontend", res, md, args.out)
     print(md)
 
 

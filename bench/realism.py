@@ -30,7 +30,6 @@ Usage: python bench/realism.py [--frames-mini 40] [--frames-radial 8] [--timing-
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from record import provenance, write_results
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.profile import Profile
@@ -56,7 +56,6 @@ from deeperradar.training.data.realism import (
     map_metrics,
     point_target_gain_db,
 )
-from deeperradar.training.provenance import provenance
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from realism_physics import markdown as physics_markdown  # noqa: E402
@@ -470,7 +469,7 @@ def main() -> None:
     frames = {"mini": args.frames_mini, "radial": args.frames_radial}
     profiles = [k for k, v in frames.items() if v > 0]
     result: dict[str, Any] = {
-        "provenance": provenance(REPO),
+        "provenance": provenance(threads=1),
         "load_average": [round(v, 2) for v in os.getloadavg()],
         "frames": frames,
         "profiles": profiles,
@@ -492,10 +491,8 @@ def main() -> None:
         if prelude is not None:
             result["clean_vs_baseline"] = baseline_agreement(prelude, 8, Path(tmp))
     result["seconds"] = time.perf_counter() - t0
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "realism.json").write_text(json.dumps(result, indent=1))
     md = markdown(result)
-    (args.out / "realism.md").write_text(md)
+    write_results("realism", result, md, args.out)
     args.docs.mkdir(parents=True, exist_ok=True)
     plot_scene(args.docs / "realism.png", args.scene_index)
     plot_range(args.docs / "realism_range.png", result)

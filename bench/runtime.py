@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from record import provenance, write_results
 
 from deeperradar.hwconfig.can_options import DEFAULT_CHANNELS
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
@@ -294,21 +295,6 @@ def run_case(
 
 
 # --------------------------------------------------------------------------- reporting
-def provenance(threads: int) -> dict[str, Any]:
-    import can
-    import cantools
-
-    from deeperradar.training.provenance import provenance as common
-
-    return {
-        **common(REPO),
-        "python_can": can.__version__,
-        "cantools": cantools.__version__,
-        "ort_threads": threads,
-        "load_average_start": os.getloadavg(),
-    }
-
-
 def _f(value: float | None, digits: int = 1) -> str:
     return "-" if value is None or value != value else f"{value:.{digits}f}"
 
@@ -363,7 +349,7 @@ def main() -> int:
         print(table(json.loads(args.table_from.read_text())["cases"]))
         return 0
     args.work.mkdir(parents=True, exist_ok=True)
-    prov = provenance(args.ort_threads)
+    prov = provenance(threads={"ort": args.ort_threads})
     cases: list[tuple[str, str, int]] = (
         [("mini", "R", args.soak_n_rx)]
         if args.soak
@@ -392,19 +378,16 @@ def main() -> int:
             row = run_case(ns, exp, rep, frames, args.ort_threads, args.work / f"run_{exp.name}")
             rows.append(row)
             print(table([row]).splitlines()[-1], flush=True)
-    prov["load_average_end"] = os.getloadavg()
     name = "runtime_soak" if args.soak else ("runtime_quick" if args.quick else "runtime")
     if args.tag:
         name += f"_{args.tag}"
     doc: dict[str, Any] = {"provenance": prov, "cases": rows}
     if args.soak:
         doc["soak"] = soak_summary(rows[0])
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{name}.json").write_text(json.dumps(doc, indent=1) + "\n")
     md = table(rows)
     if args.soak:
         md += "\n" + "\n".join(f"- {k}: {v}" for k, v in doc["soak"].items()) + "\n"
-    (RESULTS / f"{name}.md").write_text(md)
+    write_results(name, doc, md, RESULTS)
     print(md)
     return 0
 

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+from record import load_average, provenance, write_results
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes
@@ -48,7 +49,6 @@ from deeperradar.hwconfig.udp_packets import (
 )
 from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
 from deeperradar.runtime.runner import SessionConfig
-from deeperradar.training.provenance import provenance
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import runtime as rt_bench  # noqa: E402  (bench/runtime.py: its cached exports)
@@ -232,7 +232,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    prov = {**provenance(), "load_average_start": os.getloadavg()}
+    prov = provenance(threads="OMP_NUM_THREADS=1; ORT 1 and 2 (the table's columns)")
     cases = []
     for stack in args.stacks.split(","):
         ckpt = rt_bench.checkpoint(args.work, "radial", stack)
@@ -249,11 +249,13 @@ def main() -> int:
             cases.append(case)
             print(markdown({"provenance": {**prov, "load_average_end": os.getloadavg()},
                             "cases": [case]}), flush=True)  # fmt: skip
-    prov["load_average_end"] = os.getloadavg()
     doc = {"provenance": prov, "cases": cases}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "runtime_cpu.json").write_text(json.dumps(doc, indent=1) + "\n")
-    (args.out / "runtime_cpu.md").write_text(markdown(doc))
+    write_results(
+        "runtime_cpu",
+        doc,
+        markdown({**doc, "provenance": {**prov, "load_average_end": load_average()}}),
+        args.out,
+    )
     return 0
 
 

@@ -15,12 +15,13 @@ Usage: python bench/scene_stats.py [--scenes 2000] [--labels PATH] [--out bench/
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+from record import provenance, write_results
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.training.data import CameraConfig, LayoutConfig, find_radial_labels
@@ -33,7 +34,6 @@ from deeperradar.training.data.scene_stats import (
     radial_car_boxes,
     simulated_boxes,
 )
-from deeperradar.training.provenance import provenance
 
 REPO = Path(__file__).resolve().parents[1]
 _KIND_MIX = {"highway": (1.0, 0.0, 0.0), "rural": (0.0, 1.0, 0.0), "urban": (0.0, 0.0, 1.0)}
@@ -122,17 +122,15 @@ def main() -> None:
     load = os.getloadavg()
     labels = find_radial_labels(args.labels)
     result: dict[str, Any] = {
-        "provenance": provenance(REPO),
+        "provenance": provenance(threads=1),
         "load_average": [round(v, 2) for v in load],
         "n_scenes": args.scenes,
-        "labels": str(labels) if labels else None,
+        "labels": labels.name if labels else None,
         "stats": collect(args.scenes, labels),
     }
     result["seconds"] = time.perf_counter() - t0
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "scene_stats.json").write_text(json.dumps(result, indent=1))
     md = markdown(result)
-    (args.out / "scene_stats.md").write_text(md)
+    write_results("scene_stats", result, md, args.out)
     print(md)
 
 

@@ -21,8 +21,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from record import provenance, write_results
+
 from deeperradar.training.detector import STACKS
-from deeperradar.training.provenance import provenance
 
 COMMON = ["--n-train", "64", "--n-test", "0", "--batch-size", "8", "--quiet", "--log-every", "5"]
 
@@ -107,13 +108,12 @@ def main() -> int:
         lines.append(f"| {r['stack']} | " + " | ".join(cells) + " |")
     table = "\n".join(lines) + "\n"
     print(table)
-    args.out.mkdir(parents=True, exist_ok=True)
-    meta = {**provenance(), "steps": args.steps, "batch": 8, "profile": "mini", "width": 16}
-    (args.out / "train.json").write_text(json.dumps({**meta, "rows": rows}, indent=1))
-    (args.out / "train.md").write_text(
-        "Training throughput on `mini` (frames/s, batch 8, width 16; `python bench/train.py`)\n\n"
-        + table
-    )
+    doc = {
+        "provenance": provenance(threads="1 and 2 per process (the table's columns)"),
+        **{"steps": args.steps, "batch": 8, "profile": "mini", "width": 16, "rows": rows},
+    }
+    md = "Training throughput on `mini` (frames/s, batch 8, width 16; `python bench/train.py`)\n\n"
+    write_results("train", doc, md + table, args.out)
     return 0
 
 

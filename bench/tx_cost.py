@@ -47,6 +47,7 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import torch
+from record import provenance, write_markdown, write_results
 from threadpoolctl import threadpool_limits
 
 from deeperradar.export.frontend_graph import RadarFrontendGraph
@@ -62,7 +63,6 @@ from deeperradar.hwconfig.emu.adc_sources import default_scene
 from deeperradar.hwconfig.physics import simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
-from deeperradar.training.provenance import provenance
 
 FLOOR_DB = 0.0
 # Spread along the azimuth line first (Tx 3..11 are azimuth-only), the elevated Tx last.
@@ -266,10 +266,12 @@ def main() -> None:
     out_json, partial = args.out / "tx_cost.json", args.out / "tx_cost.partial.json"
     if args.markdown_only:
         md = markdown(json.loads(out_json.read_text()))
-        (args.out / "tx_cost.md").write_text(md)
+        write_markdown("tx_cost", md, args.out)
         print(md)
         return
-    prov = provenance()  # at the start: the code that ran, whatever changes in the tree later
+    prov = provenance(
+        threads=args.threads
+    )  # at the start: the code that ran, whatever changes in the tree later
     torch.set_num_threads(args.threads)
     set_fft_workers(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -290,7 +292,7 @@ def main() -> None:
                 case["repeats"], case["wall_s"] = repeats, time.perf_counter() - t0
                 cases.append(case)
                 keep = {"cases": cases, "loadavg_before": load_before, "provenance": prov}
-                partial.write_text(json.dumps(keep))
+                write_results("tx_cost.partial", keep, None, args.out)
                 print(f"{name} n_R={n_rx}: {case['wall_s']:.0f} s", flush=True)
     res = {
         "provenance": done.get("provenance", prov),
@@ -302,9 +304,8 @@ def main() -> None:
         "loadavg_after": os.getloadavg(),
         "cases": cases,
     }
-    out_json.write_text(json.dumps(res, indent=2) + "\n")
     md = markdown(res)
-    (args.out / "tx_cost.md").write_text(md)
+    write_results("tx_cost", res, md, args.out)
     partial.unlink(missing_ok=True)
     print(md)
 

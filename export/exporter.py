@@ -127,6 +127,20 @@ class ExportResult:
     tx_choice: TxChoice | None = None  # None only for results made before Tx selection
 
 
+def _source(ckpt: Checkpoint) -> dict[str, Any]:
+    """What the manifest says it came from, with no path of the exporting machine in it: the
+    checkpoint by file name, and a ``git_dir`` an older checkpoint recorded by its last part."""
+    metrics = dict(ckpt.metrics)
+    prov = metrics.get("provenance")
+    if isinstance(prov, dict) and isinstance(prov.get("git_dir"), str):
+        metrics["provenance"] = {**prov, "git_dir": _no_machine_path(prov["git_dir"])}
+    return {"checkpoint": ckpt.path.name, "step": ckpt.step, "metrics": metrics}
+
+
+def _no_machine_path(path: str) -> str:
+    return Path(path).name if Path(path).is_absolute() else path
+
+
 def _plain(value: Any) -> Any:
     """JSON-safe copy of metrics: NaN and infinities become None, numpy scalars floats."""
     if isinstance(value, dict):
@@ -199,9 +213,7 @@ def build_manifest(
         (boxes_output(ckpt.model.config.detector.top_k),),
         OnnxFile(ONNX_FILE, sha256, opset),
         precision=precision,
-        source=_plain(
-            {"checkpoint": str(ckpt.path), "step": ckpt.step, "metrics": dict(ckpt.metrics)}
-        ),
+        source=_plain(_source(ckpt)),
         exported_metrics=_plain(exported_metrics),
         max_velocity_mps=velocity_for(p, channels),  # schema 2: the manifest's Tx block
     )

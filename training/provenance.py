@@ -23,7 +23,8 @@ import numpy as np
 
 from deeperradar.hwconfig.errors import ConfigError
 
-_LIBRARIES = ("torch", "numpy", "scipy", "onnxruntime")
+_LIBRARIES = ("torch", "numpy", "scipy", "onnxruntime", "onnx", "python-can", "cantools")
+_KERNEL_FLAGS = ("avx", "amx", "fma", "f16c", "sse4", "vnni")
 _THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 _MAX_DIRTY_LISTED = 50
 
@@ -54,13 +55,44 @@ def git_state(path: Path | None = None) -> dict[str, Any]:
             continue
         status = _git(["status", "--porcelain", "--untracked-files=no"], cwd) or ""
         dirty = [line[3:] for line in status.splitlines() if line.strip()]
+        top = Path((_git(["rev-parse", "--show-toplevel"], cwd) or str(cwd)).strip())
         return {
             "commit": commit.strip(),
             "dirty": bool(dirty),
             "dirty_files": dirty[:_MAX_DIRTY_LISTED],  # tracked files that differ from the commit
-            "git_dir": str(cwd),
+            "git_dir": _relative_to(cwd, top),  # inside the checkout: no machine path
         }
     return {"commit": None, "dirty": None, "dirty_files": None, "git_dir": None}
+
+
+def _relative_to(path: Path, top: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(top.resolve()))
+    except ValueError:
+        return path.name
+
+
+def cpu_flags() -> list[str]:
+    """The CPU's vector-kernel features (AVX*, AMX, FMA, F16C, SSE4, VNNI) from /proc/cpuinfo.
+
+    They pick the kernels numpy, oneDNN and ONNX Runtime run, so results and timings differ
+    with them; empty where the system does not say."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith(("flags", "features")):
+                flags = line.split(":", 1)[1].split()
+                return sorted(f for f in flags if f.startswith(_KERNEL_FLAGS))
+    except OSError:
+        pass
+    return []
+
+
+def load_average() -> list[float] | None:
+    """The 1, 5 and 15 minute load averages (None where the system has none)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
 
 
 def cpu_model() -> str:
@@ -89,7 +121,8 @@ def _torch_threads() -> int | None:
 
 
 def provenance(path: Path | None = None) -> dict[str, Any]:
-    """Code, library versions, CPU and thread settings of this process, as a JSON-able dict.
+    """Code, library versions, CPU (model, vector features, load) and thread settings of this
+    process, as a JSON-able dict with no machine path in it.
 
     ``torch_threads`` is None unless torch is already imported (this never imports it).
     """
@@ -99,7 +132,9 @@ def provenance(path: Path | None = None) -> dict[str, Any]:
         "platform": platform.platform(),
         "versions": {name: _version(name) for name in _LIBRARIES},
         "cpu_model": cpu_model(),
+        "cpu_flags": cpu_flags(),
         "logical_cores": os.cpu_count(),
+        "load_average": load_average(),
         "torch_threads": _torch_threads(),
         "thread_env": {name: os.environ.get(name) for name in _THREAD_ENV},
     }

@@ -72,6 +72,32 @@ def test_export_dir_holds_a_verified_graph(export_dir: Path, ckpt_r: Path) -> No
     assert m["ap_gap_fp32"] <= 0.1
 
 
+def _strings(value: object) -> list[str]:
+    if isinstance(value, dict):
+        return [s for v in value.values() for s in _strings(v)]
+    if isinstance(value, list):
+        return [s for v in value for s in _strings(v)]
+    return [value] if isinstance(value, str) else []
+
+
+def test_the_manifest_carries_no_path_of_the_exporting_machine(
+    export_dir: Path, ckpt_r: Path
+) -> None:
+    raw = json.loads((export_dir / "manifest.json").read_text())
+    assert raw["source"]["checkpoint"] == ckpt_r.name
+    absolute = [s for s in _strings(raw) if s.startswith("/") or str(ckpt_r.parent) in s]
+    assert not absolute, absolute
+
+
+def test_an_older_checkpoints_absolute_git_dir_is_cut_to_its_name(ckpt_r: Path) -> None:
+    ckpt = load_checkpoint(ckpt_r)
+    old = {"provenance": {"commit": "abc", "git_dir": "/work/wt-old/training/experiments"}}
+    ckpt.metrics = old
+    source = exporter_mod._source(ckpt)
+    assert source["metrics"]["provenance"] == {"commit": "abc", "git_dir": "experiments"}
+    assert source["checkpoint"] == ckpt_r.name
+
+
 def test_onnx_runtime_matches_pytorch_on_fresh_frames(export_dir: Path, ckpt_r: Path) -> None:
     """Independently of the exporter's own check: held-out frames it did not verify on."""
     ckpt = load_checkpoint(ckpt_r)
