@@ -19,9 +19,9 @@ import argparse
 import logging
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-from deeperradar.hwconfig.cli_common import add_version_flag, guarded, interrupted
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
@@ -47,13 +47,8 @@ TRAIN_DEFAULTS: dict[str, Any] = {
 }
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, not usage + message
-        self.exit(2, f"{PROG}: error: {message} (see {PROG} --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--out", type=Path, help=f"new run directory (default {DEFAULT_OUT})")
     where.add_argument("--reuse", type=Path, metavar="DIR", help="reuse a finished or cut run")

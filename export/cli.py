@@ -14,14 +14,14 @@ import json
 import logging
 from pathlib import Path
 
-from deeperradar.hwconfig.cli_common import add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded
 from deeperradar.runtime.manifest import STACKS
 
 PROG = "deeperradar-export"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = OneLineParser(
         prog=PROG,
         description="Export a training checkpoint to ONNX + manifest + radar channel config.",
     )

@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from deeperradar.hwconfig import secoc
-from deeperradar.hwconfig.cli_common import add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded
 
 from .signing import public_path, write_signing_key
 
@@ -23,7 +23,7 @@ PROG = "deeperradar-keys"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="kind", required=True)
     s = sub.add_parser("signing", help="an Ed25519 pair for signing export bundles")
     s.add_argument("path", type=Path, help="private key file to create (PATH.pub beside it)")

@@ -1,9 +1,10 @@
 """What every ``deeperradar-*`` command shares: ``--version``, the error line, the exit codes.
 
-A command parses its flags first (so ``--help`` and ``--version`` never import torch), then
-runs its body inside ``guarded``: a project error is one line ``PROG: error: ...`` and exit
-status 2, a missing ``[train]`` extra is one line naming it and status 2, and Ctrl-C is
-``PROG: interrupted`` and status 130 -- never a traceback.
+A command parses its flags first with ``OneLineParser`` (so ``--help`` and ``--version``
+never import torch, and a bad flag is one line and status 2), then runs its body inside
+``guarded``: a project error is one line ``PROG: error: ...`` and exit status 2, a missing
+``[train]`` extra is one line naming it and status 2, and Ctrl-C is ``PROG: interrupted``
+and status 130 -- never a traceback.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from typing import NoReturn
 
 from .errors import DeeperRadarError
 from .version import package_version
@@ -21,6 +23,15 @@ EXIT_INTERRUPTED = 130  # 128 + SIGINT, what a shell reports after Ctrl-C
 # Import names of the [train] extra: without them a training-side command refuses in one line.
 TRAIN_EXTRA = frozenset({"torch", "onnx", "onnxscript", "matplotlib", "tqdm", "PIL"})  # scipy: base
 INSTALL_TRAIN = "pip install 'deeperradar[train]'"
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """The parser of every command: a flag error is one line on stderr and exit status 2.
+
+    ``PROG: error: MESSAGE (see PROG --help)``, not argparse's usage block and message."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def add_version_flag(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:

@@ -30,17 +30,18 @@ this process on the same bus channel: the one-command first try.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from deeperradar.hwconfig.can_options import add_can_arguments, can_options_from_args
-from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.freshness_store import host_store
 from deeperradar.hwconfig.secoc import KEY_ENV
-from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 from .config import EmulateConfig, RuntimeConfig
 from .radar_link import add_link_arguments, outage_budget_from_args
@@ -58,8 +59,35 @@ def _int_list(text: str) -> list[int]:
         ) from err
 
 
+# Flags whose default the config owns (argparse.SUPPRESS: absent from the namespace unless
+# given): flag dest -> config field.
+_RUNTIME_FLAGS = {
+    "ack_timeout": "ack_timeout_s",
+    "retries": "retries",
+    "udp_host": "udp_host",
+    "udp_port": "udp_port",
+    "queue_size": "queue_size",
+    "min_score": "min_score",
+    "ort_threads": "ort_threads",
+    "stall_periods": "stall_periods",
+    "stall_budget": "stall_budget_s",
+}
+_EMULATE_FLAGS = {"emulate_seed": "seed", "emulate_drop": "drop"}
+
+
+def _default(name: str, text: str, config: type = RuntimeConfig) -> dict[str, Any]:
+    """A flag's ``default`` and ``help``: absent unless given, the config's default shown."""
+    default = {f.name: f.default for f in dataclasses.fields(config)}[name]
+    return {"default": argparse.SUPPRESS, "help": f"{text} ({default})"}
+
+
+def _given(args: argparse.Namespace, flags: dict[str, str]) -> dict[str, Any]:
+    """The config fields of the flags the user gave (the others keep the config's default)."""
+    return {field: getattr(args, dest) for dest, field in flags.items() if hasattr(args, dest)}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog=PROG,
         description="Configure the radar over CAN, receive its ADC stream and run an export "
         "on it (or, without one, bring-up mode).",
@@ -75,11 +103,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_can_arguments(p)  # --can-interface/-channel/-bitrate, --key-file | --no-auth
     add_link_arguments(p)  # --outage-budget-s
     p.add_argument("--can-log", type=Path, help="log all CAN traffic (.asc/.blf/.log/.csv)")
-    p.add_argument("--ack-timeout", type=float, default=0.1, help="seconds per ack try")
-    p.add_argument("--retries", type=int, default=3)
-    p.add_argument("--udp-host", default="127.0.0.1", help="address to receive ADC on")
-    p.add_argument("--udp-port", type=int, default=DEFAULT_UDP_PORT)
-    p.add_argument("--queue-size", type=int, default=8)
+    p.add_argument("--ack-timeout", type=float, **_default("ack_timeout_s", "seconds per ack try"))
+    p.add_argument("--retries", type=int, **_default("retries", "tries per configuration step"))
+    p.add_argument("--udp-host", **_default("udp_host", "address to receive ADC on"))
+    p.add_argument("--udp-port", type=int, **_default("udp_port", "UDP port of the ADC stream"))
+    p.add_argument("--queue-size", type=int, **_default("queue_size", "frames waiting at most"))
     stop = p.add_mutually_exclusive_group()
     stop.add_argument("--frames", type=int, help="stop after N delivered frames")
     stop.add_argument("--duration", type=float, help="stop after S seconds of streaming")
@@ -100,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--can-objects", action="store_true", help="send the boxes as CAN object messages"
     )
     model.add_argument(
-        "--min-score", type=float, default=0.0, help="write/send boxes scoring at least this (0)"
+        "--min-score", type=float, **_default("min_score", "write/send boxes scoring at least")
     )
     model.add_argument(
         "--sensors",
@@ -119,28 +147,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="serve the run live to Foxglove over WebSocket (port 8765)",
     )
     p.add_argument("--fft-threads", type=int, help="threads for the FFTs (default: all cores)")
-    p.add_argument("--ort-threads", type=int, default=1, help="ONNX Runtime threads (1)")
+    p.add_argument("--ort-threads", type=int, **_default("ort_threads", "ONNX Runtime threads"))
     p.add_argument(
         "--stall-periods",
         type=float,
-        default=5.0,
-        help="stream watchdog: no frame for this many frame periods is a stall (5)",
+        **_default("stall_periods", "stream watchdog: no frame for this many frame periods"),
     )
     p.add_argument(
         "--stall-budget",
         type=float,
-        default=5.0,
         metavar="S",
-        help="a stall longer than S seconds ends the run with an error (5)",
+        **_default("stall_budget_s", "a stall longer than S seconds ends the run with an error"),
     )
     emu = p.add_argument_group("in-process emulated radar")
     emu.add_argument("--emulate", action="store_true", help="run the emulated radar here")
     emu.add_argument("--emulate-replay", type=Path, help="stream this replay directory")
-    emu.add_argument("--emulate-seed", type=int, default=0)
+    emu.add_argument(
+        "--emulate-seed", type=int, **_default("seed", "simulator seed", EmulateConfig)
+    )
     emu.add_argument(
         "--emulate-reboot-after", type=int, metavar="N", help="radar reboots after N frames"
     )
-    emu.add_argument("--emulate-drop", type=float, default=0.0, help="datagram loss probability")
+    emu.add_argument(
+        "--emulate-drop", type=float, **_default("drop", "datagram loss probability", EmulateConfig)
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     return add_version_flag(p)
 
@@ -151,9 +181,8 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
     if args.emulate or args.emulate_replay is not None:
         emulate = EmulateConfig(
             replay=args.emulate_replay,
-            seed=args.emulate_seed,
             reboot_after_frames=args.emulate_reboot_after,
-            drop=args.emulate_drop,
+            **_given(args, _EMULATE_FLAGS),
         )
     # --emulate runs both ends here: without a provisioned key they share a random one.
     can = can_options_from_args(args, ephemeral=emulate is not None)
@@ -171,29 +200,21 @@ def config_from_args(args: argparse.Namespace) -> RuntimeConfig:
         host_freshness=host_freshness,
         outage_budget_s=outage_budget_from_args(args),
         can_log=args.can_log,
-        ack_timeout_s=args.ack_timeout,
-        retries=args.retries,
-        udp_host=args.udp_host,
-        udp_port=args.udp_port,
-        queue_size=args.queue_size,
         frames=args.frames,
         duration_s=args.duration,
         bringup_out=args.bringup_out,
         record=args.record,
         stats_json=args.stats_json,
         fft_threads=args.fft_threads,
-        ort_threads=args.ort_threads,
-        stall_periods=args.stall_periods,
-        stall_budget_s=args.stall_budget,
         emulate=emulate,
         export=args.export,
         trust_key=args.trust_key,
         boxes_out=args.boxes_out,
         can_objects=args.can_objects,
-        min_score=args.min_score,
         sensors=args.sensors,
         mcap=args.mcap,
         foxglove_port=args.foxglove,
+        **_given(args, _RUNTIME_FLAGS),
     )
 
 

@@ -29,6 +29,10 @@ from deeperradar.hwconfig.errors import ConfigError
 REPO = Path(__file__).resolve().parents[1]
 SCRIPTS = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
 VERSION = metadata.version("deeperradar")
+# The `python -m deeperradar...` commands of the README's command table
+README_MODULES = sorted(
+    set(re.findall(r"`python -m (deeperradar\.[\w.]+)`", (REPO / "README.md").read_text()))
+)
 # --help of every command must not import torch (train and recon read their defaults from
 # the torch-free training.config, training.recon_config and training.choices)
 FAST_HELP = sorted(SCRIPTS)
@@ -96,11 +100,32 @@ def test_help_never_imports_torch(prog: str) -> None:
 
 
 @pytest.mark.parametrize("prog", sorted(SCRIPTS))
-def test_a_bad_flag_is_exit_2_with_the_error_prefix(prog: str) -> None:
+def test_a_bad_flag_is_one_line_and_exit_2(prog: str) -> None:
     proc = _command(prog, "--no-such-flag")
     assert proc.returncode == EXIT_BAD_INPUT, proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert any(ln.startswith(f"{prog}: error: ") for ln in _stderr_lines(proc)), proc.stderr
+    lines = _stderr_lines(proc)
+    assert len(lines) == 1, proc.stderr
+    assert re.fullmatch(rf"{prog}: error: .*\S \(see {prog} --help\)", lines[0]), lines[0]
+
+
+def test_the_readme_lists_the_module_commands() -> None:
+    assert len(README_MODULES) >= 4, README_MODULES  # the three experiments and cli_radial
+
+
+@pytest.mark.parametrize("module", README_MODULES)
+def test_every_module_command_of_the_readme_keeps_the_conventions(module: str) -> None:
+    prog = f"python -m {module}"
+    run = [sys.executable, "-m", module]
+    done = subprocess.run([*run, "--version"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"{prog} {VERSION}"
+    bad = subprocess.run([*run, "--no-such-flag"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == EXIT_BAD_INPUT, bad.stderr
+    lines = bad.stderr.splitlines()
+    assert len(lines) == 1, bad.stderr
+    assert re.fullmatch(
+        rf"{re.escape(prog)}: error: .*\S \(see {re.escape(prog)} --help\)", lines[0]
+    )
 
 
 @pytest.mark.parametrize(

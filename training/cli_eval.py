@@ -24,7 +24,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from deeperradar.hwconfig.cli_common import add_version_flag, fail, guarded
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, guarded
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .eval.ap import IGNORE_MODES, PROTOCOLS
@@ -34,7 +34,7 @@ PROG = "deeperradar-eval"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint", type=Path)
     ap.add_argument("--split", default="test", choices=("train", "val", "test"))
     ap.add_argument("--n-frames", type=int, default=None, help="default: the run's split size")

@@ -16,7 +16,7 @@ import logging
 import sys
 from pathlib import Path
 
-from deeperradar.hwconfig.cli_common import add_version_flag, fail
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import shipped_profiles
 from deeperradar.training.data.radial import RadialDataset
@@ -26,7 +26,7 @@ PROG = "python -m deeperradar.training.cli_radial"
 
 
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     add_version_flag(ap)
     ap.add_argument("--radial-root", type=Path, required=True, help="RADIal folder")
     ap.add_argument("--radial-labels", type=Path, required=True, help="3D label CSV")

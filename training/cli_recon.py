@@ -15,7 +15,7 @@ import logging
 from dataclasses import fields
 from pathlib import Path
 
-from deeperradar.hwconfig.cli_common import add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded
 
 from .choices import MODES
 from .recon_config import ReconTrainConfig
@@ -26,7 +26,7 @@ DEFAULTS = {f.name: f.default for f in fields(ReconTrainConfig)}  # no instance:
 
 # --------------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    ap = OneLineParser(prog=PROG, description=__doc__.split("\n")[0])
     add_version_flag(ap)
     d = DEFAULTS
     ap.add_argument("--profile", default=d["profile"])

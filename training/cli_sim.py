@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from deeperradar.hwconfig.adc import quantize
-from deeperradar.hwconfig.cli_common import add_version_flag, fail, guarded
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, guarded
 from deeperradar.hwconfig.geometry import validate_rx
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile, shipped_profiles
 
@@ -43,7 +43,7 @@ _DYNAMIC_RANGE_DB = 30.0
 
 
 def _parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     add_version_flag(ap)
     ap.add_argument(
         "--profile",

@@ -16,7 +16,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from deeperradar.hwconfig.cli_common import add_version_flag, fail, interrupted
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, interrupted
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
@@ -30,7 +30,7 @@ DATA_DEFAULTS = DataConfig()
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="deeperradar-train", description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog="deeperradar-train", description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default=DEFAULT_PROFILE, help="radar profile name or TOML path")
     ap.add_argument("--stack", default="R+C", choices=STACKS)
     ap.add_argument("--mode", default="budget", choices=MODES, help="design module mode")

@@ -27,7 +27,7 @@ from pathlib import Path
 from types import FrameType
 
 from ..can_options import add_can_arguments, can_options_from_args
-from ..cli_common import add_version_flag, fail
+from ..cli_common import OneLineParser, add_version_flag, fail
 from ..errors import ConfigError, DeeperRadarError
 from ..freshness_store import STATE_ENV, radar_store
 from ..profile import DEFAULT_PROFILE, Profile, load_profile
@@ -48,7 +48,7 @@ def _udp_dest(text: str) -> tuple[str, int]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     add_version_flag(p)
     p.add_argument(
         "--profile",

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deeperradar.hwconfig.cli_common import add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded
 from deeperradar.hwconfig.errors import ConfigError, DataError
 
 from .ap import IGNORE_MODES, evaluate
@@ -31,7 +31,7 @@ _KEYS = ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev", "apbev_0_50", "apbev_50_10
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    ap = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("dump", type=Path, help="prediction dump without ignore flags")
     ap.add_argument("--out", type=Path, required=True, help="the dump with the flags")
     ap.add_argument("--spec", type=Path, default=None, help="JSON naming the dataset")

@@ -13,13 +13,13 @@ radar map cannot support, has a low one.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from ..checkpoint import load_checkpoint
@@ -73,7 +73,11 @@ def radar_attention_variance(model: DeeperRadarModel) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="Fig. 6 attention pictures of R+C checkpoints")
+    ap = OneLineParser(
+        prog="python -m deeperradar.training.experiments.attention",
+        description="Fig. 6 attention pictures of R+C checkpoints",
+    )
+    add_version_flag(ap)
     ap.add_argument("--runs", type=Path, default=Path("docs/results/detect/runs"))
     ap.add_argument("--names", default="RC-learned-3-s0,RC-learned-7-s0,RC-heuristic-16-s0")
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))

@@ -20,7 +20,6 @@ candidate ``candidates/NAME/val.jsonl.gz``, the validation predictions its AP is
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -29,6 +28,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
@@ -288,7 +288,11 @@ def run(grid_name: str, dirs: Dirs) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="the demo's training defaults, chosen on validation")
+    ap = OneLineParser(
+        prog="python -m deeperradar.training.experiments.demo_defaults",
+        description="the demo's training defaults, chosen on validation",
+    )
+    add_version_flag(ap)
     ap.add_argument("--grid", default="demo", choices=sorted(GRIDS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/demo_defaults"))
     ap.add_argument("--work", type=Path, default=Path("runs/demo_defaults"), help="checkpoints")

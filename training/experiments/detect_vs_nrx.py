@@ -15,7 +15,6 @@ with the n_R* marker), ``scatter.png`` (learned vs heuristic per seed), ``attent
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -24,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 log = logging.getLogger(__name__)
@@ -342,7 +342,11 @@ def plot(
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="detection experiments: AP vs n_R, stacks, budget")
+    ap = OneLineParser(
+        prog="python -m deeperradar.training.experiments.detect_vs_nrx",
+        description="detection experiments: AP vs n_R, stacks, budget",
+    )
+    add_version_flag(ap)
     ap.add_argument("--plan", default="paper", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/detect"))
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))

@@ -24,7 +24,6 @@ The report (intervals over seeds and test frames, tables, plot) is ``receiver_re
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -35,6 +34,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, Protocol
 
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
@@ -448,7 +448,11 @@ def until_clock(text: str | None) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="the receiver question: splits, runs, statistics")
+    ap = OneLineParser(
+        prog="python -m deeperradar.training.experiments.receiver",
+        description="the receiver question: splits, runs, statistics",
+    )
+    add_version_flag(ap)
     ap.add_argument("--plan", default="receiver", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/receiver"))
     ap.add_argument("--work", type=Path, default=Path("runs/receiver"), help="checkpoints")

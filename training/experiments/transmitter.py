@@ -22,7 +22,6 @@ Phases, each resumable and written atomically (the receiver experiment's machine
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 from dataclasses import asdict
@@ -31,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
@@ -235,7 +235,11 @@ def run_experiment(
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="the transmitter question: Tx subsets and budgets")
+    ap = OneLineParser(
+        prog="python -m deeperradar.training.experiments.transmitter",
+        description="the transmitter question: Tx subsets and budgets",
+    )
+    add_version_flag(ap)
     ap.add_argument("--plan", default="transmitter", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/transmitter"))
     ap.add_argument("--receiver", type=Path, default=Path(RECEIVER_RESULTS))
