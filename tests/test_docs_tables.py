@@ -42,7 +42,28 @@ def test_the_docs_mark_the_tables_that_must_not_go_stale() -> None:
         "bench/results/runtime.md#1",
         "bench/results/train.md#1",
         "bench/results/faults.md#1",
+        *(source for _, source in MOVED_FROM_README),
     } <= marked, marked
+
+
+# The measured tables the README links to instead of holding: where each lives now.
+MOVED_FROM_README = (
+    ("docs/simulator.md", "bench/results/ceiling.md#1"),
+    ("docs/simulator.md", "bench/results/ceiling.md#2"),
+    ("docs/simulator.md", "bench/results/realism.md#1"),
+    ("docs/transmitters.md", "docs/results/transmitter/table.md#2"),
+)
+README_MAX_LINES = 250
+
+
+def test_the_readme_opens_the_product_in_a_few_screens() -> None:
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= README_MAX_LINES
+    in_readme = {m.group("source") for m in tables.MARKED.finditer(text)}
+    assert not in_readme & {source for _, source in MOVED_FROM_README}, in_readme
+    for place, source in MOVED_FROM_README:
+        doc = (REPO / place).read_text(encoding="utf-8")
+        assert f"<!-- table: {source} -->" in doc, (place, source)
 
 
 def test_a_stale_table_is_found(tmp_path: Path) -> None:
