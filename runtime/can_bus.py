@@ -5,8 +5,9 @@ emulated radar) takes python-can's usual triple (interface, channel, bitrate), e
 ``("socketcan", "can0")`` on a vehicle, ``("virtual", "test")`` in tests or
 ``("udp_multicast", "239.74.163.2")`` between processes, and turns python-can's and the OS's
 errors into the project's `CanError`. `TrafficLog` writes every frame the link sends or
-receives in any format `can.Logger` knows (.asc, .blf, .log, .csv, .trc), so python-can's
-`can.LogReader` (and Vector tools) read it back.
+receives in any format `can.Logger` knows (.asc, .blf, .log, .csv, .trc), its times never
+stepping back, so python-can's `can.LogReader`, Vector tools and ``deeperradar-can-decode``
+read it back.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class TrafficLog:
         self.own_echo = own_echo
         self._echoes: deque[tuple[int, bytes]] = deque(maxlen=256)  # sent, not yet back
         self._lock = threading.Lock()
+        self._last = 0.0  # the latest time written
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = can.Logger(str(self.path))
@@ -66,19 +68,24 @@ class TrafficLog:
         self._write(msg, is_rx=True)
 
     def _write(self, msg: can.Message, is_rx: bool) -> None:
-        copy = can.Message(
-            timestamp=msg.timestamp or time.time(),
-            arbitration_id=msg.arbitration_id,
-            is_extended_id=msg.is_extended_id,
-            data=bytes(msg.data),
-            is_rx=is_rx,
-            channel=msg.channel,
-        )
-        try:
-            self._writer.on_message_received(copy)
-        except (OSError, ValueError) as err:
-            raise CanError(f"cannot write CAN log {self.path}: {err}") from err
-        self.frames += 1
+        with self._lock:  # the link's reader and sender threads both log
+            # A frame sent is stamped before it goes out, one received when the bus saw it:
+            # the two threads can hand them over out of order. A log's time never steps back
+            # (an ASC line older than the first would even be written as absolute time).
+            self._last = max(self._last, msg.timestamp or time.time())
+            copy = can.Message(
+                timestamp=self._last,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                data=bytes(msg.data),
+                is_rx=is_rx,
+                channel=msg.channel,
+            )
+            try:
+                self._writer.on_message_received(copy)
+            except (OSError, ValueError) as err:
+                raise CanError(f"cannot write CAN log {self.path}: {err}") from err
+            self.frames += 1
 
     def close(self) -> None:
         """Flush and close the file (a log may be incomplete before this)."""

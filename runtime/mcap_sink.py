@@ -15,8 +15,10 @@ private foxglove ``Context`` that an MCAP writer and/or the live WebSocket serve
   (``foxglove.CameraCalibration``) with each frame;
 - ``/tf`` (``foxglove.FrameTransforms``): ``vehicle`` -> ``radar`` (the radar is the vehicle's
   reference) and ``radar`` -> ``camera`` (the camera's optical frame) from the calibration;
-- ``/can/frames`` (JSON): every CAN frame the radar link sent or received (id, data, tx/rx),
-  each once (a bus that hands our own frames back, udp_multicast, does not log them twice);
+- ``/can/frames`` (JSON): every CAN frame the radar link sent or received (id, data, tx/rx)
+  and what radar.dbc reads in it (message, counter, signals, enum names; or why it refused
+  it: ``runtime.can_decode``), each once (a bus that hands our own frames back,
+  udp_multicast, does not log them twice);
 - ``/runtime/stats`` (JSON, ``deeperradar.LinkStats``): the link statistics after each
   frame, the run's summary at the end.
 
@@ -74,6 +76,7 @@ from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile
 
 from .can_bus import TrafficLog
+from .can_decode import decode_signals
 from .dsp import range_azimuth
 from .png import encode_png, ra_image
 from .reassembly import AssembledFrame
@@ -104,6 +107,19 @@ _CAN_SCHEMA: dict[str, Any] = {
         "id": {"type": "integer"},
         "data": {"type": "string", "description": "payload bytes, hex"},
         "direction": {"type": "string", "enum": ["tx", "rx"]},
+        "name": {"type": ["string", "null"], "description": "radar.dbc message; null: refused"},
+        "counter": {"type": ["integer", "null"], "description": "rolling counter"},
+        "signals": {
+            "type": "object",
+            "additionalProperties": {"type": "number"},
+            "description": "physical signal values (runtime.can_decode)",
+        },
+        "choices": {
+            "type": "object",
+            "additionalProperties": {"type": "string"},
+            "description": "enumerated signals by their DBC name",
+        },
+        "error": {"type": ["string", "null"], "description": "why radar.dbc refused the frame"},
     },
 }
 _MS = {"type": ["number", "null"], "description": "milliseconds"}
@@ -227,6 +243,7 @@ class _CanTap(TrafficLog):
             "id": msg.arbitration_id,
             "data": bytes(msg.data).hex(),
             "direction": direction,
+            **decode_signals(msg.arbitration_id, bytes(msg.data)),
         }
         self._channel.log(doc, log_time=t_ns)
         self.frames += 1

@@ -75,7 +75,7 @@ def _stderr_lines(proc: subprocess.CompletedProcess[str]) -> list[str]:
 
 
 def test_every_script_is_one_of_ours() -> None:
-    assert len(SCRIPTS) == 9 and all(p.startswith("deeperradar-") for p in SCRIPTS)
+    assert len(SCRIPTS) == 10 and all(p.startswith("deeperradar-") for p in SCRIPTS)
 
 
 @pytest.mark.parametrize("prog", sorted(SCRIPTS))
@@ -92,7 +92,7 @@ def test_each_package_says_its_version(place: str) -> None:
 
 @pytest.mark.parametrize("prog", FAST_HELP)
 def test_help_never_imports_torch(prog: str) -> None:
-    assert len(FAST_HELP) == len(SCRIPTS) == 9  # all of them
+    assert len(FAST_HELP) == len(SCRIPTS) == 10  # all of them
     proc = _command(prog, "--help")
     assert proc.returncode == 0, proc.stderr
     assert f"usage: {prog}" in proc.stdout

@@ -147,11 +147,15 @@ def test_mcap_holds_every_frame_boxes_maps_camera_can_and_stats(tmp_path: Path) 
     # CAN: the configuration the link pushed; stats after each frame and the summary last.
     can_frames = [doc for _, doc in topics["/can/frames"]]
     pushed = [
-        cc.decode(d["id"], bytes.fromhex(d["data"])).int("RX_EN_MASK")
+        d["signals"]["RX_EN_MASK"]
         for d in can_frames
-        if d["id"] == cc.frame_id("RADAR_CFG_CHANNELS") and d["direction"] == "tx"
+        if d["name"] == "RADAR_CFG_CHANNELS" and d["direction"] == "tx"
     ]
     assert pushed == [sum(1 << r for r in RX)]
+    for d in can_frames:  # each frame decoded on the topic, as radar.dbc reads its bytes
+        ours = cc.decode(d["id"], bytes.fromhex(d["data"]))
+        assert (d["name"], d["counter"], d["signals"]) == (ours.name, ours.counter, ours.signals)
+    assert any(d["choices"].get("STATE") for d in can_frames if d["name"] == "RADAR_STATUS")
     assert any(d["direction"] == "rx" for d in can_frames)  # acks and status from the radar
     stats = [doc for _, doc in topics["/runtime/stats"]]
     assert [s["frame"] for s in stats[:-1]] == [line["frame"] for line in lines]
