@@ -9,6 +9,16 @@ the simulator's scenes or the model, make them again::
 
     deeperradar-train {TRAIN_ARGS} --out DIR
     python -m deeperradar.demo.pretrained DIR    # keeps the weights, drops the optimizer state
+
+Beside it, so the lean install (``pip install .``, no torch) runs the runtime out of the box
+(``.ci/lean_runtime.sh``): ``export/``, what ``deeperradar-export`` makes of the checkpoint
+(the test re-exports it and compares), and ``replay/``, the first two of the demo's test
+frames with their camera (the demo's replay stage, ``stages._replay`` with 2 frames)::
+
+    deeperradar-export demo/shipped_model/checkpoint.pt --out demo/shipped_model/export \
+        --ap-frames 60 --force
+    deeperradar-run demo/shipped_model/export --emulate-replay demo/shipped_model/replay \
+        --frames 10 --boxes-out boxes.jsonl
 """
 
 from __future__ import annotations

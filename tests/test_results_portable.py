@@ -28,10 +28,14 @@ def machine_paths(text: str) -> list[str]:
 
 def _committed_results() -> list[Path]:
     listed = subprocess.run(
-        ["git", "ls-files", "docs/results", "bench/results"],
+        ["git", "ls-files", "docs/results", "bench/results", "demo/shipped_model"],
         cwd=REPO, capture_output=True, text=True, check=True,
     ).stdout.split()  # fmt: skip
     return [REPO / f for f in listed if f.endswith((".json", ".jsonl", ".md", ".csv", ".txt"))]
+
+
+def test_the_shipped_export_is_among_the_files_searched() -> None:
+    assert REPO / "demo" / "shipped_model" / "export" / "manifest.json" in _committed_results()
 
 
 def test_the_search_finds_what_it_should_and_only_that() -> None:
