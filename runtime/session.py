@@ -23,7 +23,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any, Protocol
@@ -33,19 +33,16 @@ import can
 from deeperradar.hwconfig.can_options import hands_back_own_frames
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.cli_common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
-from deeperradar.hwconfig.emu.adc_sources import AdcSource, ReplaySource, SimulatedSource
-from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
-from deeperradar.hwconfig.emu.emulator import EmulatorFaults, RadarEmulator
 from deeperradar.hwconfig.errors import CanError, ConfigError, DeeperRadarError, StreamError
 from deeperradar.hwconfig.files import write_atomic
-from deeperradar.hwconfig.freshness_store import radar_store
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile
 from deeperradar.hwconfig.secoc import FreshnessStore
 
 from .bringup import BringupWriter, RaMaps
 from .can_bus import TrafficLog, open_bus
-from .config import EmulateConfig, RuntimeConfig
+from .config import RuntimeConfig
 from .dsp import spectra
+from .emulated import BusCloser, EmulatedRadar
 from .frame_queue import FrameQueue
 from .pipeline import Processor, RecordSink, Sink, StreamWatchdog, consume, drain_unconsumed
 from .radar_link import LinkEvent, RadarLink
@@ -149,165 +146,223 @@ def _recording_metadata(
     return meta
 
 
-def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) -> RunReport:
-    """The whole run (module doc); ``announce`` gets the one-line "configured ..." message."""
-    stats = LinkStats()
-    stop_event = threading.Event()
-    stopped_by = ["frames" if config.frames else "duration" if config.duration_s else "end"]
-    error: DeeperRadarError | None = None
+@dataclass
+class _Session:
+    """What one run has opened so far: the tear-down stops and closes it in reverse."""
+
+    config: RuntimeConfig
+    stopped_by: str
+    stats: LinkStats = field(default_factory=LinkStats)
+    stop_event: threading.Event = field(default_factory=threading.Event)
+    parts: list[tuple[str, _Closable, bool]] = field(default_factory=list)  # (what, part, fatal)
+    sinks: list[Sink] = field(default_factory=list)
+    profile: Profile | None = None
     channels: ChannelConfig | None = None
     link: RadarLink | None = None
-    started = False
-    parts: list[tuple[str, _Closable, bool]] = []  # (what, part, its close error is fatal)
-    sinks: list[Sink] = []
     model: ModelProcessor | None = None
-    queue: FrameQueue[AssembledFrame] = FrameQueue(
-        config.queue_size, on_drop=lambda _f: stats.record_drop(DropReason.QUEUE_OVERFLOW)
-    )
+    started: bool = False  # the radar may be streaming: stop it on the way out
+    queue: FrameQueue[AssembledFrame] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.queue = FrameQueue(
+            self.config.queue_size,
+            on_drop=lambda _f: self.stats.record_drop(DropReason.QUEUE_OVERFLOW),
+        )
+
+    def summary(self, error: DeeperRadarError | None) -> dict[str, Any]:
+        return _summary(self.stats, self.channels, self.link, error, self.stopped_by, self.model)
+
+
+def run(config: RuntimeConfig, announce: Callable[[str], None] | None = None) -> RunReport:
+    """The whole run (module doc); ``announce`` gets the one-line "configured ..." message."""
+    stop_condition = "frames" if config.frames else "duration" if config.duration_s else "end"
+    session = _Session(config, stop_condition)
+    error: DeeperRadarError | None = None
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         log.info("signal %d: stopping", signum)
-        stopped_by[0] = f"signal {signum}"
-        stop_event.set()
+        session.stopped_by = f"signal {signum}"
+        session.stop_event.set()
 
     with _signals_to(on_signal):
         try:
-            config.preflight()
-            export: Export | None = None
-            if config.export is not None:  # checked before anything is pushed to the radar
-                profile, export = load_export(config.export, config.profile, config.trust_key)
-                channels = export.channels
-            else:
-                profile = load_profile(config.profile or DEFAULT_PROFILE)
-                channels = _channel_config(config, profile)
-            if config.fft_threads is not None:
-                spectra.set_fft_workers(config.fft_threads)
-            receiver = UdpReceiver(
-                Reassembler(profile, None, stats=stats),
-                queue,
-                stats,
-                config.udp_port,
-                config.udp_host,
-            )
-            parts.append(("ADC receiver", receiver, False))
-            processor, sinks = stages(config, profile, channels, export)
-            if isinstance(processor, ModelProcessor):
-                model = processor
-            viz = _viz_sink(config, profile, channels, stats, model)
-            if viz is not None:
-                sinks.append(viz)
-            receiver.start()
-            if config.emulate is not None:
-                emulated = _Emulated(config, config.emulate, profile, receiver.address)
-                parts.append(("emulated radar", emulated, False))
-            bus = open_bus(config.can_interface, config.bus_channel, config.can_bitrate)
-            parts.append(("CAN bus", _BusCloser(bus), False))
-            # udp_multicast hands us our own frames back: the log keeps each one once.
-            own_echo = hands_back_own_frames(config.can_interface)
-            traffic = (
-                TrafficLog(config.can_log, own_echo=own_echo)
-                if config.can_log is not None
-                else None
-            )
-            if traffic is not None:
-                parts.append(("CAN log", traffic, True))
-            if viz is not None:  # every CAN frame into the recording too
-                traffic = viz.can_tap(traffic, own_echo)
-            if export is not None and config.can_objects:
-                sinks.append(CanObjectSink(bus, config.min_score, traffic))
-            link = RadarLink(
-                bus,
-                profile,
-                channels,
-                config.ack_timeout_s,
-                config.retries,
-                traffic_log=traffic,
-                key=config.can_key,
-                outage_budget_s=config.outage_budget_s,
-                on_rejected=stats.record_can_rejected,
-                freshness_store=(
-                    None if config.host_freshness is None else FreshnessStore(config.host_freshness)
-                ),
-            )
-            parts.append(("radar link", link, False))
-            took = link.configure()
-            receiver.set_expected(channels.rx, channels.tx)
-            started = True  # from here on the radar may be streaming: stop it on the way out
-            link.start()
-            stats.record_event(f"configured in {took * 1e3:.1f} ms")
-            if announce is not None:
-                host, port = receiver.address
-                announce(
-                    f"configured {profile.name}: rx={list(channels.rx)} "
-                    f"tx_mask=0x{channels.tx_mask:03X} verified in {took * 1e3:.1f} ms on "
-                    f"{config.can_interface}:{config.bus_channel}; receiving on udp {host}:{port}; "
-                    + (
-                        "no authentication"
-                        if config.can_key is None
-                        else f"SecOC key {config.can_key.fingerprint}"
-                    )
-                )
-                if model is not None:
-                    m = model.runner.manifest
-                    announce(
-                        f"model {m.stack} n_rx={m.n_rx} n_tx={len(m.active_tx)} {m.precision} "
-                        f"({m.onnx.file}, "
-                        f"sha256 {m.onnx.sha256[:12]}) warmed up in "
-                        f"{model.runner.warmup_s * 1e3:.1f} ms"
-                    )
-                if viz is not None and viz.live_port is not None:
-                    announce(f"foxglove: live on ws://127.0.0.1:{viz.live_port}")
-            live = link
-            consume(
-                queue,
-                stats,
-                processor,
-                sinks,
-                check=lambda: _describe(live.check()),
-                max_frames=config.frames,
-                duration_s=config.duration_s,
-                stop=stop_event.is_set,
-                watchdog=StreamWatchdog(
-                    profile.frame_period_s, config.stall_periods, config.stall_budget_s
-                ),
-            )
+            _stream(session, announce)
         except DeeperRadarError as err:
-            error, stopped_by[0] = err, "error"
+            error, session.stopped_by = err, "error"
         except KeyboardInterrupt:  # SIGINT outside the main thread's handler
-            stopped_by[0] = "signal 2"
+            session.stopped_by = "signal 2"
         finally:
-            if started and link is not None:
-                stopped = _stop_radar(link, stats, error)
-                if stopped is error:  # STOP acknowledged (started: the profile is known)
-                    # The radar sends the frame in flight after STOP: give its datagrams a
-                    # frame period to arrive, so it is accounted for, not lost at close.
-                    time.sleep(min(1.0, profile.frame_period_s))
-                error = stopped
-            for what, part, fatal in reversed(parts):
-                try:
-                    part.close()
-                except (DeeperRadarError, can.CanError, OSError, ValueError) as err:
-                    log.warning("while closing the %s: %s", what, err)
-                    if fatal and error is None:
-                        error = DeeperRadarError(f"{what}: {err}")
-            drain_unconsumed(queue, stats)
-            if error is None and stats.delivered == 0 and stopped_by[0] != STOPPED_BY_SIGINT:
-                error = StreamError("no frame was delivered")
-            summary = _summary(stats, channels, link, error, stopped_by[0], model)
-            for sink in sinks:
-                try:
-                    sink.close(summary)
-                except DeeperRadarError as err:
-                    log.error("%s", err)
-                    error = error or err
-            if config.stats_json is not None:
-                try:
-                    final = _summary(stats, channels, link, error, stopped_by[0], model)
-                    _write_json(config.stats_json, final)
-                except DeeperRadarError as err:
-                    error = error or err
-    summary = _summary(stats, channels, link, error, stopped_by[0], model)
-    return RunReport(stats, summary, error, stopped_by[0])
+            error = _tear_down(session, error)
+    return RunReport(session.stats, session.summary(error), error, session.stopped_by)
+
+
+def _what_runs(config: RuntimeConfig) -> tuple[Profile, ChannelConfig, Export | None]:
+    """The profile, the channels and the export (checked before anything is pushed)."""
+    if config.export is not None:
+        profile, export = load_export(config.export, config.profile, config.trust_key)
+        return profile, export.channels, export
+    profile = load_profile(config.profile or DEFAULT_PROFILE)
+    return profile, _channel_config(config, profile), None
+
+
+def _stream(session: _Session, announce: Callable[[str], None] | None) -> None:
+    """Open every part in order, configure and start the radar, consume until the stop."""
+    config = session.config
+    config.preflight()
+    profile, channels, export = _what_runs(config)
+    session.profile, session.channels = profile, channels
+    if config.fft_threads is not None:
+        spectra.set_fft_workers(config.fft_threads)
+    receiver = UdpReceiver(
+        Reassembler(profile, None, stats=session.stats),
+        session.queue,
+        session.stats,
+        config.udp_port,
+        config.udp_host,
+    )
+    session.parts.append(("ADC receiver", receiver, False))
+    processor, session.sinks = stages(config, profile, channels, export)
+    if isinstance(processor, ModelProcessor):
+        session.model = processor
+    viz = _viz_sink(config, profile, channels, session.stats, session.model)
+    if viz is not None:
+        session.sinks.append(viz)
+    receiver.start()
+    if config.emulate is not None:
+        emulated = EmulatedRadar(config, config.emulate, profile, receiver.address)
+        session.parts.append(("emulated radar", emulated, False))
+    bus, traffic = _open_bus(session, viz)
+    if export is not None and config.can_objects:
+        session.sinks.append(CanObjectSink(bus, config.min_score, traffic))
+    link = session.link = _radar_link(session, profile, channels, bus, traffic)
+    took = link.configure()
+    receiver.set_expected(channels.rx, channels.tx)
+    session.started = True
+    link.start()
+    session.stats.record_event(f"configured in {took * 1e3:.1f} ms")
+    if announce is not None:
+        for line in _announcements(session, profile, channels, took, receiver.address, viz):
+            announce(line)
+    consume(
+        session.queue,
+        session.stats,
+        processor,
+        session.sinks,
+        check=lambda: _describe(link.check()),
+        max_frames=config.frames,
+        duration_s=config.duration_s,
+        stop=session.stop_event.is_set,
+        watchdog=StreamWatchdog(
+            profile.frame_period_s, config.stall_periods, config.stall_budget_s
+        ),
+    )
+
+
+def _open_bus(session: _Session, viz: FoxgloveSink | None) -> tuple[can.BusABC, TrafficLog | None]:
+    """The CAN bus and the traffic log (``--can-log``, and the recording's CAN topic)."""
+    config = session.config
+    bus = open_bus(config.can_interface, config.bus_channel, config.can_bitrate)
+    session.parts.append(("CAN bus", BusCloser(bus), False))
+    # udp_multicast hands us our own frames back: the log keeps each one once.
+    own_echo = hands_back_own_frames(config.can_interface)
+    traffic = None
+    if config.can_log is not None:
+        traffic = TrafficLog(config.can_log, own_echo=own_echo)
+        session.parts.append(("CAN log", traffic, True))
+    if viz is not None:  # every CAN frame into the recording too
+        traffic = viz.can_tap(traffic, own_echo)
+    return bus, traffic
+
+
+def _radar_link(
+    session: _Session,
+    profile: Profile,
+    channels: ChannelConfig,
+    bus: can.BusABC,
+    traffic: TrafficLog | None,
+) -> RadarLink:
+    config = session.config
+    link = RadarLink(
+        bus,
+        profile,
+        channels,
+        config.ack_timeout_s,
+        config.retries,
+        traffic_log=traffic,
+        key=config.can_key,
+        outage_budget_s=config.outage_budget_s,
+        on_rejected=session.stats.record_can_rejected,
+        freshness_store=(
+            None if config.host_freshness is None else FreshnessStore(config.host_freshness)
+        ),
+    )
+    session.parts.append(("radar link", link, False))
+    return link
+
+
+def _announcements(
+    session: _Session,
+    profile: Profile,
+    channels: ChannelConfig,
+    took: float,
+    address: tuple[str, int],
+    viz: FoxgloveSink | None,
+) -> list[str]:
+    """The lines a user is told once the radar runs: what was configured, the model, the view."""
+    config, model = session.config, session.model
+    host, port = address
+    key = config.can_key
+    auth = "no authentication" if key is None else f"SecOC key {key.fingerprint}"
+    lines = [
+        f"configured {profile.name}: rx={list(channels.rx)} "
+        f"tx_mask=0x{channels.tx_mask:03X} verified in {took * 1e3:.1f} ms on "
+        f"{config.can_interface}:{config.bus_channel}; receiving on udp {host}:{port}; {auth}"
+    ]
+    if model is not None:
+        m = model.runner.manifest
+        lines.append(
+            f"model {m.stack} n_rx={m.n_rx} n_tx={len(m.active_tx)} {m.precision} "
+            f"({m.onnx.file}, sha256 {m.onnx.sha256[:12]}) warmed up in "
+            f"{model.runner.warmup_s * 1e3:.1f} ms"
+        )
+    if viz is not None and viz.live_port is not None:
+        lines.append(f"foxglove: live on ws://127.0.0.1:{viz.live_port}")
+    return lines
+
+
+def _tear_down(session: _Session, error: DeeperRadarError | None) -> DeeperRadarError | None:
+    """Stop the radar, close every part in reverse, count what was left, write the records;
+    the run's error (the first one, or one found here)."""
+    if session.started and session.link is not None:
+        stopped = _stop_radar(session.link, session.stats, error)
+        if stopped is error and session.profile is not None:  # STOP acknowledged
+            # The radar sends the frame in flight after STOP: give its datagrams a frame
+            # period to arrive, so it is accounted for, not lost at close.
+            time.sleep(min(1.0, session.profile.frame_period_s))
+        error = stopped
+    for what, part, fatal in reversed(session.parts):
+        try:
+            part.close()
+        except (DeeperRadarError, can.CanError, OSError, ValueError) as err:
+            log.warning("while closing the %s: %s", what, err)
+            if fatal and error is None:
+                error = DeeperRadarError(f"{what}: {err}")
+    drain_unconsumed(session.queue, session.stats)
+    if error is None and session.stats.delivered == 0 and session.stopped_by != STOPPED_BY_SIGINT:
+        error = StreamError("no frame was delivered")
+    summary = session.summary(error)
+    for sink in session.sinks:
+        try:
+            sink.close(summary)
+        except DeeperRadarError as err:
+            log.error("%s", err)
+            error = error or err
+    if session.config.stats_json is not None:
+        try:
+            _write_json(session.config.stats_json, session.summary(error))
+        except DeeperRadarError as err:
+            error = error or err
+    return error
 
 
 def _stop_radar(
@@ -380,46 +435,3 @@ def _signals_to(handler: Callable[[int, FrameType | None], None]) -> Iterator[No
 
 def _describe(event: LinkEvent | None) -> str | None:
     return None if event is None else str(event)  # "kind: detail[; re-pushed in N ms]"
-
-
-class _Emulated:
-    """The emulated radar of ``--emulate``: its own bus handle, CAN node and ADC streamer."""
-
-    def __init__(
-        self, config: RuntimeConfig, emu: EmulateConfig, profile: Profile, dest: tuple[str, int]
-    ) -> None:
-        source: AdcSource = (
-            ReplaySource(emu.replay, profile)
-            if emu.replay is not None
-            else SimulatedSource(profile, seed=emu.seed)
-        )
-        faults = StreamFaults(drop=emu.drop, seed=emu.seed)
-        self.streamer = AdcStreamer(profile, source, ("127.0.0.1", dest[1]), faults=faults)
-        self.bus = open_bus(config.can_interface, config.bus_channel, config.can_bitrate)
-        self.node = RadarEmulator(
-            self.bus,
-            profile,
-            self.streamer,
-            faults=EmulatorFaults(reboot_after_frames=emu.reboot_after_frames),
-            key=config.can_key,
-            # A provisioned key: the radar keeps its freshness across runs like the host.
-            freshness_file=(
-                radar_store(config.can_key).path
-                if config.can_key is not None and config.host_freshness is not None
-                else None
-            ),
-        )
-        self.node.start()
-
-    def close(self) -> None:
-        self.node.stop()
-        self.streamer.close()
-        self.bus.shutdown()
-
-
-class _BusCloser:
-    def __init__(self, bus: can.BusABC) -> None:
-        self.bus = bus
-
-    def close(self) -> None:
-        self.bus.shutdown()
