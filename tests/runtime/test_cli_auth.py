@@ -7,21 +7,18 @@ file the runtime is given); the runtime is driven through its CLI entry point.
 from __future__ import annotations
 
 import json
-import socket
 import threading
-import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import can
 import pytest
+from emulated_radar import emulated_radar
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
 from deeperradar.hwconfig.can_options import open_bus
-from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
-from deeperradar.hwconfig.emu.adc_stream import AdcStreamer
 from deeperradar.hwconfig.emu.emulator import RadarEmulator
 from deeperradar.runtime.cli import main
 
@@ -37,25 +34,12 @@ class Radar:
     key: secoc.SecOcKey
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def radar(tmp_path: Path) -> Iterator[Radar]:
     key_file = tmp_path / "radar.key"
     key = secoc.write_key(key_file)
-    channel, port = f"cli-auth-{uuid.uuid4().hex}", _free_udp_port()
-    bus = open_bus("virtual", channel)
-    streamer = AdcStreamer(MINI, SimulatedSource(MINI, seed=0), ("127.0.0.1", port))
-    emu = RadarEmulator(bus, MINI, streamer, key=secoc.load_key(key_file))
-    emu.start()
-    yield Radar(emu, channel, port, key_file, key)
-    emu.stop()
-    streamer.close()
-    bus.shutdown()
+    with emulated_radar(key=secoc.load_key(key_file)) as running:
+        yield Radar(running.emu, running.channel, running.port, key_file, key)
 
 
 def _run(radar: Radar, tmp_path: Path, *extra: str) -> tuple[int, dict[str, object]]:

@@ -10,22 +10,20 @@ from __future__ import annotations
 
 import json
 import shutil
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
+from emulated_radar import emulated_radar
 from export_fixture import fixture_graph, fixture_inputs, write_fixture_export
 
 from deeperradar.export.signing import sign_files, write_signing_key
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.channels import ChannelConfig
-from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import ExportError
 from deeperradar.runtime.bundle_trust import SIGNATURE_FILE
-from deeperradar.runtime.can_bus import open_bus
 from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.manifest import CHANNELS_FILE, MANIFEST_FILE, sha256_hex
 from deeperradar.runtime.runner import ModelRunner, load_export
@@ -111,23 +109,15 @@ def test_a_refused_model_puts_nothing_on_the_bus(tmp_path: Path) -> None:
     d = tmp_path / "export"
     write_fixture_export(d, MINI, RX)
     rewrite_rx(d)
-    channel = f"binding-{uuid.uuid4().hex}"
-    radar_bus, spy = open_bus("virtual", channel), open_bus("virtual", channel)
-    emu = RadarEmulator(radar_bus, MINI, NullStreamer())
-    emu.start()
-    try:
-        report = run(RuntimeConfig(export=d, can_channel=channel, udp_port=0, frames=1))
+    with emulated_radar(stream=False, spies=1) as radar:
+        report = run(RuntimeConfig(export=d, can_channel=radar.channel, udp_port=0, frames=1))
         assert isinstance(report.error, ExportError) and "active_rx" in str(report.error)
         heard: list[can.Message] = []
-        while (msg := spy.recv(0.05)) is not None:
+        while (msg := radar.spies[0].recv(0.05)) is not None:
             heard.append(msg)
         host_ids = {0x100, 0x101, 0x102, 0x103}
         assert not [m for m in heard if m.arbitration_id in host_ids]
-        assert emu.rx_mask == 0xFFFF
-    finally:
-        emu.stop()
-        radar_bus.shutdown()
-        spy.shutdown()
+        assert radar.emu.rx_mask == 0xFFFF
 
 
 def _sign(d: Path, key: Path) -> None:

@@ -8,20 +8,14 @@ budget the run ends with a clear `RadarOutageError`, its stats still written.
 from __future__ import annotations
 
 import json
-import socket
 import threading
-import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from emulated_radar import Radar, emulated_radar
 
 from deeperradar.hwconfig import load_profile, secoc
-from deeperradar.hwconfig.can_options import open_bus
-from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
-from deeperradar.hwconfig.emu.adc_stream import AdcStreamer
-from deeperradar.hwconfig.emu.emulator import RadarEmulator
 from deeperradar.hwconfig.errors import RadarOutageError
 from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.session import run
@@ -30,34 +24,17 @@ MINI = load_profile("mini")
 KEY = secoc.SecOcKey(bytes(range(1, 17)))
 
 
-@dataclass
-class Radar:
-    emu: RadarEmulator
-    streamer: AdcStreamer
-    channel: str
-    port: int
-
-    def power(self, on: bool) -> None:
-        """Off: silent on CAN and UDP. On: answers again (the host must re-configure it)."""
-        self.emu.faults.drop_all_status = self.emu.faults.never_ack = not on
-        if not on:
-            self.streamer.stop()
+def power(radar: Radar, on: bool) -> None:
+    """Off: silent on CAN and UDP. On: answers again (the host must re-configure it)."""
+    radar.emu.faults.drop_all_status = radar.emu.faults.never_ack = not on
+    if not on:
+        radar.streamer.stop()
 
 
 @pytest.fixture
 def radar() -> Iterator[Radar]:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
-    channel = f"outage-{uuid.uuid4().hex}"
-    bus = open_bus("virtual", channel)
-    streamer = AdcStreamer(MINI, SimulatedSource(MINI, seed=0), ("127.0.0.1", port))
-    emu = RadarEmulator(bus, MINI, streamer, key=KEY)
-    emu.start()
-    yield Radar(emu, streamer, channel, port)
-    emu.stop()
-    streamer.close()
-    bus.shutdown()
+    with emulated_radar(key=KEY) as running:
+        yield running
 
 
 def _config(radar: Radar, tmp_path: Path, frames: int, budget_s: float) -> RuntimeConfig:
@@ -74,8 +51,8 @@ def _config(radar: Radar, tmp_path: Path, frames: int, budget_s: float) -> Runti
 
 
 def test_run_rides_out_an_outage_within_the_budget(radar: Radar, tmp_path: Path) -> None:
-    off = threading.Timer(0.6, radar.power, (False,))
-    on = threading.Timer(1.8, radar.power, (True,))  # 1.2 s away: the old limit was ~0.7 s
+    off = threading.Timer(0.6, power, (radar, False))
+    on = threading.Timer(1.8, power, (radar, True))  # 1.2 s away: the old limit was ~0.7 s
     off.start()
     on.start()
     try:
@@ -92,7 +69,7 @@ def test_run_rides_out_an_outage_within_the_budget(radar: Radar, tmp_path: Path)
 
 
 def test_run_past_the_outage_budget_is_a_clear_error(radar: Radar, tmp_path: Path) -> None:
-    off = threading.Timer(0.5, radar.power, (False,))
+    off = threading.Timer(0.5, power, (radar, False))
     off.start()
     try:
         report = run(_config(radar, tmp_path, frames=1000, budget_s=0.8))

@@ -6,7 +6,6 @@ sessions); the run with a real ``deeperradar-export`` model is in ``test_no_torc
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import uuid
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from emulated_radar import emulated_radar
 from export_fixture import IMAGE_SHAPE, expected_boxes, write_fixture_export
 
 from deeperradar.hwconfig import can_codec as cc
@@ -21,9 +21,8 @@ from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import unpack_frame
 from deeperradar.hwconfig.can_objects import decode_objects
 from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
-from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
-from deeperradar.hwconfig.emu.emulator import RadarEmulator
-from deeperradar.runtime.can_bus import open_bus, read_log
+from deeperradar.hwconfig.emu.adc_stream import StreamFaults
+from deeperradar.runtime.can_bus import read_log
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.sensor_replay import SensorReplayWriter
 from deeperradar.runtime.session import run
@@ -39,13 +38,6 @@ def wire(adc: bytes, n_rx: int) -> np.ndarray:
     """Wire bytes as the graph's radar input (chirp, rx, sample, I/Q), via hwconfig.adc."""
     iq = unpack_frame(adc, MINI, n_rx)  # (C, N, R, 2)
     return np.ascontiguousarray(iq.transpose(0, 2, 1, 3))
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _objects_by_frame(log: Path) -> dict[int, tuple[np.ndarray, np.ndarray]]:
@@ -110,26 +102,16 @@ def test_export_runs_end_to_end(tmp_path: Path) -> None:
 def test_wrong_rx_frames_dropped_with_a_reason(tmp_path: Path) -> None:
     """The radar sends two frames with another Rx set: dropped (wrong_rx), never inferred."""
     write_fixture_export(tmp_path / "export", MINI, RX)
-    channel, port = uuid.uuid4().hex, _free_port()
-    radar_bus = open_bus("virtual", channel)
-    faults = StreamFaults(wrong_rx_frames=frozenset({2, 4}))
-    streamer = AdcStreamer(MINI, SimulatedSource(MINI, seed=0), ("127.0.0.1", port), faults=faults)
-    emu = RadarEmulator(radar_bus, MINI, streamer)
-    emu.start()
-    try:
+    with emulated_radar(faults=StreamFaults(wrong_rx_frames=frozenset({2, 4}))) as radar:
         report = run(
             RuntimeConfig(
                 export=tmp_path / "export",
-                can_channel=channel,
-                udp_port=port,
+                can_channel=radar.channel,
+                udp_port=radar.port,
                 frames=6,
                 boxes_out=tmp_path / "boxes.jsonl",
             )
         )
-    finally:
-        emu.stop()
-        streamer.close()
-        radar_bus.shutdown()
     assert report.error is None, report.error
     assert report.stats.drops[DropReason.WRONG_RX] == 2
     frames = [line["frame"] for line in read_boxes(tmp_path / "boxes.jsonl")]

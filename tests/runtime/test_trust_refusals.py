@@ -6,18 +6,18 @@ written, a key file whose bytes are ambiguous, a mistyped ``--freshness-file``.
 
 from __future__ import annotations
 
-import uuid
 from pathlib import Path
 
 import pytest
+from emulated_radar import emulated_radar
 from export_fixture import write_fixture_export
 
 from deeperradar.hwconfig import can_codec as cc
 from deeperradar.hwconfig import load_profile, secoc
 from deeperradar.hwconfig.emu.cli_emulator import main as emu_main
-from deeperradar.hwconfig.emu.emulator import NullStreamer, RadarEmulator
+from deeperradar.hwconfig.emu.emulator import RadarEmulator
 from deeperradar.hwconfig.errors import RadarRejectedError
-from deeperradar.runtime.can_bus import open_bus, read_log
+from deeperradar.runtime.can_bus import read_log
 from deeperradar.runtime.cli import main as run_main
 from deeperradar.runtime.config import RuntimeConfig
 from deeperradar.runtime.session import run
@@ -35,10 +35,13 @@ def test_export_for_another_profile_is_refused_before_any_state_change(
     profile is used, the radar's answer to SYNC names its own, and the run stops there,
     before the STOP that would have halted the radar. No empty boxes file stays behind."""
     write_fixture_export(tmp_path / "export", RADIAL, (0, 3, 7))
-    channel = f"profile-{uuid.uuid4().hex}"
-    radar_bus = open_bus("virtual", channel)
-    emu = RadarEmulator(radar_bus, MINI, NullStreamer(), key=key)
-    emu.start()
+    with emulated_radar(stream=False, key=key) as radar:
+        _refused_for_its_profile(radar.emu, radar.channel, tmp_path, key)
+
+
+def _refused_for_its_profile(
+    emu: RadarEmulator, channel: str, tmp_path: Path, key: secoc.SecOcKey | None
+) -> None:
     config = RuntimeConfig(
         export=tmp_path / "export",
         can_channel=channel,
@@ -48,23 +51,19 @@ def test_export_for_another_profile_is_refused_before_any_state_change(
         boxes_out=tmp_path / "boxes.jsonl",
         can_log=tmp_path / "can.asc",
     )
-    try:
-        report = run(config)
-        assert isinstance(report.error, RadarRejectedError), report.error
-        assert "the radar runs profile id 2" in str(report.error), report.error
-        assert emu.state == cc.RadarState.IDLE and emu.rejected == {}
-        sent = [
-            cc.decode(m.arbitration_id, bytes(m.data))
-            for m in read_log(tmp_path / "can.asc")
-            if m.arbitration_id == cc.frame_id("RADAR_CMD")
-        ]
-        assert sent and {cc.Command(f.int("CMD")) for f in sent} == {cc.Command.SYNC}
-        assert not (tmp_path / "boxes.jsonl").exists()  # a rerun is not blocked
-        (tmp_path / "can.asc").unlink()
-        assert "profile id" in str(run(config).error)
-    finally:
-        emu.stop()
-        radar_bus.shutdown()
+    report = run(config)
+    assert isinstance(report.error, RadarRejectedError), report.error
+    assert "the radar runs profile id 2" in str(report.error), report.error
+    assert emu.state == cc.RadarState.IDLE and emu.rejected == {}
+    sent = [
+        cc.decode(m.arbitration_id, bytes(m.data))
+        for m in read_log(tmp_path / "can.asc")
+        if m.arbitration_id == cc.frame_id("RADAR_CMD")
+    ]
+    assert sent and {cc.Command(f.int("CMD")) for f in sent} == {cc.Command.SYNC}
+    assert not (tmp_path / "boxes.jsonl").exists()  # a rerun is not blocked
+    (tmp_path / "can.asc").unlink()
+    assert "profile id" in str(run(config).error)
 
 
 @pytest.mark.parametrize("target", ["/proc/deeperradar-stats.json", "readonly"])

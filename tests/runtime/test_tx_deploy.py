@@ -4,20 +4,20 @@ echoed, an (n_T, n_R) export run against the emulated radar (in-process, real bu
 from __future__ import annotations
 
 import logging
-import socket
 import uuid
 from pathlib import Path
 
 import can_logs
 import numpy as np
 import pytest
+from emulated_radar import emulated_radar
 from export_fixture import expected_boxes, write_fixture_export
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, unpack_frame
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.emu.adc_sources import SimulatedSource, write_replay
-from deeperradar.hwconfig.emu.adc_stream import AdcStreamer, StreamFaults
+from deeperradar.hwconfig.emu.adc_stream import StreamFaults
 from deeperradar.hwconfig.emu.emulator import EmulatorFaults, NullStreamer, RadarEmulator
 from deeperradar.hwconfig.errors import FrameError
 from deeperradar.hwconfig.udp_packets import (
@@ -40,13 +40,6 @@ MINI = load_profile("mini")
 RX = (0, 3, 7, 12)
 TX = (3, 7, 11)  # Tx0 off: slots 7, 11, 15, a pattern that does not repeat
 TX_MASK = (1 << 3) | (1 << 7) | (1 << 11)
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _record(counter: int, tx_mask: int) -> bytes:
@@ -169,28 +162,18 @@ def test_frames_of_another_tx_set_are_dropped_with_a_reason(
 ) -> None:
     """The radar sends two frames transmitted by another Tx set: dropped (wrong_tx), logged."""
     write_fixture_export(tmp_path / "export", MINI, RX, tx=TX)
-    channel = uuid.uuid4().hex
-    radar_bus = open_bus("virtual", channel)
     faults = StreamFaults(wrong_tx_frames=frozenset({2, 4}))
-    port = _free_port()
-    streamer = AdcStreamer(MINI, SimulatedSource(MINI), ("127.0.0.1", port), faults=faults)
-    emu = RadarEmulator(radar_bus, MINI, streamer)
-    emu.start()
-    try:
+    with emulated_radar(faults=faults) as radar:
         with caplog.at_level(logging.WARNING, logger="deeperradar.runtime.udp_receiver"):
             report = run(
                 RuntimeConfig(
                     export=tmp_path / "export",
-                    can_channel=channel,
-                    udp_port=port,
+                    can_channel=radar.channel,
+                    udp_port=radar.port,
                     frames=6,
                     boxes_out=tmp_path / "boxes.jsonl",
                 )
             )
-    finally:
-        emu.stop()
-        streamer.close()
-        radar_bus.shutdown()
     assert report.error is None, report.error
     assert report.stats.drops[DropReason.WRONG_TX] == 2
     assert report.summary["drops"]["wrong_tx"] == 2
