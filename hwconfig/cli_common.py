@@ -40,6 +40,11 @@ def add_version_flag(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     return parser
 
 
+def module_parser(module: str, description: str) -> OneLineParser:
+    """The parser of a ``python -m MODULE`` command (an experiment): its prog, ``--version``."""
+    return add_version_flag(OneLineParser(prog=f"python -m {module}", description=description))
+
+
 def first_line(err: BaseException | str) -> str:
     """The first line of an error's text (a wrapped library message may run over several)."""
     text = str(err).strip()

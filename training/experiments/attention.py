@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from ..checkpoint import load_checkpoint
@@ -73,11 +73,9 @@ def radar_attention_variance(model: DeeperRadarModel) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(
-        prog="python -m deeperradar.training.experiments.attention",
-        description="Fig. 6 attention pictures of R+C checkpoints",
+    ap = module_parser(
+        "deeperradar.training.experiments.attention", "Fig. 6 attention pictures of R+C checkpoints"
     )
-    add_version_flag(ap)
     ap.add_argument("--runs", type=Path, default=Path("docs/results/detect/runs"))
     ap.add_argument("--names", default="RC-learned-3-s0,RC-learned-7-s0,RC-heuristic-16-s0")
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))

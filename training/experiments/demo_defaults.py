@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
@@ -288,11 +288,10 @@ def run(grid_name: str, dirs: Dirs) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(
-        prog="python -m deeperradar.training.experiments.demo_defaults",
-        description="the demo's training defaults, chosen on validation",
+    ap = module_parser(
+        "deeperradar.training.experiments.demo_defaults",
+        "the demo's training defaults, chosen on validation",
     )
-    add_version_flag(ap)
     ap.add_argument("--grid", default="demo", choices=sorted(GRIDS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/demo_defaults"))
     ap.add_argument("--work", type=Path, default=Path("runs/demo_defaults"), help="checkpoints")

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 log = logging.getLogger(__name__)
@@ -342,11 +342,10 @@ def plot(
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(
-        prog="python -m deeperradar.training.experiments.detect_vs_nrx",
-        description="detection experiments: AP vs n_R, stacks, budget",
+    ap = module_parser(
+        "deeperradar.training.experiments.detect_vs_nrx",
+        "detection experiments: AP vs n_R, stacks, budget",
     )
-    add_version_flag(ap)
     ap.add_argument("--plan", default="paper", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/detect"))
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))

@@ -34,7 +34,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, Protocol
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
@@ -448,11 +448,10 @@ def until_clock(text: str | None) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(
-        prog="python -m deeperradar.training.experiments.receiver",
-        description="the receiver question: splits, runs, statistics",
+    ap = module_parser(
+        "deeperradar.training.experiments.receiver",
+        "the receiver question: splits, runs, statistics",
     )
-    add_version_flag(ap)
     ap.add_argument("--plan", default="receiver", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/receiver"))
     ap.add_argument("--work", type=Path, default=Path("runs/receiver"), help="checkpoints")

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DataError, DeeperRadarError
 
 from .receiver import (
@@ -143,11 +143,10 @@ def splits_manifest(plan: Plan, dirs: Dirs) -> tuple[dict[str, Any], list[str], 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(
-        prog="python -m deeperradar.training.experiments.receiver_rederive",
-        description="write selection.json / splits.json again by code",
+    ap = module_parser(
+        "deeperradar.training.experiments.receiver_rederive",
+        "write selection.json / splits.json again by code",
     )
-    add_version_flag(ap)
     ap.add_argument("--plan", default="receiver", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/receiver"))
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import ConfigError, DeeperRadarError
 from deeperradar.hwconfig.files import write_atomic
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, load_profile
@@ -356,11 +356,7 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = OneLineParser(
-        prog="python -m deeperradar.training.experiments.recon_vs_nrx",
-        description=__doc__.split("\n")[0],
-    )
-    add_version_flag(ap)
+    ap = module_parser("deeperradar.training.experiments.recon_vs_nrx", __doc__.split("\n")[0])
     ap.add_argument("--profile", default=DEFAULT_PROFILE)
     ap.add_argument("--n-rx", type=int, nargs="+", default=[3, 5, 7, 9, 12, 16])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])

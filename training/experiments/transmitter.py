@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
@@ -235,11 +235,10 @@ def run_experiment(
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(
-        prog="python -m deeperradar.training.experiments.transmitter",
-        description="the transmitter question: Tx subsets and budgets",
+    ap = module_parser(
+        "deeperradar.training.experiments.transmitter",
+        "the transmitter question: Tx subsets and budgets",
     )
-    add_version_flag(ap)
     ap.add_argument("--plan", default="transmitter", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/transmitter"))
     ap.add_argument("--receiver", type=Path, default=Path(RECEIVER_RESULTS))
