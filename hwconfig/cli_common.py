@@ -42,7 +42,9 @@ def add_version_flag(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
 
 def module_parser(module: str, description: str) -> OneLineParser:
     """The parser of a ``python -m MODULE`` command (an experiment): its prog, ``--version``."""
-    return add_version_flag(OneLineParser(prog=f"python -m {module}", description=description))
+    parser = OneLineParser(prog=f"python -m {module}", description=description)
+    add_version_flag(parser)
+    return parser
 
 
 def first_line(err: BaseException | str) -> str:
