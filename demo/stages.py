@@ -149,7 +149,7 @@ def _replayed(out: Path) -> bool:
     return (out / "replay" / INDEX_NAME).exists() and (out / "replay" / TRUTH_FILE).exists()
 
 
-def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
+def _train(config: DemoConfig, out: Path, profile: Profile) -> dict[str, Any]:
     from deeperradar.training.loop import CHECKPOINT, train
     from deeperradar.training.selection import frames_for
 
@@ -167,7 +167,6 @@ def _train(config: DemoConfig, out: Path) -> dict[str, Any]:
     # Both splits' frame caches first, while this process has run no torch kernel: the cache
     # builder forks its workers, and a child forked after torch's OpenMP pool has started
     # hangs in its first parallel kernel (libgomp is not fork-safe). train() then reads them.
-    profile = load_profile(config.train.profile)
     for split in ("train", "test"):
         frames_for(config.train, profile, split, run_dir / "cache", workers)
     result = train(config.train, run_dir, resume=resume, progress=config.progress, workers=workers)
@@ -383,7 +382,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     lines = _stage_lines(config, profile)
     took: dict[str, float] = {}
     stages: list[tuple[str, str, Callable[[], Any]]] = [
-        ("training", "train_s", lambda: _train(config, out)),
+        ("training", "train_s", lambda: _train(config, out, profile)),
         ("export", "export_s", lambda: _export(config, out)),
         ("replay", "replay_s", lambda: _replay(config, out, profile)),
     ]
