@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 from pathlib import Path
 from typing import Any
 
+from record import provenance, write_results
+
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.beampattern import BeamPattern, all_patterns, pattern, proxy_best, rank
-from deeperradar.training.experiments.provenance import provenance
 from deeperradar.training.mimo import heuristic_pool
 
 REPO = Path(__file__).resolve().parents[1]
@@ -89,11 +89,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['width_rank']} of {r['of']} | {r['psl_db']:.1f} | {r['psl_rank']} of {r['of']} |"
         )
     text = "\n".join(md) + "\n"
-    result = {"profile": p.name, "rows": rows, "summary": summary,
-              "load_avg_1min": os.getloadavg()[0], "provenance": provenance()}  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "beam_pattern.json").write_text(json.dumps(result, indent=1) + "\n")
-    (args.out / "beam_pattern.md").write_text(text)
+    doc = {"provenance": provenance(threads=None), "profile": p.name, "rows": rows,
+           "summary": summary}  # fmt: skip
+    write_results("beam_pattern", doc, text, args.out)
     print(text, end="")
     return 0
 

@@ -12,20 +12,23 @@ Writes bench/results/<name>.json and <name>.md and prints the Markdown tables.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
 from typing import Any
 
+from record import provenance, write_results
+
 from deeperradar.training.eval.diagnose import QUANTITIES, matched_errors, substitution_table
-from deeperradar.training.experiments.dumps import read_dump
-from deeperradar.training.experiments.provenance import provenance
+from deeperradar.training.eval.preds import read_predictions
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def diagnose(run_dir: Path) -> dict[str, Any]:
-    preds, gts, ignore = read_dump(run_dir / "test.jsonl.gz")
+    frames = read_predictions(run_dir / "test.jsonl.gz")
+    preds, gts = [f.pred for f in frames], [f.gt for f in frames]
+    has_flags = any(f.ignore is not None for f in frames)
+    ignore = [f.ignore if f.ignore is not None else [False] * len(f.gt) for f in frames]
+    ignore = ignore if has_flags else None
     table = substitution_table(preds, gts, ignore)
     base = table["as predicted"]["ap3d"]
     lift = {q: table[q]["ap3d"] - base for q in QUANTITIES}
@@ -83,11 +86,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: no test.jsonl.gz in {', '.join(missing)}")
         return 2
     runs = [diagnose(r) for r in args.runs]
-    result = {"runs": runs, "load_avg_1min": os.getloadavg()[0], "provenance": provenance()}
-    args.out.mkdir(parents=True, exist_ok=True)
     md = markdown(runs)
-    (args.out / f"{args.name}.json").write_text(json.dumps(result, indent=1) + "\n")
-    (args.out / f"{args.name}.md").write_text(md)
+    write_results(args.name, {"provenance": provenance(threads=None), "runs": runs}, md, args.out)
     print(md, end="")
     return 0
 

@@ -34,9 +34,9 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+from record import provenance, write_results
 
 from deeperradar.runtime.runner import SessionConfig
-from deeperradar.training.experiments.provenance import provenance
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import runtime as rt_bench  # noqa: E402  (bench/runtime.py: the cached checkpoint)
@@ -228,7 +228,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    prov = provenance()
+    prov = provenance(threads="OMP_NUM_THREADS=1; one ORT intra-op thread")
     doc: dict[str, Any] = {
         "provenance": prov,
         "baseline": args.baseline,
@@ -254,10 +254,8 @@ def main() -> int:
             doc["cases"].append(case)
             print(f"n_R {n_rx}: {json.dumps(case['timing'])}", flush=True)
     doc["load_average_end"] = os.getloadavg()
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "graph_speed.json").write_text(json.dumps(doc, indent=1) + "\n")
     md = markdown(doc)
-    (args.out / "graph_speed.md").write_text(md)
+    write_results("graph_speed", doc, md, args.out)
     print(md)
     return 0
 

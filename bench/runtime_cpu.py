@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+from record import load_average, provenance, write_results
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes
@@ -65,7 +66,6 @@ from deeperradar.runtime.reassembly import AssembledFrame, Reassembler
 from deeperradar.runtime.runner import SessionConfig
 from deeperradar.runtime.stats import DropReason, LinkStats
 from deeperradar.runtime.udp_receiver import UdpReceiver
-from deeperradar.training.experiments.provenance import provenance
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import runtime as rt_bench  # noqa: E402  (bench/runtime.py: its cached exports)
@@ -526,7 +526,10 @@ def main() -> int:
     ap.add_argument("--paced-s", type=float, default=6.0, help="seconds per paced case (0: none)")
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    prov = {**provenance(), "cpu": cpu_info(), "load_average_start": os.getloadavg()}
+    prov = {
+        **provenance(threads="OMP_NUM_THREADS=1; ORT 1 and 2 (the table's columns)"),
+        "cpu": cpu_info(),
+    }
     work = Path(tempfile.mkdtemp(prefix="runtime_cpu_old_"))
     old = old_reassembler(work)
     cases = []
@@ -552,11 +555,13 @@ def main() -> int:
         for n_rx, rate in ((16, 10.0), (7, 20.0))
         if n_rx in models and args.paced_s > 0
     ]
-    prov["load_average_end"] = os.getloadavg()
     doc = {"provenance": prov, "cases": cases, "paced": paced}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "runtime_cpu.json").write_text(json.dumps(doc, indent=1) + "\n")
-    (args.out / "runtime_cpu.md").write_text(markdown(doc))
+    write_results(
+        "runtime_cpu",
+        doc,
+        markdown({**doc, "provenance": {**prov, "load_average_end": load_average()}}),
+        args.out,
+    )
     return 0
 
 

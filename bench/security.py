@@ -37,13 +37,13 @@ RESULTS = REPO / "bench" / "results"
 sys.path.insert(0, str(REPO / "tests" / "runtime"))  # the known-answer fixture exports
 
 from export_fixture import sign_fixture_export, write_fixture_export  # noqa: E402
+from record import provenance, write_results  # noqa: E402
 
 from deeperradar.export.signing import write_signing_key  # noqa: E402
 from deeperradar.hwconfig import can_codec as cc  # noqa: E402
 from deeperradar.hwconfig import load_profile, secoc  # noqa: E402
 from deeperradar.hwconfig import secoc_session as ss  # noqa: E402
 from deeperradar.hwconfig.errors import DeeperRadarError, ExportError  # noqa: E402
-from deeperradar.hwconfig.files import write_atomic  # noqa: E402
 
 MINI = load_profile("mini")
 GOOD_RX, EVIL_RX = (0, 3, 6, 9), (1, 2, 4, 5, 7)
@@ -498,14 +498,6 @@ def drill_at_rest(work: Path) -> list[Row]:
     ]
 
 
-def provenance() -> dict[str, Any]:
-    from deeperradar.training.experiments.provenance import provenance as common
-
-    meta = common(REPO)
-    meta["load_average_start"] = os.getloadavg()
-    return meta
-
-
 def table(rows: list[Row]) -> str:
     out = "| drill | through | measured | before issue 24 | test |\n|---|---|---|---|---|\n"
     for r in rows:
@@ -515,7 +507,7 @@ def table(rows: list[Row]) -> str:
 
 
 def main() -> int:
-    meta = provenance()
+    meta = provenance(threads="the libraries' defaults")
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="drsecurity-") as tmp:
         work = Path(tmp)
@@ -531,20 +523,15 @@ def main() -> int:
             drill_bad_mac_flood(),
             *drill_at_rest(work),
         ]
-    meta["load_average_end"] = os.getloadavg()
-    meta["seconds"] = round(time.perf_counter() - t0, 1)
+    seconds = round(time.perf_counter() - t0, 1)
     md = table(rows)
     print(md)
-    RESULTS.mkdir(exist_ok=True)
-    write_atomic(
-        RESULTS / "security.json", json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n"
-    )
     note = (
         f"\nbench/security.py, commit {str(meta.get('commit'))[:10]}, {meta['cpu_model']} "
         f"({meta['logical_cores']} cores), load {meta['load_average_start'][0]:.1f} at the start "
-        f"(a shared machine), {meta['seconds']} s.\n"
+        f"(a shared machine), {seconds} s.\n"
     )
-    write_atomic(RESULTS / "security.md", md + note)
+    write_results("security", {"provenance": meta, "seconds": seconds, "rows": rows}, md + note)
     return 0
 
 

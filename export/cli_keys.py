@@ -21,7 +21,7 @@ import shutil
 from pathlib import Path
 
 from deeperradar.hwconfig import secoc
-from deeperradar.hwconfig.cli_common import add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.files import write_atomic
 from deeperradar.runtime.bundle_trust import key_id, load_public_key
@@ -34,7 +34,7 @@ PROG = "deeperradar-keys"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="kind", required=True)
     s = sub.add_parser("signing", help="an Ed25519 pair for signing export bundles")
     s.add_argument("path", type=Path, help="private key file to create (PATH.pub beside it)")

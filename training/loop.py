@@ -41,12 +41,12 @@ from .dist import (
     resolve_device,
     shutdown,
 )
-from .experiments.provenance import provenance
 from .frames import FrameSet
 from .mimo import MimoDesign
 from .model import DeeperRadarModel
 from .predict import evaluate_model
 from .progress import Progress, progress_for
+from .provenance import provenance
 from .recipe import design_phase, design_temperature, lr_scale, sample_agreement
 from .selection import batch_order, check_stack_data, to_tensors
 

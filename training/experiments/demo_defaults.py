@@ -20,7 +20,6 @@ candidate ``candidates/NAME/val.jsonl.gz``, the validation predictions its AP is
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -29,11 +28,12 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
 from .. import splits
-from .receiver import read_json, write_json
+from .records import read_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -148,8 +148,8 @@ def run_candidate(c: Candidate, grid: Grid, dirs: Dirs) -> dict[str, Any]:
     from ..eval.bootstrap import bootstrap_ap
     from ..loop import mimo_summary, train
     from ..predict import predict
+    from ..provenance import provenance
     from .dumps import score_frames, write_dump
-    from .provenance import provenance
 
     done = read_json(dirs.record(c))
     if done is not None:
@@ -209,7 +209,7 @@ def _manifest(grid: Grid, dirs: Dirs) -> dict[str, Any]:
     """The splits' manifest: read after the choice is written (it hashes the test frames)."""
     from deeperradar.hwconfig.profile import load_profile
 
-    from .provenance import provenance
+    from ..provenance import provenance
 
     splits.unseal_test()
     cfg = split_config(grid)
@@ -256,7 +256,7 @@ def run(grid_name: str, dirs: Dirs) -> dict[str, Any]:
     """Every candidate (resumable), the choice, then the splits' manifest; the results."""
     import torch
 
-    from .provenance import provenance
+    from ..provenance import provenance
 
     grid = GRIDS[grid_name]
     torch.set_num_threads(1)
@@ -288,7 +288,10 @@ def run(grid_name: str, dirs: Dirs) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="the demo's training defaults, chosen on validation")
+    ap = module_parser(
+        "deeperradar.training.experiments.demo_defaults",
+        "the demo's training defaults, chosen on validation",
+    )
     ap.add_argument("--grid", default="demo", choices=sorted(GRIDS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/demo_defaults"))
     ap.add_argument("--work", type=Path, default=Path("runs/demo_defaults"), help="checkpoints")

@@ -15,7 +15,6 @@ with the n_R* marker), ``scatter.png`` (learned vs heuristic per seed), ``attent
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import sys
@@ -24,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 log = logging.getLogger(__name__)
@@ -150,7 +150,7 @@ def ensure_frames(plan: Plan, width: int, cache: Path, workers: int) -> None:
 
 # --------------------------------------------------------------------------- summaries
 def summarise_runs(runs: list[Run], metrics: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    from .provenance import paired_differences, summarise
+    from ..provenance import paired_differences, summarise
 
     def ap(r: Run, key: str = "ap3d") -> float:
         return float(metrics[r.name]["test"][key])
@@ -342,7 +342,10 @@ def plot(
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description="detection experiments: AP vs n_R, stacks, budget")
+    ap = module_parser(
+        "deeperradar.training.experiments.detect_vs_nrx",
+        "detection experiments: AP vs n_R, stacks, budget",
+    )
     ap.add_argument("--plan", default="paper", choices=sorted(PLANS))
     ap.add_argument("--out", type=Path, default=Path("docs/results/detect"))
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))
@@ -377,7 +380,7 @@ def main(argv: list[str] | None = None) -> int:
             metrics[r.name] = json.loads(f.read_text())
     import torch  # noqa: F401  (so provenance records torch's threads)
 
-    from .provenance import provenance
+    from ..provenance import provenance
 
     summary = summarise_runs(runs, metrics)
     previous = args.out / "results.json"

@@ -33,16 +33,17 @@ from typing import Any
 
 import numpy as np
 
+from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import ConfigError, DeeperRadarError
 from deeperradar.hwconfig.files import write_atomic
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, load_profile
 
 from ..mimo import N_UNIFORM, POOL_SIZE, heuristic_pool
+from ..provenance import paired_differences, provenance
+from ..provenance import summarise as _stats
 from ..recon import source_fingerprint
 from ..recon_config import ReconTrainConfig
 from ..recon_loop import load_or_build_cache, train
-from .provenance import paired_differences, provenance
-from .provenance import summarise as _stats
 
 log = logging.getLogger(__name__)
 _COMMAND = "python -m deeperradar.training.experiments.recon_vs_nrx"
@@ -355,7 +356,7 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = module_parser("deeperradar.training.experiments.recon_vs_nrx", __doc__.split("\n")[0])
     ap.add_argument("--profile", default=DEFAULT_PROFILE)
     ap.add_argument("--n-rx", type=int, nargs="+", default=[3, 5, 7, 9, 12, 16])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
