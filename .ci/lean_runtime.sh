@@ -27,7 +27,8 @@ echo "== deeperradar-run on the shipped export (emulated radar, $frames frames)"
 shipped="$("$py" -c "from importlib.resources import files; print(files('deeperradar.demo') / 'shipped_model')")"
 cd "$work"
 "$work/venv/bin/deeperradar-run" "$shipped/export" --emulate-replay "$shipped/replay" \
-    --frames "$frames" --boxes-out boxes.jsonl --stats-json stats.json --can-log can.asc
+    --frames "$frames" --boxes-out boxes.jsonl --stats-json stats.json --can-log can.asc \
+    --allow-unsigned  # the shipped export is unsigned: the explicit opt-out, said on stderr
 "$py" - "$frames" <<'PY'
 import json
 import sys

@@ -1,0 +1,175 @@
+"""Report of runs trained with the converged recipe: learning curves, test AP, paired differences.
+
+Input: run directories of ``deeperradar-train`` (``checkpoint.pt``, ``metrics.json``,
+``metrics.jsonl``) whose test predictions were dumped by ``deeperradar-eval --split test
+--dump-preds RUN/test.jsonl.gz`` (the sealed split's one logged read). Output, in ``--out``:
+
+* ``runs/<name>/`` per run: ``run.json`` (stack, mode, n_rx, seed, the configuration, the best
+  validation step, the test AP recomputed from the dump), ``metrics.jsonl`` (the learning curve,
+  the design's phase and sample/deploy agreement) and ``test.jsonl.gz`` (the dump);
+* ``results.json`` and ``table.md``: test 3D / BEV AP@0.5 (DontCare) per run with a bootstrap
+  95 % interval over test frames, and learned - heuristic at the same n_R and seed, paired on the
+  same frames;
+* ``curves.png``: validation AP against step for every run.
+
+Every choice (the step each run ends on) was made on validation; the test split is read once
+per run, through ``deeperradar-eval``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from deeperradar.hwconfig.cli_common import module_parser
+from deeperradar.hwconfig.files import write_atomic
+
+from ..checkpoint import read_payload
+from ..eval.bootstrap import bootstrap_ap
+from ..eval.preds import read_predictions
+from ..provenance import provenance
+
+MODULE = "deeperradar.training.experiments.recipe_report"
+KEYS = ("ap3d", "apbev", "ap3d_0_50", "ap3d_50_100", "apbev_0_50", "apbev_50_100")
+N_BOOT = 1000
+
+
+def describe(run: Path) -> dict[str, Any]:
+    """Name, stack, mode, n_R and seed of a run, from its checkpoint's configuration."""
+    cfg = json.loads(read_payload(run / "checkpoint.pt")["config"])
+    mimo = cfg["model"]["mimo"]
+    metrics = json.loads((run / "metrics.json").read_text())
+    n_rx = metrics["mimo"]["n_rx"]
+    stack = cfg["model"]["detector"]["stack"]
+    name = f"{stack.replace('+', '')}-{mimo['mode']}-{n_rx}-s{cfg['seed']}"
+    return {"name": name, "stack": stack, "mode": mimo["mode"], "n_rx": n_rx,
+            "rx": metrics["mimo"]["rx"], "seed": cfg["seed"], "config": cfg,
+            "best_val": metrics.get("best_val"), "weights": metrics.get("weights")}  # fmt: skip
+
+
+def _load(run: Path) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    frames = read_predictions(run / "test.jsonl.gz")
+    ignore = [np.zeros(len(f.gt), bool) if f.ignore is None else f.ignore for f in frames]
+    return [f.pred for f in frames], [f.gt for f in frames], ignore
+
+
+def _interval(entry: dict[str, Any]) -> dict[str, Any]:
+    """AP and its 95 % interval (and the paired difference with its interval, for a pair)."""
+    out = {"ap": entry["ap"], "lo": entry["ci95"][0], "hi": entry["ci95"][1]}
+    if "diff" in entry:
+        d = entry["diff"]
+        out.update(diff=d["point"], diff_lo=d["ci95"][0], diff_hi=d["ci95"][1])
+    return out
+
+
+def report(runs: list[Path], out: Path) -> dict[str, Any]:
+    """Copy the runs into ``out/runs`` and write results.json and table.md; returns the doc."""
+    rows, dumps = [], {}
+    for run in runs:
+        d = describe(run)
+        preds, gts, ignore = _load(run)
+        boot = bootstrap_ap(preds, gts, n_resamples=N_BOOT, ignore=ignore)
+        d["test"] = {k: _interval(boot[k]) for k in KEYS}
+        d["n_test_frames"] = len(gts)
+        dumps[d["name"]] = (preds, gts, ignore)
+        dest = out / "runs" / d["name"]
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in ("metrics.jsonl", "test.jsonl.gz"):
+            shutil.copyfile(run / f, dest / f)
+        write_atomic(dest / "run.json", json.dumps(d, indent=1) + "\n")
+        rows.append(d)
+    pairs = []
+    for r in rows:
+        if r["mode"] != "learned":
+            continue
+        twin = f"{r['stack'].replace('+', '')}-heuristic-{r['n_rx']}-s{r['seed']}"
+        if twin not in dumps:
+            continue
+        preds, gts, ignore = dumps[r["name"]]
+        boot = bootstrap_ap(preds, gts, n_resamples=N_BOOT, baseline=dumps[twin][0], ignore=ignore)
+        pairs.append({"learned": r["name"], "heuristic": twin,
+                      **{k: _interval(boot[k]) for k in ("ap3d", "apbev")}})  # fmt: skip
+    doc = {"provenance": provenance(), "runs": [{k: v for k, v in r.items() if k != "config"}
+                                                for r in rows], "pairs": pairs}  # fmt: skip
+    write_atomic(out / "results.json", json.dumps(doc, indent=1) + "\n")
+    write_atomic(out / "table.md", table(doc))
+    curves(runs, [r["name"] for r in rows], out / "curves.png")
+    return doc
+
+
+def _ci(e: dict[str, Any], diff: bool = False) -> str:
+    if diff:
+        return f"{e['diff']:+.1f} [{e['diff_lo']:+.1f}, {e['diff_hi']:+.1f}]"
+    return f"{e['ap']:.1f} [{e['lo']:.1f}, {e['hi']:.1f}]"
+
+
+def table(doc: dict[str, Any]) -> str:
+    lines = [
+        "Test split (DontCare protocol), AP@0.5 in percent with a bootstrap 95 % interval over",
+        f"test frames ({N_BOOT} draws). Each run ends on its best validation step.",
+        "",
+        "| run | Rx | best val step | val BEV / 3D | test BEV AP | test 3D AP | 3D 0-50 m "
+        "| 3D 50-100 m |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in doc["runs"]:
+        b, t = r["best_val"] or {}, r["test"]
+        lines.append(
+            f"| {r['name']} | {r['rx']} | {b.get('step')} | {b.get('apbev', 0):.1f} / "
+            f"{b.get('ap3d', 0):.1f} | {_ci(t['apbev'])} | {_ci(t['ap3d'])} | "
+            f"{_ci(t['ap3d_0_50'])} | {_ci(t['ap3d_50_100'])} |"
+        )
+    if doc["pairs"]:
+        lines += ["", "Learned - heuristic, same n_R and seed, paired on the same test frames:", "",
+                  "| learned | heuristic | BEV AP diff [95 %] | 3D AP diff [95 %] |",
+                  "|---|---|---|---|"]  # fmt: skip
+        for p in doc["pairs"]:
+            lines.append(f"| {p['learned']} | {p['heuristic']} | {_ci(p['apbev'], True)} | "
+                         f"{_ci(p['ap3d'], True)} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def curves(runs: list[Path], names: list[str], path: Path) -> None:
+    """Validation BEV and 3D AP against step, one line per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
+    for run, name in zip(runs, names, strict=True):
+        recs = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
+        val = [r for r in recs if "val" in r]
+        steps = [r["step"] for r in val]
+        for ax, key in zip(axes, ("apbev", "ap3d"), strict=True):
+            ax.plot(steps, [r["val"][key] for r in val], marker="o", ms=3, label=name)
+    for ax, title in zip(axes, ("validation BEV AP@0.5", "validation 3D AP@0.5"), strict=True):
+        ax.set_title(title)
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = module_parser(MODULE, __doc__.splitlines()[0])
+    ap.add_argument("runs", type=Path, nargs="+", help="deeperradar-train run directories")
+    ap.add_argument("--out", type=Path, default=Path("docs/results/recipe"))
+    args = ap.parse_args(argv)
+    missing = [str(r) for r in args.runs if not (r / "test.jsonl.gz").is_file()]
+    if missing:
+        ap.error(f"no test.jsonl.gz (deeperradar-eval --dump-preds) in {', '.join(missing)}")
+    doc = report(args.runs, args.out)
+    sys.stdout.write(table(doc))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
