@@ -42,13 +42,13 @@ from .dist import (
     shutdown,
 )
 from .frames import FrameSet
-from .mimo import MimoDesign
 from .model import DeeperRadarModel
 from .predict import evaluate_model
 from .progress import Progress, progress_for
 from .provenance import provenance
 from .recipe import design_phase, design_temperature, lr_scale, sample_agreement
 from .selection import batch_order, check_stack_data, to_tensors
+from .train_step import TrainStep, designs, mimo_summary
 
 log = logging.getLogger(__name__)
 
@@ -57,49 +57,6 @@ ACCESS_LOG = "access.jsonl"  # the run's split reads (training.splits)
 BEST = "best.pt"  # the weights of the best validation step (``val_every``)
 METRICS = "metrics.jsonl"
 VAL_KEYS = ("apbev", "ap3d", "apbev_0_50", "apbev_50_100", "ap3d_0_50", "ap3d_50_100")
-
-
-# --------------------------------------------------------------------------- the step
-class TrainStep(nn.Module):
-    """The whole differentiable step as one module, so DDP can wrap it."""
-
-    def __init__(self, model: DeeperRadarModel) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(
-        self, rd: Tensor | None, image: Tensor | None, lidar: Tensor | None
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        feats = [x for x in (rd, image, lidar) if x is not None]
-        b = feats[0].shape[0]
-        radar = self.model.frontend is not None
-        mask = self.model.mimo(1).expand(b, -1) if radar else None
-        tx_mask = self.model.tx_mask(b) if radar else None
-        heat, reg = self.model(rd, image, lidar, mask, tx_mask)
-        return heat, reg, self.model.budget_loss()
-
-
-def mimo_summary(model: DeeperRadarModel) -> dict[str, Any]:
-    """The Rx design's state (mode, kappa, kept Rx, scores), with the Tx design's under "tx"
-    when the model has one."""
-    out = _design_summary(model.mimo, "n_rx", "rx")
-    if model.mimo_tx is not None:
-        out["tx"] = _design_summary(model.mimo_tx, "n_tx", "tx")
-    return out
-
-
-def _design_summary(m: MimoDesign, n_key: str, list_key: str) -> dict[str, Any]:
-    return {
-        "mode": m.config.mode,
-        "kappa": float(m.kappa().detach()),
-        n_key: m.n_deploy() if m.learned else len(m.selected_rx()),
-        list_key: m.selected_rx(),
-        "log_alpha": [round(float(v), 4) for v in m.log_alpha.detach()],
-    }
-
-
-def _designs(model: DeeperRadarModel) -> list[MimoDesign]:
-    return [d for d in (model.mimo, model.mimo_tx) if d is not None]
 
 
 # --------------------------------------------------------------------------- training
@@ -276,15 +233,15 @@ def _build(
     torch.manual_seed(config.seed)
     model = DeeperRadarModel(profile, config.model).to(device)
     if model.frontend is None:  # no radar: the design modules have nothing to learn from
-        for design in _designs(model):
+        for design in designs(model):
             for p in design.parameters():
                 p.requires_grad_(False)
     step_module: nn.Module = TrainStep(model)
     if ctx.enabled:
         step_module = nn.parallel.DistributedDataParallel(step_module)
-    design_ids = {id(p) for d in _designs(model) for p in d.parameters()}
+    design_ids = {id(p) for d in designs(model) for p in d.parameters()}
     det_params = [p for p in model.parameters() if id(p) not in design_ids and p.requires_grad]
-    mimo_params = [p for d in _designs(model) for p in d.parameters() if p.requires_grad]
+    mimo_params = [p for d in designs(model) for p in d.parameters() if p.requires_grad]
     groups: list[dict[str, Any]] = [{"params": det_params, "lr": config.lr}]
     if mimo_params:
         groups.append({"params": mimo_params, "lr": config.lr_mimo})
@@ -306,7 +263,7 @@ def _set_phase(run: _Run, config: TrainConfig, step: int) -> None:
         design_frozen = i == 1 and phase != "learn"
         group["lr"] = 0.0 if design_frozen else run.base_lr[i] * scale
     tau = design_temperature(config, step)
-    for design in _designs(run.model):
+    for design in designs(run.model):
         design.tau = tau
         design.noise = tau / config.tau_start if design.config.anneal_noise else 1.0
         design.deployed = phase == "hard"
@@ -333,7 +290,7 @@ def _step(
     terms = {"focal": focal_sum(heat, b["heat"]), "l1": l1_sum(reg, b["reg"], b["regmask"])}
     # DDP averages gradients over ranks: scale the local share so the sum is the global loss.
     task = total_loss(terms, n_pos, config.reg_weight) * ctx.world
-    in_budget = any(d.config.mode == "budget" for d in _designs(model))
+    in_budget = any(d.config.mode == "budget" for d in designs(model))
     loss = task + (budget if in_budget else 0.0 * budget)
     run.opt.zero_grad(set_to_none=True)
     loss.backward()

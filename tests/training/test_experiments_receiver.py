@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from deeperradar.training import loop, selection, splits
+from deeperradar.training import selection, splits
 from deeperradar.training.experiments import receiver, receiver_plan
 from deeperradar.training.experiments.dumps import ap_of_dump, compact, score_frames, write_dump
 from deeperradar.training.experiments.receiver_plan import Plan
@@ -54,8 +54,8 @@ def reads(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, str]]:
         events.append(("chose", what))
         real_save(dirs, sel, what)
 
-    monkeypatch.setattr(loop, "frames_for", frames_for)  # the loop's own reads
-    monkeypatch.setattr(selection, "frames_for", frames_for)  # everyone else's
+    # everyone's reads, the loop's included (it reads through splits.load_split)
+    monkeypatch.setattr(selection, "frames_for", frames_for)
     monkeypatch.setattr(selection, "dataset_for", dataset_for)
     monkeypatch.setattr(receiver, "save_selection", save)
     yield events

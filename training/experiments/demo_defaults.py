@@ -146,9 +146,10 @@ def run_candidate(c: Candidate, grid: Grid, dirs: Dirs) -> dict[str, Any]:
     """Train one candidate as the demo would (or read it back) and score it on validation."""
     from ..checkpoint import load_checkpoint
     from ..eval.bootstrap import bootstrap_ap
-    from ..loop import mimo_summary, train
+    from ..loop import train
     from ..predict import predict
     from ..provenance import provenance
+    from ..train_step import mimo_summary
     from .dumps import score_frames, write_dump
 
     done = read_json(dirs.record(c))

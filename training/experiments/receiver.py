@@ -194,7 +194,8 @@ def train_run(
     from deeperradar.hwconfig.profile import load_profile
 
     from ..checkpoint import load_checkpoint
-    from ..loop import mimo_summary, train
+    from ..loop import train
+    from ..train_step import mimo_summary
 
     path = dirs.work / "pilot" / run.name / "val.json" if purpose == "select" else dirs.result(run)
     done = read_json(path)
