@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from point_targets import point_targets
 from tolerances import U32, Bound, assert_within, gamma, ra_reference
 
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import quantize, to_complex
-from deeperradar.hwconfig.physics import Scatterers, simulate_adc
+from deeperradar.hwconfig.physics import simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import log_compress, range_azimuth
 
@@ -25,12 +26,7 @@ pytestmark = pytest.mark.numeric
 def _adc(p: Profile, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     k = 6
-    scat = Scatterers(
-        range_m=rng.uniform(5.0, 0.9 * p.max_range_m, k),
-        azimuth_rad=np.arcsin(rng.uniform(-0.45, 0.45, k)),
-        velocity_mps=rng.uniform(-0.8, 0.8, k) * p.slot_velocity_mps,
-        amplitude=rng.uniform(20.0, 300.0, k) * np.exp(2j * np.pi * rng.random(k)),
-    )
+    scat = point_targets(p, rng, k)
     iq = quantize(simulate_adc(p, scat, rx=list(RX), noise_std=3.0, rng=rng), p)
     return to_complex(iq)
 

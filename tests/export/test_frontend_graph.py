@@ -13,13 +13,14 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from point_targets import point_targets
 from tolerances import assert_within, ra_reference
 
 from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.export.graph_passes import optimise
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import pack_frame, quantize, to_complex
-from deeperradar.hwconfig.physics import Scatterers, simulate_adc
+from deeperradar.hwconfig.physics import simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import ceiling_db, log_compress, range_azimuth
 from deeperradar.training.frontend import RadarFrontend
@@ -35,12 +36,7 @@ def _frame(p: Profile, seed: int) -> np.ndarray:
     """Quantised int16 I/Q (C, N, 16, 2) of a few point targets."""
     rng = np.random.default_rng(seed)
     k = 6
-    scat = Scatterers(
-        range_m=rng.uniform(5.0, 0.9 * p.max_range_m, k),
-        azimuth_rad=np.arcsin(rng.uniform(-0.45, 0.45, k)),
-        velocity_mps=rng.uniform(-0.8, 0.8, k) * p.slot_velocity_mps,
-        amplitude=rng.uniform(20.0, 300.0, k) * np.exp(2j * np.pi * rng.random(k)),
-    )
+    scat = point_targets(p, rng, k)
     return quantize(simulate_adc(p, scat, noise_std=3.0, rng=rng), p)
 
 

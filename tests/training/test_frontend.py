@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from point_targets import point_targets
 from tolerances import Bound, assert_within, ra_reference, rd_reference
 
 from deeperradar.hwconfig import load_profile
@@ -24,12 +25,7 @@ def _frame(profile_name: str, seed: int = 0) -> tuple[object, np.ndarray]:
     p = load_profile(profile_name)
     rng = np.random.default_rng(seed)
     k = 5
-    scat = Scatterers(
-        range_m=rng.uniform(5.0, 0.9 * p.max_range_m, k),
-        azimuth_rad=np.arcsin(rng.uniform(-0.45, 0.45, k)),
-        velocity_mps=rng.uniform(-0.8, 0.8, k) * p.slot_velocity_mps,
-        amplitude=rng.uniform(20.0, 300.0, k) * np.exp(2j * np.pi * rng.random(k)),
-    )
+    scat = point_targets(p, rng, k)
     return p, simulate_adc(p, scat, noise_std=3.0, rng=rng)
 
 

@@ -49,7 +49,15 @@ def describe(run: Path) -> dict[str, Any]:
     name = f"{stack.replace('+', '')}-{mimo['mode']}-{n_rx}-s{cfg['seed']}"
     return {"name": name, "stack": stack, "mode": mimo["mode"], "n_rx": n_rx,
             "rx": metrics["mimo"]["rx"], "seed": cfg["seed"], "config": cfg,
-            "best_val": metrics.get("best_val"), "weights": metrics.get("weights")}  # fmt: skip
+            "best_val": metrics.get("best_val"), "weights": metrics.get("weights"),
+            "train_provenance": _portable(metrics.get("provenance"))}  # fmt: skip
+
+
+def _portable(prov: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A run's provenance without the machine path of the checkout it trained in."""
+    if prov is None or not str(prov.get("git_dir", "")).startswith("/"):
+        return prov
+    return {**prov, "git_dir": Path(prov["git_dir"]).name}
 
 
 def _load(run: Path) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
