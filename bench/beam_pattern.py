@@ -33,7 +33,8 @@ def learned_subsets(run_dirs: list[Path]) -> dict[int, list[tuple[str, tuple[int
     out: dict[int, list[tuple[str, tuple[int, ...]]]] = {}
     for d in run_dirs:
         for f in sorted(d.glob("*learned*/run.json")):
-            rx = tuple(json.loads(f.read_text())["mimo"]["rx"])
+            rec = json.loads(f.read_text())  # the experiments' run.json, or the recipe report's
+            rx = tuple(rec["mimo"]["rx"] if "mimo" in rec else rec["rx"])
             out.setdefault(len(rx), []).append((f"{d.parent.name}/{f.parent.name}", rx))
     return out
 

@@ -6,7 +6,8 @@ Input: run directories of ``deeperradar-train`` (``checkpoint.pt``, ``metrics.js
 
 * ``runs/<name>/`` per run: ``run.json`` (stack, mode, n_rx, seed, the configuration, the best
   validation step, the test AP recomputed from the dump), ``metrics.jsonl`` (the learning curve,
-  the design's phase and sample/deploy agreement) and ``test.jsonl.gz`` (the dump);
+  the design's phase and sample/deploy agreement), ``test.jsonl.gz`` (the dump) and
+  ``access.jsonl`` (the run's logged split reads);
 * ``results.json`` and ``table.md``: test 3D / BEV AP@0.5 (DontCare) per run with a bootstrap
   95 % interval over test frames, and learned - heuristic at the same n_R and seed, paired on the
   same frames;
@@ -87,8 +88,9 @@ def report(runs: list[Path], out: Path) -> dict[str, Any]:
         dumps[d["name"]] = (preds, gts, ignore)
         dest = out / "runs" / d["name"]
         dest.mkdir(parents=True, exist_ok=True)
-        for f in ("metrics.jsonl", "test.jsonl.gz"):
-            shutil.copyfile(run / f, dest / f)
+        for f in ("metrics.jsonl", "test.jsonl.gz", "access.jsonl"):
+            if (run / f).is_file():  # access.jsonl: the run's logged split reads
+                shutil.copyfile(run / f, dest / f)
         write_atomic(dest / "run.json", json.dumps(d, indent=1) + "\n")
         rows.append(d)
     pairs = []
