@@ -48,7 +48,7 @@ def substitute(
     """The predictions with ``quantity`` taken from their nearest ground-truth box."""
     if quantity not in QUANTITIES:
         raise ValueError(f"quantity must be one of {tuple(QUANTITIES)}, got {quantity!r}")
-    cols, gcols = QUANTITIES[quantity]
+    cols, gcols = (np.asarray(c, dtype=np.int64) for c in QUANTITIES[quantity])
     out = []
     for p, g in zip(preds, gts, strict=True):
         p = np.array(p, dtype=np.float64).reshape(-1, 8)
