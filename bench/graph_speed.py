@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+from ort_profile import op_summary
 from record import provenance, write_results
 
 from deeperradar.runtime.runner import SessionConfig
@@ -50,17 +51,6 @@ CPU_FLAGS = ("avx2", "avx512f", "avx512bw", "avx512_bf16", "avx512_vnni", "avx_v
 def _cpu() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
-
-
-def cpu_flags() -> dict[str, bool]:
-    """The precision-relevant instruction sets this CPU reports (``/proc/cpuinfo``)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return {}
-    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
-    have = set(line.split(":", 1)[-1].split())
-    return {flag: flag in have for flag in CPU_FLAGS}
 
 
 def baseline_tree(commit: str, into: Path) -> Path:
@@ -155,29 +145,13 @@ def op_profile(model: bytes, repeats: int) -> dict[str, Any]:
         for _ in range(repeats + 1):
             sess.run(None, feeds)
         events = json.loads(Path(sess.end_profiling()).read_text())
-    times: dict[str, list[float]] = defaultdict(list)
-    meta: dict[str, tuple[str, list[Any]]] = {}
-    for e in events:
-        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
-            name = e["name"][: -len("_kernel_time")]
-            times[name].append(e["dur"] / 1e3)
-            shapes = [next(iter(d.values())) for d in e["args"].get("output_type_shape", [])]
-            meta[name] = (e["args"].get("op_name", "?"), shapes[:1])
-    per = {n: statistics.median(v[1:] or v) for n, v in times.items()}  # first run: warm-up
-    by_type: dict[str, float] = defaultdict(float)
-    for n, ms in per.items():
-        by_type[meta[n][0]] += ms
-    top = sorted(per.items(), key=lambda kv: -kv[1])[:12]
-    return {
-        "kernel_sum_ms": sum(per.values()),
-        "by_op_type_ms": dict(sorted(by_type.items(), key=lambda kv: -kv[1])),
-        "top_ops": [{"node": n, "op": meta[n][0], "output": meta[n][1], "ms": ms} for n, ms in top],
-    }
+    return op_summary(events)
 
 
 def markdown(doc: dict[str, Any]) -> str:
     prov = doc["provenance"]
-    flags = ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in doc["cpu_flags"].items())
+    have = set(prov.get("cpu_flags", []))  # the shared provenance's kernel flags
+    flags = ", ".join(f"{k} {'yes' if k in have else 'no'}" for k in CPU_FLAGS)
     lines = [
         f"Exported radial R graph, this tree (commit {str(prov['commit'])[:7]}"
         f"{', dirty' if prov['dirty'] else ''}) vs commit {doc['baseline']}, ONNX Runtime "
@@ -234,7 +208,6 @@ def main() -> int:
         "baseline": args.baseline,
         "rounds": args.rounds,
         "onnxruntime": ort.__version__,
-        "cpu_flags": cpu_flags(),
         "load_average_start": os.getloadavg(),
         "cases": [],
     }

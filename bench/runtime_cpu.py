@@ -40,12 +40,12 @@ import tempfile
 import threading
 import time
 import zlib
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+from ort_profile import op_summary
 from record import load_average, provenance, write_results
 
 from deeperradar.hwconfig import load_profile
@@ -414,24 +414,7 @@ def ort_ops(model: bytes, repeats: int) -> dict[str, Any]:
         for _ in range(repeats + 1):
             sess.run(None, feeds)
         events = json.loads(Path(sess.end_profiling()).read_text())
-    times: dict[str, list[float]] = defaultdict(list)
-    meta: dict[str, tuple[str, list[Any]]] = {}
-    for e in events:
-        if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
-            name = e["name"][: -len("_kernel_time")]
-            times[name].append(e["dur"] / 1e3)
-            shapes = [next(iter(d.values())) for d in e["args"].get("output_type_shape", [])]
-            meta[name] = (e["args"].get("op_name", "?"), shapes[:1])
-    per = {n: statistics.median(v[1:] or v) for n, v in times.items()}
-    by_type: dict[str, float] = defaultdict(float)
-    for n, ms in per.items():
-        by_type[meta[n][0]] += ms
-    top = sorted(per.items(), key=lambda kv: -kv[1])[:12]
-    return {
-        "kernel_sum_ms": sum(per.values()),
-        "by_op_type_ms": dict(sorted(by_type.items(), key=lambda kv: -kv[1])),
-        "top_ops": [{"node": n, "op": meta[n][0], "output": meta[n][1], "ms": ms} for n, ms in top],
-    }
+    return op_summary(events)
 
 
 def markdown(doc: dict[str, Any]) -> str:
