@@ -70,9 +70,6 @@ class Bound:
     value: F64
     why: str
 
-    def __add__(self, other: Bound) -> Bound:
-        return Bound(self.value + other.value, f"{self.why} + {other.why}")
-
 
 def assert_within(
     actual: npt.ArrayLike,
@@ -209,13 +206,11 @@ def ra_reference(
     tx: tuple[int, ...] | None = None,
     weights: npt.ArrayLike | None = None,
     method: str = "gap",
-    full_tx_gap: bool = False,
 ) -> RaReference:
     """The float64 RA chain (DESIGN 3.3) of complex ADC (C, N, len(rx)) with its float32 bound.
 
     ``tx``: the Tx that transmitted (all when None); ``weights``: soft Rx mask values of the
-    listed Rx (1 when None); ``full_tx_gap``: test the profile's gap although ``tx`` is a subset
-    (the training twin, whose data has every Tx transmitting). Accumulation lengths are those
+    listed Rx (1 when None). Accumulation lengths are those
     of the longest form any implementation uses (the graph's factored DFTs, its dense DC side
     path, a GEMM over the kept virtual channels).
     """
@@ -248,7 +243,7 @@ def ra_reference(
         pick = lo_mag = hi_mag = mag
         undecided = 0
     elif method == "gap":
-        gap_slots = p.empty_slots if full_tx_gap else empty_slots(p, tx_idx)
+        gap_slots = empty_slots(p, tx_idx)
         amp = np.abs(rd)  # (C, n_range, R)
         power = np.einsum("cir,r->ci", amp**2, m**2)
         d_power = np.einsum("cir,r->ci", 2.0 * amp * d_rd + d_rd**2, m**2)
