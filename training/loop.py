@@ -148,10 +148,11 @@ def _train(
         done = step + 1
         if done % config.log_every == 0 or done == config.steps:
             _log_step(run, config, out, done, task, terms, ctx, (step + 1 - start_step), t0)
-        if val_frames is not None and (done % config.val_every == 0 or done == config.steps):
-            _validate(run, config, out, done, val_frames, device)
-        if config.val_every and ctx.enabled:
-            barrier(ctx)
+        if config.val_every and (done % config.val_every == 0 or done == config.steps):
+            if val_frames is not None:  # the main rank scores; the others wait for it
+                _validate(run, config, out, done, val_frames, device)
+            if ctx.enabled:
+                barrier(ctx)
         if done % config.checkpoint_every == 0 and done != config.steps:
             _save(run, config, out, done, {}, ctx)
         if bar is not None:
