@@ -35,10 +35,22 @@ def _rate(run: Path) -> float:
     return frames / (last["elapsed_s"] - first["elapsed_s"])
 
 
-def measure(stack: str, steps: int, cache: Path, work: Path, world: int, threads: int) -> float:
+def measure(
+    stack: str,
+    steps: int,
+    cache: Path,
+    work: Path,
+    world: int,
+    threads: int,
+    extra: tuple[str, ...] = (),
+    tag: str = "",
+) -> float:
+    """frames/s of one short ``deeperradar-train`` run (``extra``: more flags; ``tag`` names
+    its run directory)."""
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    out = work / f"{stack.replace('+', '')}-w{world}-t{threads}"
+    out = work / f"{stack.replace('+', '')}-w{world}-t{threads}{tag}"
     args = [
+        *extra,
         *COMMON,
         "--stack",
         stack,

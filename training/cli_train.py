@@ -113,6 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path, required=True, help="run directory")
     ap.add_argument("--cache-dir", type=Path, default=None, help="frame cache (default OUT/cache)")
     ap.add_argument("--resume", action="store_true", help="continue the run in --out")
+    ap.add_argument(
+        "--no-ra-cache",
+        action="store_true",
+        help="run the radar front-end at every step even while the masks are fixed",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return add_version_flag(ap)
 
@@ -219,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
             resume=args.resume,
             progress=not args.quiet,
             workers=args.workers,
+            ra_cache=not args.no_ra_cache,
         )
     except DeeperRadarError as err:
         return fail("deeperradar-train", err)

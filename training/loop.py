@@ -46,6 +46,7 @@ from .model import DeeperRadarModel
 from .predict import evaluate_model
 from .progress import Progress, progress_for
 from .provenance import provenance
+from .ra_cache import RaMapCache, fixed_masks
 from .recipe import design_phase, design_temperature, lr_scale, sample_agreement
 from .selection import batch_order, check_stack_data, to_tensors
 from .train_step import TrainStep, designs, mimo_summary
@@ -84,8 +85,12 @@ def train(
     workers: int = 1,
     evaluate_at_end: bool = True,
     on_step: Callable[[int], None] | None = None,
+    ra_cache: bool = True,
 ) -> RunResult:
-    """Train one run into ``out_dir`` (checkpoint.pt, metrics.jsonl, metrics.json)."""
+    """Train one run into ``out_dir`` (checkpoint.pt, metrics.jsonl, metrics.json).
+
+    ``ra_cache``: while the masks are fixed, read each frame's RA map from a cache computed
+    once (``training.ra_cache``) instead of running the front-end at every step."""
     ctx = init_distributed(config.device)
     try:
         return _train(
@@ -98,6 +103,7 @@ def train(
             evaluate_at_end,
             on_step,
             ctx,
+            ra_cache,
         )
     finally:
         shutdown(ctx)
@@ -113,6 +119,7 @@ def _train(
     evaluate_at_end: bool,
     on_step: Callable[[int], None] | None,
     ctx: DistContext,
+    ra_cache: bool,
 ) -> RunResult:
     """The run's stages: open the run directory, build, loop the steps, finish."""
     device = resolve_device(config.device, ctx)
@@ -137,6 +144,8 @@ def _train(
         if own_log:
             splits.set_access_log(None)
     run = _build(config, profile, device, ctx, payload)
+    if ra_cache:
+        run.ra_cache = RaMapCache(train_frames)
     if ctx.is_main:
         _truncate_metrics(out / METRICS, start_step)
     bar: Progress | None = None
@@ -179,6 +188,7 @@ class _Run:
     opt: torch.optim.Optimizer
     base_lr: list[float]
     best: dict[str, Any]
+    ra_cache: RaMapCache | None = None  # the fixed masks' RA maps (``training.ra_cache``)
 
 
 def _open_run(
@@ -284,8 +294,10 @@ def _step(
     _set_phase(run, config, step)
     idx = batch_order(config.seed, step, config.batch_size, len(frames))
     n_pos = float(frames.regmask[np.sort(idx)].sum())  # centres in the global batch
-    b = to_tensors(frames, idx[ctx.rank :: ctx.world], model, device)
-    heat, reg, budget = run.step_module(b["rd"], b["image"], b["lidar"])
+    local = idx[ctx.rank :: ctx.world]
+    ra = None if run.ra_cache is None else run.ra_cache.lookup(model, local, device)
+    b = to_tensors(frames, local, model, device, with_rd=ra is None)
+    heat, reg, budget = run.step_module(b["rd"], b["image"], b["lidar"], ra)
     if b["heat"] is None or b["reg"] is None or b["regmask"] is None:
         raise ConfigError("training frames carry no heat-map or box targets")
     terms = {"focal": focal_sum(heat, b["heat"]), "l1": l1_sum(reg, b["reg"], b["regmask"])}
@@ -331,6 +343,7 @@ def _log_step(
         "phase": design_phase(config, done - 1),
         "frames_per_s": steps_here * config.batch_size / max(elapsed, 1e-9),
         "elapsed_s": elapsed,
+        "ra_cached": run.ra_cache is not None and fixed_masks(model) is not None,
     }
     if model.mimo.learned:
         rec["agree"] = sample_agreement(model.mimo)

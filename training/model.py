@@ -144,14 +144,17 @@ class DeeperRadarModel(nn.Module):
         mask: Tensor | None,
         tx_mask: Tensor | None = None,
         transmitted: Sequence[int] | None = None,
+        radar_map: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """Heat (B, 1, A', N') and regression (B, 8, A', N') from cached range-Doppler cubes
         (B, N, C, R), uint8 images (B, H, W, 3), pillar grids (B, 4, A, N), an Rx mask (B, R)
         and a Tx mask (B, T) or None for all Tx — None where the stack does not use the
         sensor. ``transmitted``: the Tx the radar ran when the cubes come from a deployed
-        radar (None: all Tx, the simulated training data)."""
-        radar = None
-        if self.frontend is not None:
+        radar (None: all Tx, the simulated training data). ``radar_map``: the normalised RA
+        maps (B, A, N) already computed for fixed masks (``training.ra_cache``), used instead
+        of ``rd`` and the masks."""
+        radar = radar_map
+        if self.frontend is not None and radar is None:
             if rd is None or mask is None:
                 raise ConfigError(f"stack {self.stack!r} needs range-Doppler cubes and a mask")
             radar = self.radar_input_rd(rd, mask, tx_mask, transmitted)

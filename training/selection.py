@@ -135,9 +135,14 @@ def batch_order(seed: int, step: int, batch: int, n_frames: int) -> np.ndarray:
 
 
 def to_tensors(
-    frames: FrameSet, idx: Sequence[int] | np.ndarray, model: DeeperRadarModel, device: torch.device
+    frames: FrameSet,
+    idx: Sequence[int] | np.ndarray,
+    model: DeeperRadarModel,
+    device: torch.device,
+    with_rd: bool = True,
 ) -> dict[str, Tensor | None]:
-    """The model inputs and targets of frames ``idx`` (None for sensors the stack skips)."""
+    """The model inputs and targets of frames ``idx`` in ascending frame order (None for
+    sensors the stack skips; no range-Doppler cubes with ``with_rd=False``)."""
     idx = np.sort(np.asarray(idx))  # memory-mapped reads in order
     det = model.config.detector
 
@@ -145,7 +150,7 @@ def to_tensors(
         return torch.from_numpy(np.ascontiguousarray(a[idx])).to(device)
 
     return {
-        "rd": t(frames.rd) if det.has_radar else None,
+        "rd": t(frames.rd) if det.has_radar and with_rd else None,
         "image": t(frames.image) if det.has_camera else None,
         "lidar": t(frames.lidar) if det.has_lidar else None,
         "heat": t(frames.heat)[:, None],

@@ -22,14 +22,20 @@ class TrainStep(nn.Module):
         self.model = model
 
     def forward(
-        self, rd: Tensor | None, image: Tensor | None, lidar: Tensor | None
+        self,
+        rd: Tensor | None,
+        image: Tensor | None,
+        lidar: Tensor | None,
+        radar_map: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor]:
-        feats = [x for x in (rd, image, lidar) if x is not None]
+        """``radar_map``: the batch's RA maps for fixed masks (``training.ra_cache``), in
+        place of ``rd``; the masks are then neither sampled nor applied here."""
+        feats = [x for x in (rd, image, lidar, radar_map) if x is not None]
         b = feats[0].shape[0]
-        radar = self.model.frontend is not None
+        radar = self.model.frontend is not None and radar_map is None
         mask = self.model.mimo(1).expand(b, -1) if radar else None
         tx_mask = self.model.tx_mask(b) if radar else None
-        heat, reg = self.model(rd, image, lidar, mask, tx_mask)
+        heat, reg = self.model(rd, image, lidar, mask, tx_mask, radar_map=radar_map)
         return heat, reg, self.model.budget_loss()
 
 
