@@ -5,10 +5,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+from deeperradar.hwconfig.errors import DataError
 from deeperradar.training.cli_eval import main as eval_main
 from deeperradar.training.cli_train import main as train_main
+from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.eval.preds import ap_from_dump
 from deeperradar.training.experiments.recipe_report import main as report_main
+from deeperradar.training.experiments.recipe_report import pooled
 
 TINY = ["--n-train", "8", "--n-val", "4", "--n-test", "6", "--width", "8", "--batch-size", "2"]
 TINY += ["--steps", "4", "--val-every", "2", "--keep-best", "--quiet"]
@@ -36,4 +42,47 @@ def test_two_runs_give_a_paired_table_recomputable_from_the_dumps(tmp_path: Path
         assert r["test"]["ap3d"]["ap"] == again["ap3d"]  # the table is the dump's AP
         assert (report / "runs" / r["name"] / "run.json").is_file()
     assert "Learned - heuristic" in (report / "table.md").read_text()
+    (pair,) = [p for p in doc["pooled"]["pairs"] if p["kind"] == "learned - heuristic"]
+    by = {r["name"]: r["test"]["ap3d"]["ap"] for r in doc["runs"]}
+    assert pair["ap3d"]["point"] == by["RC-learned-3-s0"] - by["RC-heuristic-3-s0"]
     assert (report / "curves.png").stat().st_size > 1000
+
+
+def _dumps(seed: int, jitter: float, n_frames: int = 40):  # type: ignore[no-untyped-def]
+    """A detector's dump on fixed ground truth: true boxes shifted by ``jitter`` metres."""
+    truth = np.random.default_rng(7)
+    gts = [np.column_stack([truth.uniform(5, 60, 3), truth.uniform(-10, 10, 3), np.zeros(3),
+                            np.full(3, 1.8), np.full(3, 4.5), np.full(3, 1.5), np.zeros(3)])
+           for _ in range(n_frames)]  # fmt: skip
+    rng = np.random.default_rng(seed)
+    preds = []
+    for g in gts:
+        p = g.copy()
+        p[:, :2] += rng.normal(0.0, jitter, (len(g), 2))
+        preds.append(np.column_stack([rng.uniform(0.2, 1.0, len(g)), p]))
+    return preds, gts, [np.zeros(len(g), bool) for g in gts]
+
+
+def test_pooled_cells_and_pairs_are_means_over_seeds_with_intervals() -> None:
+    rows, dumps = [], {}
+    for seed in (0, 1, 2):
+        for mode, jitter in (("learned", 0.2), ("heuristic", 0.9)):
+            name = f"RC-{mode}-3-s{seed}"
+            rows.append({"name": name, "stack": "R+C", "mode": mode, "n_rx": 3, "seed": seed})
+            dumps[name] = _dumps(10 * seed + (mode == "learned"), jitter)
+    pool = pooled(rows, dumps)
+    ap = {n: evaluate(p, g, ignore=i)["ap3d"] for n, (p, g, i) in dumps.items()}
+    learned = next(c for c in pool["cells"] if c["mode"] == "learned")
+    assert learned["seeds"] == [0, 1, 2]
+    want = np.mean([ap[f"RC-learned-3-s{s}"] for s in (0, 1, 2)])
+    assert learned["ap3d"]["point"] == pytest.approx(want)
+    (pair,) = [p for p in pool["pairs"] if p["kind"] == "learned - heuristic"]
+    diff = np.mean([ap[f"RC-learned-3-s{s}"] - ap[f"RC-heuristic-3-s{s}"] for s in (0, 1, 2)])
+    assert pair["ap3d"]["point"] == pytest.approx(diff) and diff > 10.0
+    lo, hi = pair["ap3d"]["ci95"]
+    assert 0.0 < lo <= hi and pair["ap3d"]["n_seeds"] == 3  # the better detector, resolved
+    rows.append({"name": "RC-heuristic-3-s9", "stack": "R+C", "mode": "heuristic", "n_rx": 3,
+                 "seed": 9})  # fmt: skip
+    dumps["RC-heuristic-3-s9"] = _dumps(9, 0.5, n_frames=39)
+    with pytest.raises(DataError, match="different test sets"):
+        pooled(rows, dumps)

@@ -10,7 +10,9 @@ Input: run directories of ``deeperradar-train`` (``checkpoint.pt``, ``metrics.js
   ``access.jsonl`` (the run's logged split reads);
 * ``results.json`` and ``table.md``: test 3D / BEV AP@0.5 (DontCare) per run with a bootstrap
   95 % interval over test frames, and learned - heuristic at the same n_R and seed, paired on the
-  same frames;
+  same frames; over seeds (``pooled``): each (stack, mode, n_R)'s mean AP, learned - heuristic
+  and reduced - full array paired by seed, with intervals whose draws resample the test frames
+  and the seeds together (``eval.bootstrap.seeds_frames_interval``);
 * ``curves.png``: validation AP against step for every run.
 
 Every choice (the step each run ends on) was made on validation; the test split is read once
@@ -28,10 +30,16 @@ from typing import Any
 import numpy as np
 
 from deeperradar.hwconfig.cli_common import module_parser
+from deeperradar.hwconfig.errors import DataError
 from deeperradar.hwconfig.files import write_atomic
 
 from ..checkpoint import read_payload
-from ..eval.bootstrap import bootstrap_ap
+from ..eval.bootstrap import (
+    bootstrap_ap,
+    frame_draw_aps,
+    resample_counts,
+    seeds_frames_interval,
+)
 from ..eval.preds import read_predictions
 from ..provenance import provenance
 
@@ -105,11 +113,90 @@ def report(runs: list[Path], out: Path) -> dict[str, Any]:
         pairs.append({"learned": r["name"], "heuristic": twin,
                       **{k: _interval(boot[k]) for k in ("ap3d", "apbev")}})  # fmt: skip
     doc = {"provenance": provenance(), "runs": [{k: v for k, v in r.items() if k != "config"}
-                                                for r in rows], "pairs": pairs}  # fmt: skip
+                                                for r in rows], "pairs": pairs,
+           "pooled": pooled(rows, dumps)}  # fmt: skip
     write_atomic(out / "results.json", json.dumps(doc, indent=1) + "\n")
     write_atomic(out / "table.md", table(doc))
     curves(runs, [r["name"] for r in rows], out / "curves.png")
     return doc
+
+
+Cell = tuple[str, str, int]  # stack, mode, n_R
+
+
+def pooled(rows: list[dict[str, Any]], dumps: dict[str, Any]) -> dict[str, Any]:
+    """Over seeds: each cell's mean AP, learned - heuristic and reduced - full (paired by
+    seed); every interval's draws resample the test frames (one draw shared by all runs) and
+    the seeds together."""
+    by_cell: dict[Cell, dict[int, str]] = {}
+    for r in rows:
+        by_cell.setdefault((r["stack"], r["mode"], r["n_rx"]), {})[r["seed"]] = r["name"]
+    n_frames = {len(gts) for _, gts, _ in dumps.values()}
+    if len(n_frames) != 1:
+        raise DataError(f"the runs were scored on different test sets: {sorted(n_frames)} frames")
+    counts = resample_counts(n_frames.pop(), N_BOOT, seed=0)
+    keys = ("ap3d", "apbev")
+    draws = {n: frame_draw_aps(p, g, counts, keys, ignore=i) for n, (p, g, i) in dumps.items()}
+
+    def point(name: str, key: str) -> float:
+        ap = draws[name][key][0]
+        if ap is None:
+            raise DataError(f"run {name}: its test dump has no ground truth for {key}")
+        return ap
+
+    def interval(a: list[str], b: list[str] | None, key: str) -> dict[str, Any]:
+        pa, da = [point(n, key) for n in a], np.stack([draws[n][key][1] for n in a])
+        if b is None:
+            return seeds_frames_interval(pa, da)
+        pb, db = [point(n, key) for n in b], np.stack([draws[n][key][1] for n in b])
+        return seeds_frames_interval(pa, da, pb, db)
+
+    def pair(a: Cell, b: Cell, kind: str) -> dict[str, Any] | None:
+        common = sorted(set(by_cell.get(a, {})) & set(by_cell.get(b, {})))
+        if not common:
+            return None
+        na, nb = [by_cell[a][s] for s in common], [by_cell[b][s] for s in common]
+        return {"kind": kind, "a": list(a), "b": list(b), "seeds": common,
+                **{k: interval(na, nb, k) for k in keys}}  # fmt: skip
+
+    cells = [{"stack": c[0], "mode": c[1], "n_rx": c[2], "seeds": sorted(seeds),
+              **{k: interval([seeds[s] for s in sorted(seeds)], None, k) for k in keys}}
+             for c, seeds in sorted(by_cell.items())]  # fmt: skip
+    n_full = max(c[2] for c in by_cell)
+    pairs = []
+    for stack, mode, n in sorted(by_cell):
+        if mode == "learned":
+            pairs.append(pair((stack, mode, n), (stack, "heuristic", n), "learned - heuristic"))
+        if n < n_full:
+            pairs.append(pair((stack, mode, n), (stack, "heuristic", n_full), "reduced - full"))
+    return {"cells": cells, "pairs": [p for p in pairs if p is not None], "n_draws": N_BOOT}
+
+
+def _pooled_table(pool: dict[str, Any]) -> list[str]:
+    def ci(iv: dict[str, Any], sign: str = "") -> str:
+        lo, hi = iv["ci95"]
+        return f"{iv['point']:{sign}.1f} [{lo:{sign}.1f}, {hi:{sign}.1f}]"
+
+    lines = [
+        "",
+        "Over seeds: mean test AP, the interval's draws resampling test frames and seeds:",
+        "",
+        "| stack | mode | n_R | seeds | BEV AP | 3D AP |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in pool["cells"]:
+        lines.append(
+            f"| {c['stack']} | {c['mode']} | {c['n_rx']} | {len(c['seeds'])} | "
+            f"{ci(c['apbev'])} | {ci(c['ap3d'])} |"
+        )
+    lines += ["", "Paired by seed (same test frames), over seeds and frames:", "",
+              "| difference | n_R | seeds | BEV AP diff [95 %] | 3D AP diff [95 %] |",
+              "|---|---|---|---|---|"]  # fmt: skip
+    for p in pool["pairs"]:
+        name = f"{p['a'][0]} {p['a'][1]} - {p['b'][1]} {p['b'][2]}"
+        lines.append(f"| {name} | {p['a'][2]} | {len(p['seeds'])} | {ci(p['apbev'], '+')} | "
+                     f"{ci(p['ap3d'], '+')} |")  # fmt: skip
+    return lines
 
 
 def _ci(e: dict[str, Any], diff: bool = False) -> str:
@@ -141,6 +228,8 @@ def table(doc: dict[str, Any]) -> str:
         for p in doc["pairs"]:
             lines.append(f"| {p['learned']} | {p['heuristic']} | {_ci(p['apbev'], True)} | "
                          f"{_ci(p['ap3d'], True)} |")  # fmt: skip
+    if doc.get("pooled"):
+        lines += _pooled_table(doc["pooled"])
     return "\n".join(lines) + "\n"
 
 
