@@ -2,9 +2,9 @@
 
     deeperradar-demo [--out DIR | --reuse DIR] [--train [--steps N] ...] [--frames N] ...
 
-Takes the shipped R+C detector (``demo.pretrained``, trained with the learned receiver
-budget by the demo's own training; ``--train`` trains a new one, minutes), exports it at
-the learned n_R, starts the emulated radar as its own process, pushes and verifies the CAN
+Takes the shipped R+C detector (``demo.pretrained``: a converged run of the training recipe,
+its n_R chosen on validation; ``--train`` trains a new one with a learned budget, minutes),
+exports it at its n_R, starts the emulated radar as its own process, pushes and verifies the CAN
 configuration, streams frames through the runtime and prints a summary: learned n_R and
 Rx, AP of the exported model on the test split, boxes per frame, latency p50/p99, frames
 dropped by reason; it writes a picture of one frame with its detections and the ground
@@ -28,9 +28,8 @@ from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 PROG = "deeperradar-demo"
 DEFAULT_OUT = Path("demo-run")
-# Training defaults of --train, and what the shipped model was trained with
-# (demo.pretrained.TRAIN_ARGS, checked by a test); None in the parser so that --reuse and
-# the shipped model can tell a flag was given.
+# Training defaults of --train (the shipped model is a longer run: demo.pretrained.TRAIN_ARGS);
+# None in the parser so that --reuse and the shipped model can tell a flag was given.
 TRAIN_DEFAULTS: dict[str, Any] = {
     "profile": DEFAULT_PROFILE,
     # steps, n_train and lam: the candidate the demo's validation sweep chose by its declared
@@ -140,7 +139,10 @@ def print_summary(summary: dict[str, Any], config: Any, out: Path, stream: Path)
         return "-" if value is None else f"{value:.1f} ms"
 
     rows = [
-        ("learned budget", f"n_R = {summary['n_rx']}, Rx {summary['rx']}"),
+        (
+            "receivers",
+            f"n_R = {summary['n_rx']}, Rx {summary['rx']} ({summary.get('design', 'learned')})",
+        ),
         (
             "exported model",
             f"{_fmt_ap(summary['ap_onnx'])} on {summary['ap_frames']} test frames, % "
@@ -174,6 +176,11 @@ def print_summary(summary: dict[str, Any], config: Any, out: Path, stream: Path)
     if summary.get("interrupted"):
         rows.insert(
             0, ("interrupted", f"Ctrl-C after {summary['frames_streamed']} frames; radar stopped")
+        )
+    test = summary.get("ap_test_split")
+    if test:  # the shipped model: its AP on its whole test split (docs/results/recipe)
+        rows.insert(
+            2, ("test split", f"{_fmt_ap(test)} on {test['n_frames']} test frames, % (its run)")
         )
     if "picture" in summary:
         rows.append(("picture", summary["picture"]["path"]))

@@ -1,11 +1,15 @@
-"""The model the demo ships: a small R+C checkpoint, so the main job needs no training.
+"""The model the demo ships: a converged R+C checkpoint, so the main job needs no training.
 
-``demo/shipped_model/checkpoint.pt`` (weights only, a few MB) and its ``metrics.json`` are
-package data. They were made by exactly the demo's own training (``deeperradar-demo
---train`` with its defaults), written as the ``deeperradar-train`` command below; a test
-(tests/demo/test_pretrained.py) proves that they still load and export with the current code
-and that the command still describes the demo's defaults. After a change to the profile,
-the simulator's scenes or the model, make them again::
+``demo/shipped_model/checkpoint.pt`` (weights only, under 1 MB) and its ``metrics.json`` are
+package data: the ``RC-learned-3-s0`` run of the training recipe (``docs/results/recipe``:
+its learning curve, test dump and AP), the ``deeperradar-train`` command below. Its n_R was
+chosen on validation: of the recipe's runs, the n_R-3 ones reach the full array's validation
+AP within the spread of its two seeds (BEV 66.3 learned / 65.4 heuristic against 67.6 and
+65.9), so the demo runs 3 of 16 receivers, and the learned subset had the higher validation
+AP of the two. A test (tests/demo/test_pretrained.py) proves that the checkpoint is that
+command's configuration and still loads and exports with the current code. After a change
+to the profile, the simulator's scenes or the model, make it again (about 45 minutes on one
+core)::
 
     deeperradar-train {TRAIN_ARGS} --out DIR
     python -m deeperradar.demo.pretrained DIR    # keeps the weights, drops the optimizer state
@@ -30,15 +34,18 @@ from pathlib import Path
 from typing import Any
 
 from deeperradar.hwconfig.errors import ConfigError
+from deeperradar.hwconfig.files import write_atomic
 
 SHIPPED = Path(__file__).resolve().parent / "shipped_model"
 CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.json"
-# The demo's defaults (cli.TRAIN_DEFAULTS) as deeperradar-train flags; checkpoint_every is
-# steps // 4 as the demo sets it.
+# The recipe run the demo ships (docs/results/recipe/COMMAND.md), as deeperradar-train flags.
 TRAIN_ARGS = (
-    "--profile mini --stack R+C --mode budget --lam 0.05 --width 16 --n-train 640 --n-test 60 "
-    "--steps 1000 --batch-size 8 --seed 0 --checkpoint-every 250"
+    "--profile mini --stack R+C --mode learned --n-rx 3 --width 16 --n-train 4000 --n-val 400 "
+    "--n-test 600 --data-seed 0 --batch-size 8 --lr 2e-3 --lr-warmup 500 --lr-schedule cosine "
+    "--lr-final 0.05 --weight-decay 1e-4 --val-every 1000 --keep-best --log-every 50 "
+    "--checkpoint-every 500 --mimo-warmup 2000 --hard-steps 2000 --anneal-noise --seed 0 "
+    "--steps 10000"
 )
 # What a shipped checkpoint keeps: enough to rebuild, export and describe the model.
 KEEP = ("config", "profile", "model", "step", "metrics", "mimo")
@@ -79,14 +86,21 @@ def slim(run_dir: Path, dest: Path = SHIPPED) -> Path:
     import torch
 
     from deeperradar.training.checkpoint import read_payload, save_checkpoint
+    from deeperradar.training.provenance import portable_provenance
 
     raw = read_payload(run_dir / CHECKPOINT)
     dest.mkdir(parents=True, exist_ok=True)
     payload = {k: v for k, v in raw.items() if k in KEEP}
+    metrics = json.loads((run_dir / METRICS).read_text(encoding="utf-8"))
+    metrics["provenance"] = portable_provenance(metrics.get("provenance"))  # no machine path
+    if "metrics" in payload:  # the checkpoint's own copy (JSON text), made portable alike
+        inner = json.loads(payload["metrics"])
+        inner["provenance"] = portable_provenance(inner.get("provenance"))
+        payload["metrics"] = json.dumps(inner)
     path = save_checkpoint(dest / CHECKPOINT, payload)
     prev = path.with_name(path.name + ".prev")
     prev.unlink(missing_ok=True)
-    shutil.copyfile(run_dir / METRICS, dest / METRICS)
+    write_atomic(dest / METRICS, json.dumps(metrics, indent=1) + "\n")
     torch.load(path, map_location="cpu", weights_only=True)  # it reads back
     return path
 

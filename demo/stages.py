@@ -58,6 +58,9 @@ log = logging.getLogger(__name__)
 DEMO_FORMAT = "deeperradar-demo"
 DEMO_VERSION = 1
 DEMO_FILE = "demo.json"
+# The shipped model's test split has 600 frames; simulating them all would make the main job
+# minutes longer, so its export is scored on the first 60 (a trained run's on its own split).
+SHIPPED_AP_FRAMES = 60
 TRUTH_FILE = "truth.npz"
 
 
@@ -187,6 +190,24 @@ def _train(config: DemoConfig, out: Path, profile: Profile) -> dict[str, Any]:
     return result.metrics
 
 
+def ap_frames(config: DemoConfig) -> int:
+    """Test frames the export scores its graph on: a trained run's whole test split; for the
+    shipped model the first ``SHIPPED_AP_FRAMES`` of its (its AP on the whole split, from its
+    prediction dump, is in ``docs/results/recipe`` and in its metrics)."""
+    n_test = config.train.data.n_test
+    return min(n_test, SHIPPED_AP_FRAMES) if config.shipped else n_test
+
+
+def design_text(config: TrainConfig) -> str:
+    """How the model chose its receivers, in words for the stage lines and the summary."""
+    mimo = config.model.mimo
+    if mimo.mode == "budget":
+        return "learned budget"
+    if mimo.mode == "learned":
+        return f"learned {mimo.n_active}-Rx subset"
+    return f"{mimo.mode} layout"
+
+
 def _export(config: DemoConfig, out: Path) -> Path:
     export_dir = out / "export"
     if _exported(out):
@@ -200,7 +221,7 @@ def _export(config: DemoConfig, out: Path) -> Path:
         ExportConfig(
             checkpoint=out / "train" / "checkpoint.pt",
             out=export_dir,
-            ap_frames=config.train.data.n_test,
+            ap_frames=ap_frames(config),
             force=export_dir.exists(),
             sign_key=_signing_key(out),
         )
@@ -366,11 +387,18 @@ def _start(config: DemoConfig, profile: Profile) -> DemoConfig:
     return config
 
 
+def _shipped_test_ap(out: Path) -> dict[str, Any] | None:
+    """The shipped run's test AP (its metrics.json, ``test``) with its frame count."""
+    metrics = out / "train" / "metrics.json"
+    test = json.loads(metrics.read_text()).get("test") if metrics.is_file() else None
+    return test if isinstance(test, dict) and "ap3d" in test else None
+
+
 def _stage_lines(config: DemoConfig, profile: Profile) -> dict[str, str]:
     """What each stage announces when it runs (a stage picked up from ``out`` says nothing)."""
     out, t = config.out, config.train
     d = t.data
-    what = f"{t.stack} on {profile.name}, {t.steps} steps on {d.n_train} frames, learned budget"
+    what = f"{t.stack} on {profile.name}, {t.steps} steps on {d.n_train} frames, {design_text(t)}"
     train = (
         f"[1/4] the shipped model ({what}; `--train` trains a new one) -> {out / 'train'}"
         if config.shipped
@@ -378,7 +406,7 @@ def _stage_lines(config: DemoConfig, profile: Profile) -> dict[str, str]:
     )
     return {
         "training": train,
-        "export": f"[2/4] exporting at the learned n_R -> {out / 'export'}",
+        "export": f"[2/4] exporting at the chosen n_R -> {out / 'export'}",
         "replay": f"[3/4] writing {config.replay_frames} simulated test frames (radar, camera) "
         f"-> {out / 'replay'}",
     }
@@ -429,6 +457,9 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     summary = summarise(report, manifest, boxes, config.min_score)
     summary["took_s"] = took
     summary["model"] = "shipped" if config.shipped else "trained"
+    summary["design"] = design_text(config.train)
+    if config.shipped:  # its AP on the whole test split, from the run it was taken from
+        summary["ap_test_split"] = _shipped_test_ap(out)
     summary["interrupted"] = report.interrupted
     summary["configured"] = next((e for e in report.summary["events"] if "configured" in e), None)
     if boxes:

@@ -72,6 +72,15 @@ def _relative_to(path: Path, top: Path) -> str:
         return path.name
 
 
+def portable_provenance(prov: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A provenance record without a machine path: an absolute ``git_dir`` (runs recorded
+    before provenance made it relative) becomes its last component, as ``_relative_to`` falls
+    back to."""
+    if prov is None or not str(prov.get("git_dir", "")).startswith("/"):
+        return prov
+    return {**prov, "git_dir": Path(prov["git_dir"]).name}
+
+
 def cpu_flags() -> list[str]:
     """The CPU's vector-kernel features (AVX*, AMX, FMA, F16C, SSE4, VNNI) from /proc/cpuinfo.
 

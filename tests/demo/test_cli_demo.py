@@ -328,9 +328,9 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
     assert manifest["n_rx"] == metrics["mimo"]["n_rx"]  # exported at the learned budget
     rx = manifest["channels"]["rx"]
     text = out.stdout
-    for row in ("learned budget", "exported model", "boxes per frame", "latency", "frames dropped"):
+    for row in ("receivers", "exported model", "boxes per frame", "latency", "frames dropped"):
         assert row in text, text
-    assert f"n_R = {manifest['n_rx']}, Rx {rx}" in text
+    assert f"n_R = {manifest['n_rx']}, Rx {rx} (learned budget)" in text
 
     stream = run / "stream-1"
     summary = json.loads((stream / "summary.json").read_text())

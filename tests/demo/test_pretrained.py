@@ -1,9 +1,8 @@
 """The model the demo ships: it still loads and exports with the current code, and the
-documented ``deeperradar-train`` command is still what the demo's own training runs."""
+documented ``deeperradar-train`` command is the recipe run it was taken from."""
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import shlex
@@ -14,7 +13,6 @@ import onnx
 import pytest
 from onnx import numpy_helper
 
-from deeperradar.demo import cli as cli_demo
 from deeperradar.demo import pretrained
 from deeperradar.export.exporter import ExportConfig, run_export
 from deeperradar.hwconfig import load_profile
@@ -31,22 +29,32 @@ def test_the_install_carries_the_shipped_model() -> None:
     assert pretrained.available(), pretrained.SHIPPED
 
 
-def _demo_defaults() -> argparse.Namespace:
-    return cli_demo.build_parser().parse_args(["--train"])
+RECIPE_RUN = Path(__file__).resolve().parents[2] / "docs/results/recipe/runs/RC-learned-3-s0"
 
 
-def test_the_documented_command_is_the_demos_training() -> None:
+def _documented() -> object:
     args = build_parser().parse_args([*shlex.split(pretrained.TRAIN_ARGS), "--out", "x"])
-    assert config_from_args(args) == cli_demo._train_config(_demo_defaults())
+    return config_from_args(args)
+
+
+def test_the_documented_command_is_the_recipe_run_it_ships() -> None:
+    """TRAIN_ARGS is the recipe run of docs/results/recipe whose dump gives its test AP."""
+    run = json.loads((RECIPE_RUN / "run.json").read_text())
+    assert json.loads(_documented().to_json()) == run["config"]  # type: ignore[attr-defined]
+    metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
+    assert metrics["mimo"]["rx"] == run["rx"]
+    assert metrics["test"]["ap3d"] == pytest.approx(run["test"]["ap3d"]["ap"])
+    assert metrics["test"]["apbev"] == pytest.approx(run["test"]["apbev"]["ap"])
 
 
 def test_the_shipped_checkpoint_is_that_training_and_small() -> None:
-    assert pretrained.shipped_config() == cli_demo._train_config(_demo_defaults())
+    assert pretrained.shipped_config() == _documented()
     assert (pretrained.SHIPPED / pretrained.CHECKPOINT).stat().st_size < 5_000_000
     ckpt = load_checkpoint(pretrained.SHIPPED / pretrained.CHECKPOINT, DEFAULT_PROFILE)
     metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
     assert ckpt.metrics == metrics  # the metrics beside it are the checkpoint's own
     assert metrics["steps"] == ckpt.config.steps and metrics["stack"] == "R+C"
+    assert not str(metrics["provenance"]["git_dir"]).startswith("/")  # no machine path
 
 
 def test_the_shipped_checkpoint_loads_and_exports(
@@ -137,3 +145,36 @@ def test_the_shipped_replay_is_what_the_lean_install_streams() -> None:
     assert SensorReplay(replay).frames == 2
     manifest = Manifest.from_json((SHIPPED_EXPORT / "manifest.json").read_text())
     manifest.check_profile(profile)  # the export and the replay are of one profile
+
+
+def test_the_demo_says_which_model_it_runs_and_prints_its_test_split_ap(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The shipped model's stage line names its design (a learned 3-Rx subset), its export is
+    scored on the first 60 test frames, and the summary prints its AP on its whole split."""
+    from deeperradar.demo import cli as cli_demo
+    from deeperradar.demo import stages
+
+    train = pretrained.shipped_config()
+    config = stages.DemoConfig(out=tmp_path / "demo", train=train, shipped=True)
+    profile = load_profile(DEFAULT_PROFILE)
+    line = stages._stage_lines(config, profile)["training"]
+    assert "the shipped model (R+C on mini, 10000 steps on 4000 frames, learned 3-Rx subset" in line
+    assert stages.ap_frames(config) == stages.SHIPPED_AP_FRAMES == 60
+    trained = stages.DemoConfig(out=tmp_path / "t", train=cli_demo._train_config(
+        cli_demo.build_parser().parse_args(["--train", "--n-test", "8"])))  # fmt: skip
+    assert stages.ap_frames(trained) == 8 and "learned budget" in stages._stage_lines(
+        trained, profile)["training"]  # fmt: skip
+    pretrained.install_into(config.out / "train")
+    test = stages._shipped_test_ap(config.out)
+    metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
+    assert test is not None and test["ap3d"] == metrics["test"]["ap3d"] and test["n_frames"] == 600
+    summary = {"design": stages.design_text(train), "n_rx": 3, "rx": [0, 3, 5], "ap_onnx": None,
+               "ap_torch": None, "ap_frames": 60, "boxes_per_frame": 0.0, "min_score": 0.3,
+               "frames_streamed": 0, "frames_dropped": {}, "frames_refused": {},
+               "took_s": {"train_s": 0, "export_s": 0, "replay_s": 0, "stream_s": 0},
+               "ap_test_split": test, "model": "shipped"}  # fmt: skip
+    cli_demo.print_summary(summary, config, config.out, config.out / "stream-1")
+    text = capsys.readouterr().out
+    assert "receivers          n_R = 3, Rx [0, 3, 5] (learned 3-Rx subset)" in text
+    assert f"AP3D {metrics['test']['ap3d']:.1f}" in text and "on 600 test frames" in text

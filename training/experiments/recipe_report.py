@@ -41,7 +41,7 @@ from ..eval.bootstrap import (
     seeds_frames_interval,
 )
 from ..eval.preds import read_predictions
-from ..provenance import provenance
+from ..provenance import portable_provenance, provenance
 
 MODULE = "deeperradar.training.experiments.recipe_report"
 KEYS = ("ap3d", "apbev", "ap3d_0_50", "ap3d_50_100", "apbev_0_50", "apbev_50_100")
@@ -59,14 +59,7 @@ def describe(run: Path) -> dict[str, Any]:
     return {"name": name, "stack": stack, "mode": mimo["mode"], "n_rx": n_rx,
             "rx": metrics["mimo"]["rx"], "seed": cfg["seed"], "config": cfg,
             "best_val": metrics.get("best_val"), "weights": metrics.get("weights"),
-            "train_provenance": _portable(metrics.get("provenance"))}  # fmt: skip
-
-
-def _portable(prov: dict[str, Any] | None) -> dict[str, Any] | None:
-    """A run's provenance without the machine path of the checkout it trained in."""
-    if prov is None or not str(prov.get("git_dir", "")).startswith("/"):
-        return prov
-    return {**prov, "git_dir": Path(prov["git_dir"]).name}
+            "train_provenance": portable_provenance(metrics.get("provenance"))}  # fmt: skip
 
 
 def _load(run: Path) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
