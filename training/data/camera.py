@@ -7,7 +7,8 @@ above it by default) and looks along +x. Camera axes: u to the right (-y), v dow
 The render casts one ray per pixel against the ground, the roadside objects (poles, signs,
 guard rails, building fronts with windows), the car boxes and a far skyline: textured road
 with lane markings and the parking strip, grass, buildings, sky, cars with shaded faces,
-windows and wheels; then fog (contrast loss with depth) and sensor noise.
+windows and wheels; then fog (contrast loss with depth), a condition's night or rain
+(``condition_camera``) and sensor noise.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ import numpy.typing as npt
 from deeperradar.hwconfig.errors import ConfigError
 
 from .boxes import box_axes, box_corners, check_boxes
+from .condition_camera import apply_condition
+from .conditions import Condition
 from .raycast import nearest_hits
 from .scenes import BUILDING, POLE, RAIL, SIGN, Scene
 from .weather import Weather
@@ -152,15 +155,39 @@ def _draw_statics(
 
 
 def render_image(
-    scene: Scene, config: CameraConfig, weather: Weather, rng: np.random.Generator
+    scene: Scene,
+    config: CameraConfig,
+    weather: Weather,
+    rng: np.random.Generator,
+    condition: Condition | None = None,
+    rng_condition: np.random.Generator | None = None,
 ) -> npt.NDArray[np.uint8]:
-    """Render the scene as uint8 RGB (H, W, 3)."""
+    """Render the scene as uint8 RGB (H, W, 3). ``condition``: its night and rain act on the
+    rendered light before the sensor noise (``condition_camera``, drawing from
+    ``rng_condition``); fog and rain's contrast loss come with ``weather``."""
+    rgb, depth, lamps = render_radiance(scene, config, weather, rng)  # (H, W, 3), (H, W) x2
+    if condition is not None and (condition.night or condition.rain):
+        if rng_condition is None:
+            raise ConfigError(f"condition {condition.name!r} needs its own random stream")
+        rgb = apply_condition(rgb, depth, lamps, condition, rng_condition)
+    if config.noise_std > 0:
+        rgb = rgb + rng.normal(0.0, config.noise_std, size=rgb.shape)
+    out: npt.NDArray[np.uint8] = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+    return out
+
+
+def render_radiance(
+    scene: Scene, config: CameraConfig, weather: Weather, rng: np.random.Generator
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """The scene's light before the sensor: RGB float (H, W, 3) on the 0-255 scale of a day
+    exposure, fogged; each pixel's depth (H, W) m; and the pixels of car lamps (H, W)."""
     h_px, w_px = config.height, config.width
     rays = pixel_rays(config).reshape(-1, 3)  # (N, 3)
     origin = np.asarray(config.position_m, dtype=np.float64)
     n = rays.shape[0]
     rgb = np.zeros((n, 3))
     depth = np.full(n, _MAX_DEPTH_M)
+    lamps = np.zeros(n, dtype=bool)
     tile = _texture(rng)
 
     # Sky: bluer towards the zenith.
@@ -256,6 +283,7 @@ def render_image(
         colour[lights] = np.where(
             (f[lights] == 1)[:, None], [200.0, 20.0, 20.0], [235.0, 235.0, 200.0]
         )
+        lamps[np.flatnonzero(hit)[lights]] = True
         rgb[hit] = colour
         depth[hit] = t_hit[hit] * np.linalg.norm(rays[hit], axis=1)
 
@@ -263,8 +291,5 @@ def render_image(
     trans = weather.camera_transmission(np.minimum(depth, _MAX_DEPTH_M))[:, None]
     if weather.fog > 0:
         rgb = rgb * trans + _FOG_RGB * (1.0 - trans)
-    img = rgb.reshape(h_px, w_px, 3)
-    if config.noise_std > 0:
-        img = img + rng.normal(0.0, config.noise_std, size=img.shape)
-    out: npt.NDArray[np.uint8] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    return out
+    shape = (h_px, w_px)
+    return rgb.reshape(*shape, 3), depth.reshape(shape), lamps.reshape(shape)

@@ -90,10 +90,19 @@ def _face_normals(
     return out
 
 
+ROAD_REFLECTIVITY = 0.12  # dry asphalt at the near infrared
+
+
 def scan_lidar(
-    scene: Scene, config: LidarConfig, weather: Weather, rng: np.random.Generator
+    scene: Scene,
+    config: LidarConfig,
+    weather: Weather,
+    rng: np.random.Generator,
+    road_reflectivity: float = ROAD_REFLECTIVITY,
 ) -> npt.NDArray[np.float32]:
-    """Simulated point cloud of the scene, float32 (P, 4): x, y, z, intensity."""
+    """Simulated point cloud of the scene, float32 (P, 4): x, y, z, intensity.
+
+    ``road_reflectivity``: the paved road's (a wet road returns less, ``condition_lidar``)."""
     origin = np.asarray(config.position_m, dtype=np.float64)
     d = beam_directions(config)  # (N, 3) unit
     n = d.shape[0]
@@ -111,7 +120,7 @@ def scan_lidar(
     gx = origin[0] + np.where(down, t, 0.0) * d[:, 0]
     gy = np.where(down, scene.lateral(gx, np.where(down, gy, 0.0)), gy)
     on_road = (gy >= scene.paved_right_y) & (gy <= scene.road_left_y)
-    refl[:] = np.where(on_road, 0.12, 0.3) * rng.uniform(0.8, 1.2, n)
+    refl[:] = np.where(on_road, road_reflectivity, 0.3) * rng.uniform(0.8, 1.2, n)
     cos_inc = np.where(down, -dz / np.hypot(1.0, scene.ground_slope), 1.0)
 
     st = scene.statics

@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +36,7 @@ from deeperradar.hwconfig.profile import Profile
 
 from .car_scatterers import car_points, car_rcs
 from .clutter import ClutterConfig, StaticReturns, static_returns
+from .conditions import Condition, Rain
 from .link_budget import LinkBudget, processing_gain_db
 from .propagation import (
     GhostParams,
@@ -45,6 +46,7 @@ from .propagation import (
     radial_velocity,
     shadowing,
 )
+from .rain_radar import rain_volume_points, two_way_amplitude
 from .scenes import Scene
 from .weather import Weather
 
@@ -373,6 +375,31 @@ def _front_end_gain(
     return out
 
 
+def _in_rain(
+    scene: Scene,
+    profile: Profile,
+    scatterers: Scatterers,
+    config: RadarSceneConfig,
+    rain: Rain,
+    rng: np.random.Generator,
+) -> Scatterers:
+    """The scene's returns in rain: the drops' volume backscatter added (``rain_radar``),
+    every return attenuated on its two-way path (ITU-R P.838)."""
+    half_fov = float(np.max(np.abs(profile.angles)))
+    half_el = 1.5 * math.radians(config.elevation_beamwidth_deg)  # the beam's -6 dB and more
+    pos, rcs = rain_volume_points(
+        rng, rain, profile.wavelength_m, profile.max_range_m, half_fov, half_el
+    )
+    r = np.linalg.norm(pos, axis=1)  # (K,)
+    amp = _amplitude(rng, rcs, r, config.reference_amplitude(profile), Weather())
+    # The drops move with the air: static, -v_ego cos(az) cos(el), spread by turbulence.
+    vel = -scene.ego_speed_mps * pos[:, 0] / r + rng.normal(0.0, 1.0, len(rcs))
+    drops = _to_scatterers(profile, [_Part(pos, amp, vel)], config)
+    both = Scatterers.concat([scatterers, drops])
+    loss = two_way_amplitude(both.range_m, profile.wavelength_m, rain)
+    return replace(both, amplitude=both.amplitude * loss)
+
+
 def simulate_radar(
     scene: Scene,
     profile: Profile,
@@ -381,13 +408,21 @@ def simulate_radar(
     weather: Weather,
     errors: ArrayErrors | None = None,
     tx: Sequence[int] | None = None,
+    condition: Condition | None = None,
+    rng_condition: np.random.Generator | None = None,
 ) -> tuple[ComplexArray, int]:
     """The radar's frame for a scene: complex64 (n_chirp, n_sample, n_rx) in ADC counts, after
     int16 quantisation, and the number of I/Q values that saturated. ``errors``: the radar
     instance's channel errors (None: a perfect array); ``tx``: the Tx that transmit (None:
     all). A Tx subset sees the same scatterers and the same noise draws (the noise does not
-    depend on which Tx transmit), so only the Tx's echoes change."""
+    depend on which Tx transmit), so only the Tx's echoes change. ``condition``: rain adds
+    its backscatter (drawn from ``rng_condition``) and attenuates every return; the scene's
+    own draws and the noise stay those of the clear frame."""
     scatterers = scene_scatterers(scene, profile, rng, config, weather)
+    if condition is not None and condition.rain is not None:
+        if rng_condition is None:
+            raise ConfigError("a rain condition needs its own random stream (rng_condition)")
+        scatterers = _in_rain(scene, profile, scatterers, config, condition.rain, rng_condition)
     adc = simulate_adc(
         profile, scatterers, tx=tx, noise_std=config.noise_std(profile), rng=rng, errors=errors
     )  # (C, N, R)

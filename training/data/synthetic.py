@@ -3,7 +3,10 @@
 ``SyntheticDataset(profile, split, seed, size, config)[i]`` is a ``Sample``, generated on
 the fly and deterministic per (seed, split, index): each sample's generator comes from
 ``np.random.SeedSequence([seed, split_id, index])`` and is split into independent streams per
-stage (layout, radar, camera, LiDAR), so switching one modality off never changes another.
+stage (layout, radar, camera, LiDAR), so switching one modality off never changes another;
+a condition's own effects (rain's radar backscatter, the camera's night noise and rain
+streaks, the LiDAR's false returns) draw from three more streams of the same sequence, so a
+frame under any condition shows the same scene, car colours and noise as the clear frame.
 Splits use disjoint seed spaces; scenes drawn from the RADIal labels also use disjoint
 frame sets (blocks of consecutive frames, see ``scenes.split_of_frame``).
 """
@@ -28,10 +31,13 @@ from deeperradar.hwconfig.geometry import validate_tx
 from deeperradar.hwconfig.profile import Profile, load_profile
 
 from .camera import CameraConfig, render_image
+from .condition_lidar import condition_scan
+from .conditions import CLEAR, Condition
 from .layouts import random_scene
-from .lidar import LidarConfig, polar_pillars, scan_lidar
+from .lidar import LidarConfig, polar_pillars
 from .observability import ignore_flags
 from .radar_scene import PRESETS, RadarSceneConfig, simulate_radar
+from .rain_radar import wet_road_radar
 from .scenes import (
     SPLITS,
     LayoutConfig,
@@ -62,7 +68,8 @@ class SceneConfig:
     The default is the realistic setting (varied roads, link-budget noise, dense clutter,
     roadside objects, physical ghosts, ground bounce, dominant scatterers, imperfect
     calibration); ``SceneConfig.preset("highway")`` and ``("clean")`` are the earlier
-    simulators' settings, for comparison.
+    simulators' settings, for comparison. ``condition`` (``conditions.CONDITIONS``) sets the
+    weather, the road and the light; the stage configs below carry its changes.
     """
 
     n_cars: tuple[int, int] = (1, 6)
@@ -79,6 +86,10 @@ class SceneConfig:
     radar: RadarSceneConfig = field(default_factory=RadarSceneConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
+    # Out of the repr: the repr names the frame caches, and the clear condition must keep
+    # the name of the frames made before conditions existed; ``training.selection`` adds a
+    # condition other than clear to the cache's description.
+    condition: Condition = field(default=CLEAR, repr=False)
 
     @staticmethod
     def preset(name: str, **overrides: object) -> SceneConfig:
@@ -113,20 +124,27 @@ class SceneConfig:
         self.radar_config()
 
     def layout_config(self) -> LayoutConfig:
-        return replace(
+        layout = replace(
             self.layout,
             n_cars=self.n_cars,
             min_range_m=self.min_range_m,
             max_range_m=self.max_range_m,
         )
+        return self.condition.layout(layout)
 
     def radar_config(self) -> RadarSceneConfig:
-        return replace(
+        radar = replace(
             self.radar,
             clutter_level=self.clutter_level,
             ghost_level=self.ghost_level,
             noise_level=self.noise_level,
         )
+        wet = self.condition.wet_road
+        return radar if wet is None else wet_road_radar(radar, wet)
+
+    def weather_config(self) -> Weather:
+        """The optical weather the LiDAR and camera see (``weather``, or the condition's)."""
+        return self.condition.weather(self.weather)
 
 
 @dataclass(frozen=True, eq=False)
@@ -241,10 +259,12 @@ class SyntheticDataset:
         return self._scene(self._streams(index)[0], index)
 
     def _streams(self, index: int) -> list[np.random.Generator]:
+        """Layout, radar, camera, LiDAR, then the condition's radar, camera and LiDAR streams
+        (children 4-6 of the sequence: the first four are those of ``spawn(4)``)."""
         if not 0 <= index < self.size:
             raise IndexError(f"index {index} out of range for a dataset of {self.size}")
         ss = np.random.SeedSequence([self.seed, SPLIT_IDS[self.split], int(index)])
-        return [np.random.default_rng(s) for s in ss.spawn(4)]
+        return [np.random.default_rng(s) for s in ss.spawn(7)]
 
     def _scene(self, rng: np.random.Generator, index: int) -> Scene:
         layout = self.config.layout_config()
@@ -255,13 +275,15 @@ class SyntheticDataset:
         return random_scene(rng, layout, fov, self.profile.max_range_m)
 
     def _scan(
-        self, scene: Scene, rng_lidar: np.random.Generator
+        self, scene: Scene, rng_lidar: np.random.Generator, rng_extra: np.random.Generator
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
         """The LiDAR scan (P, 4) and the ignore flags (M,) it decides."""
         # The scan also decides which cars no sensor sees, so it runs (from its own stream,
         # the very points the LiDAR modality gets) even when the modality is off.
         cfg = self.config
-        scan = scan_lidar(scene, cfg.lidar, cfg.weather, rng_lidar)
+        scan = condition_scan(
+            scene, cfg.lidar, cfg.weather_config(), cfg.condition, rng_lidar, rng_extra
+        )
         return scan, ignore_flags(scene, scan, cfg.camera)
 
     def labels(self, index: int) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
@@ -270,29 +292,31 @@ class SyntheticDataset:
         index = int(index)
         if index < 0:
             index += self.size
-        rng_layout, _, _, rng_lidar = self._streams(index)
+        rng_layout, _, _, rng_lidar, _, _, rng_lidar_extra = self._streams(index)
         scene = self._scene(rng_layout, index)
-        return scene.boxes.astype(np.float32), self._scan(scene, rng_lidar)[1]
+        return scene.boxes.astype(np.float32), self._scan(scene, rng_lidar, rng_lidar_extra)[1]
 
     def __getitem__(self, index: int) -> Sample:
         index = int(index)
         if index < 0:
             index += self.size
-        rng_layout, rng_radar, rng_camera, rng_lidar = self._streams(index)
+        rng_layout, rng_radar, rng_camera, rng_lidar, *extra = self._streams(index)
         scene = self._scene(rng_layout, index)
-        cfg, p = self.config, self.profile
-        weather = cfg.weather
+        cfg, p, cond = self.config, self.profile, self.config.condition
         if "radar" in cfg.modalities:
             adc, saturated = simulate_radar(
-                scene, p, rng_radar, cfg.radar_config(), weather, self.array_errors, self.tx
-            )
+                scene, p, rng_radar, cfg.radar_config(), cfg.weather, self.array_errors,
+                self.tx, cond, extra[0],
+            )  # fmt: skip
         else:
             adc, saturated = np.zeros((p.n_chirp, p.n_sample, p.n_rx), np.complex64), 0
         if "camera" in cfg.modalities:
-            image = render_image(scene, cfg.camera, weather, rng_camera)
+            image = render_image(
+                scene, cfg.camera, cfg.weather_config(), rng_camera, cond, extra[1]
+            )
         else:
             image = np.zeros((cfg.camera.height, cfg.camera.width, 3), np.uint8)
-        scan, ignore = self._scan(scene, rng_lidar)
+        scan, ignore = self._scan(scene, rng_lidar, extra[2])
         points = scan if "lidar" in cfg.modalities else np.zeros((0, 4), np.float32)
         grid = polar_pillars(points, p)
         centre = scene.boxes[:, :3]
