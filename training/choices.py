@@ -8,9 +8,12 @@ from __future__ import annotations
 
 from deeperradar.runtime.dsp import METHODS  # DDM decoding: its one home is the numpy chain
 
-__all__ = ["DATA_SOURCES", "DEVICES", "METHODS", "MODES", "STACKS"]
+__all__ = ["CONDITIONS", "DATA_SOURCES", "DEVICES", "METHODS", "MODES", "STACKS"]
 
 STACKS = ("R", "C", "L", "R+C", "R+L", "R+C+L")  # sensors the detector fuses
 MODES = ("heuristic", "learned", "budget")  # the MIMO design module's modes
 DATA_SOURCES = ("synthetic", "radial")
 DEVICES = ("cpu", "cuda")
+# The simulator's named conditions; their records are training.data.conditions.CONDITIONS
+# (a test holds the two equal: importing the simulator here would slow --help).
+CONDITIONS = ("clear", "fog", "rain", "night", "urban_clutter")

@@ -12,6 +12,8 @@ transmits only its kept Tx, so by default it is evaluated on frames simulated wi
 Tx (decoded as the runtime decodes them); ``--tx-frames all`` evaluates it on frames of every
 Tx instead (the training data, its hard Tx mask applied). RADIal's recordings had every Tx
 transmitting: a Tx-design checkpoint on RADIal needs ``--tx-frames all``.
+``--condition NAME`` evaluates on the frames of that condition (``training.data.conditions``)
+instead of the run's own, e.g. a model trained in clear weather on fog.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any
 from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, guarded
 from deeperradar.hwconfig.errors import DeeperRadarError
 
+from .choices import CONDITIONS
 from .eval.ap import IGNORE_MODES, PROTOCOLS
 from .eval.preds import FramePredictions, write_predictions
 
@@ -49,6 +52,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dump-preds", type=Path, default=None, help="predictions JSONL")
     ap.add_argument("--cache-dir", type=Path, default=None, help="frame cache directory")
     ap.add_argument("--profile", default=None, help="refuse a checkpoint of another profile")
+    ap.add_argument(
+        "--condition",
+        choices=CONDITIONS,
+        default=argparse.SUPPRESS,  # the checkpoint's data config owns the default
+        help="evaluate on the frames of this condition (default: the run's own)",
+    )
     ap.add_argument(
         "--tx-frames",
         default="kept",
@@ -80,6 +89,8 @@ def _evaluate(args: argparse.Namespace) -> int:
                 raise DeeperRadarError(f"--n-frames must be >= 1, got {args.n_frames}")
             key = {"train": "n_train", "val": "n_val", "test": "n_test"}[args.split]
             cfg = replace(cfg, data=replace(cfg.data, **{key: args.n_frames}))
+        if hasattr(args, "condition"):
+            cfg = replace(cfg, data=replace(cfg.data, condition=args.condition))
         cache = args.cache_dir or args.checkpoint.parent / "cache"
         tx = ck.model.selected_tx() if uses_tx_subset(ck.model, args.tx_frames) else None
         if tx is not None and cfg.data.source != "synthetic":

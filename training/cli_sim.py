@@ -20,6 +20,7 @@ from deeperradar.hwconfig.adc import quantize
 from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, guarded
 from deeperradar.hwconfig.geometry import validate_rx
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile, shipped_profiles
+from deeperradar.training.choices import CONDITIONS
 
 if TYPE_CHECKING:  # the simulator (scipy) is imported after the flags are parsed
     from deeperradar.training.data.camera import CameraConfig
@@ -62,6 +63,12 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="draw layouts from this RADIal label CSV (EchoFusion's radial_bbox_labels.csv)",
     )
     ap.add_argument("--fog", type=float, default=0.0, help="fog in [0, 1] (default 0: clear)")
+    ap.add_argument(
+        "--condition",
+        choices=CONDITIONS,
+        default=argparse.SUPPRESS,  # the scene config owns the default
+        help="named weather, road and light (default clear; its fog replaces --fog)",
+    )
     ap.add_argument("--no-png", action="store_true", help="write the npz files only")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
@@ -156,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    from deeperradar.training.data.conditions import condition
     from deeperradar.training.data.synthetic import SceneConfig, SyntheticDataset
     from deeperradar.training.data.weather import Weather
 
@@ -168,6 +176,7 @@ def _simulate(args: argparse.Namespace) -> int:
             weather=Weather(fog=args.fog),
             use_radial_labels=args.radial_labels is not None,
             radial_labels_path=None if args.radial_labels is None else str(args.radial_labels),
+            **({"condition": condition(args.condition)} if hasattr(args, "condition") else {}),
         )
         ds = SyntheticDataset(profile, args.split, seed=args.seed, config=config)
         stop = args.start + args.n_frames
@@ -193,7 +202,7 @@ def _simulate(args: argparse.Namespace) -> int:
                 src = f", RADIal frame {s.source_frame}" if s.source_frame >= 0 else ""
                 title = (
                     f"profile {profile.name}, {args.split} #{i} (seed {args.seed}{src}), "
-                    f"{len(s.boxes)} cars, fog {args.fog:g}"
+                    f"{len(s.boxes)} cars, fog {args.fog:g}, {config.condition.name}"
                 )
                 plot_frame(s, profile, config.camera, stem.with_suffix(".png"), title)
             print(f"{stem}.npz: {len(s.boxes)} boxes, {len(s.lidar_points)} LiDAR points")

@@ -20,7 +20,7 @@ from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fai
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
-from .choices import DATA_SOURCES, DEVICES, METHODS, MODES, STACKS
+from .choices import CONDITIONS, DATA_SOURCES, DEVICES, METHODS, MODES, STACKS
 from .config import LR_SCHEDULES, DataConfig, TrainConfig
 
 # The run's defaults from the dataclasses' fields: building a TrainConfig would import the
@@ -63,6 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--radial-layouts",
         action="store_true",
         help="synthetic scenes laid out from the real RADIal labels",
+    )
+    ap.add_argument(
+        "--condition",
+        choices=CONDITIONS,
+        default=argparse.SUPPRESS,  # the config owns the default
+        help=f"simulated weather, road and light of every split ({DATA_DEFAULTS.condition})",
     )
     ap.add_argument("--n-train", type=int, default=DATA_DEFAULTS.n_train)
     ap.add_argument("--n-test", type=int, default=DATA_DEFAULTS.n_test)
@@ -170,6 +176,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         radial_layouts=args.radial_layouts,
         radial_root=args.radial_root,
         radial_labels=args.radial_labels,
+        **({"condition": args.condition} if hasattr(args, "condition") else {}),
     )
     return TrainConfig(
         profile=args.profile,

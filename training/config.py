@@ -10,12 +10,12 @@ from typing import TYPE_CHECKING, Any
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
-from .choices import DATA_SOURCES, DEVICES
+from .choices import CONDITIONS, DATA_SOURCES, DEVICES
 
 if TYPE_CHECKING:  # the model's config lives beside torch code: imported when a run is built
     from .model import ModelConfig
 
-__all__ = ["DATA_SOURCES", "DEVICES", "LR_SCHEDULES", "DataConfig", "TrainConfig"]
+__all__ = ["CONDITIONS", "DATA_SOURCES", "DEVICES", "LR_SCHEDULES", "DataConfig", "TrainConfig"]
 
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -32,6 +32,8 @@ class DataConfig:
 
     ``radial_layouts`` draws synthetic scene layouts from the real RADIal labels.
     ``radial_root`` / ``radial_labels`` point at a real RADIal download for ``source="radial"``.
+    ``condition`` names the simulated weather, road and light of every split
+    (``training.data.conditions``; ``clear`` is the simulator as it was before conditions).
     """
 
     source: str = "synthetic"
@@ -42,8 +44,18 @@ class DataConfig:
     radial_layouts: bool = False
     radial_root: str | None = None
     radial_labels: str | None = None
+    condition: str = "clear"
 
     def __post_init__(self) -> None:
+        if self.condition not in CONDITIONS:
+            raise ConfigError(
+                f"unknown condition {self.condition!r}; known: {', '.join(CONDITIONS)}"
+            )
+        if self.source != "synthetic" and self.condition != "clear":
+            raise ConfigError(
+                f"condition {self.condition!r} needs the simulator: {self.source} recordings "
+                "were made in the weather they were made in"
+            )
         if self.source not in DATA_SOURCES:
             raise ConfigError(f"data source must be one of {DATA_SOURCES}, got {self.source!r}")
         if self.n_train < 1 or self.n_test < 0 or self.n_val < 0:
@@ -135,7 +147,12 @@ class TrainConfig:
         return replace(self, **changes)
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        """The config as JSON; a clear condition is left out, so a run's JSON (and the resume
+        check on it) is the one it had before conditions existed."""
+        raw = asdict(self)
+        if raw["data"]["condition"] == "clear":
+            del raw["data"]["condition"]
+        return json.dumps(raw, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> TrainConfig:

@@ -22,6 +22,7 @@ from deeperradar.hwconfig.profile import Profile
 
 from .config import TrainConfig
 from .data import SceneConfig, SyntheticDataset
+from .data.conditions import CLEAR_NAME, condition
 from .detector.grid import PolarGrid
 from .frames import FrameSet, build_frames
 from .model import DeeperRadarModel
@@ -38,7 +39,9 @@ def dataset_for(
     data = config.data
     size = {"train": data.n_train, "val": data.n_val, "test": data.n_test}[split]
     if data.source == "synthetic":
-        scene = SceneConfig(use_radial_labels=data.radial_layouts)
+        scene = SceneConfig(
+            use_radial_labels=data.radial_layouts, condition=condition(data.condition)
+        )
         return SyntheticDataset(profile, split, seed=data.data_seed, size=size, config=scene, tx=tx)
     if tx is not None:
         raise ConfigError(
@@ -92,6 +95,8 @@ def frames_for(
     data). Frames of a subset are what a deployed radar running only those Tx delivers, the
     data to evaluate a Tx-subset model on; their description, hence cache key, and
     ``meta["tx"]`` name the list (absent for all Tx, so the caches of all-Tx frames stay).
+    A condition other than clear is named in the description with its parameters (clear is
+    absent from it, so the caches made before conditions existed stay valid).
     """
     tx_list = None if tx is None else check_decodable(profile, tx)
     if tx_list == list(range(profile.n_tx)):
@@ -103,15 +108,26 @@ def frames_for(
         "profile": profile.hash,
         "split": split,
         "size": len(ds),
-        "data": config.data.__dict__,
+        "data": data_description(config),
         "scene": repr(getattr(ds, "config", None)),
         "bev_stride": config.model.detector.bev_stride,
         "modalities": list(dataset_modalities(ds)),
     }
     if tx_list is not None:
         description["tx"] = tx_list
+    if config.data.condition != CLEAR_NAME:
+        description["condition"] = repr(condition(config.data.condition))
     grid = PolarGrid.for_profile(profile, config.model.detector.bev_stride)
     return build_frames(ds, profile, grid, description, cache_dir, workers)
+
+
+def data_description(config: TrainConfig) -> dict[str, Any]:
+    """The data config's fields as the frame cache's description names them: all of them,
+    except the condition where it is clear (the key of the frames made before it existed)."""
+    fields = dict(vars(config.data))
+    if fields["condition"] == CLEAR_NAME:
+        del fields["condition"]
+    return fields
 
 
 def check_stack_data(config: TrainConfig, frames: FrameSet) -> None:

@@ -26,18 +26,13 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import ConfigError
 
-from .conditions import Rain, WetRoad
-
-if TYPE_CHECKING:  # radar_scene imports this module
-    from .radar_scene import RadarSceneConfig
+from .conditions import Rain
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -193,14 +188,4 @@ def wet_reflection(dry: float, grazing_rad: float = math.radians(3.0)) -> float:
     (3 degrees: the road at ~15 m from a 0.75 m high radar), at most 1."""
     return min(
         1.0, dry * fresnel_h(EPS_WATER_77GHZ, grazing_rad) / fresnel_h(EPS_ASPHALT, grazing_rad)
-    )
-
-
-def wet_road_radar(config: RadarSceneConfig, wet: WetRoad) -> RadarSceneConfig:
-    """``config`` on a wet road: a stronger ground bounce, a weaker diffuse road backscatter."""
-    road_db = config.clutter.road_gamma_db + wet.road_gamma_change_db
-    return replace(
-        config,
-        ground_reflection=wet_reflection(config.ground_reflection),
-        clutter=replace(config.clutter, road_gamma_db=road_db),
     )

@@ -37,7 +37,7 @@ from .layouts import random_scene
 from .lidar import LidarConfig, polar_pillars
 from .observability import ignore_flags
 from .radar_scene import PRESETS, RadarSceneConfig, simulate_radar
-from .rain_radar import wet_road_radar
+from .rain_radar import wet_reflection
 from .scenes import (
     SPLITS,
     LayoutConfig,
@@ -140,7 +140,15 @@ class SceneConfig:
             noise_level=self.noise_level,
         )
         wet = self.condition.wet_road
-        return radar if wet is None else wet_road_radar(radar, wet)
+        if wet is None:
+            return radar
+        # A wet road: a better mirror for the ground bounce, less diffuse road backscatter.
+        road_db = radar.clutter.road_gamma_db + wet.road_gamma_change_db
+        return replace(
+            radar,
+            ground_reflection=wet_reflection(radar.ground_reflection),
+            clutter=replace(radar.clutter, road_gamma_db=road_db),
+        )
 
     def weather_config(self) -> Weather:
         """The optical weather the LiDAR and camera see (``weather``, or the condition's)."""

@@ -11,7 +11,8 @@ other frames (another seed, preset or simulator version) is refused, never relab
 The dataset is a :class:`DumpDataset`, read by :func:`dataset_from_json` from one of:
 
 - its own fields: ``{"profile": "mini", "split": "test", "seed": 0, "preset": "realistic"}``
-  (optional ``radial_layouts``, ``start``: the dataset index of frame id 0);
+  (optional ``radial_layouts``, ``start``: the dataset index of frame id 0, ``condition``:
+  ``training.data.conditions``, default clear);
 - ``{"dataset": {...}}`` with those fields (the metrics JSON of ``deeperradar-eval``);
 - a run record or checkpoint config ``{"config": {"profile": ..., "data": {...}}}`` (a
   training config: ``data.data_seed``, ``data.radial_layouts``; synthetic source only),
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from deeperradar.hwconfig.errors import ConfigError, DataError
+from deeperradar.training.data.conditions import CLEAR_NAME, condition
 from deeperradar.training.data.radar_scene import PRESETS
 from deeperradar.training.data.scenes import SPLITS
 from deeperradar.training.eval.preds import FramePredictions
@@ -46,8 +48,10 @@ class DumpDataset:
     preset: str = "realistic"
     radial_layouts: bool = False
     start: int = 0
+    condition: str = CLEAR_NAME
 
     def __post_init__(self) -> None:
+        condition(self.condition)  # an unknown name: ConfigError
         if self.split not in SPLITS:
             raise ConfigError(f"split must be one of {SPLITS}, got {self.split!r}")
         if self.preset not in PRESETS:
@@ -58,7 +62,7 @@ class DumpDataset:
                 raise ConfigError(f"dataset {name} must be a non-negative integer, got {v!r}")
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "profile": self.profile,
             "split": self.split,
             "seed": self.seed,
@@ -66,6 +70,9 @@ class DumpDataset:
             "radial_layouts": self.radial_layouts,
             "start": self.start,
         }
+        if self.condition != CLEAR_NAME:  # clear: the spec of a dump made before conditions
+            out["condition"] = self.condition
+        return out
 
 
 def dataset_from_json(obj: Any, split: str | None = None) -> DumpDataset:
@@ -86,6 +93,7 @@ def dataset_from_json(obj: Any, split: str | None = None) -> DumpDataset:
             "profile": cfg["profile"],
             "seed": data["data_seed"],
             "radial_layouts": bool(data.get("radial_layouts", False)),
+            "condition": data.get("condition", CLEAR_NAME),
         }
     fields = {**obj, **({"split": split} if split is not None else {})}
     missing = [k for k in ("profile", "split", "seed") if k not in fields]
@@ -111,7 +119,9 @@ def dataset_spec(config: Any, split: str) -> DumpDataset | None:
 def _simulator(spec: DumpDataset, size: int) -> Any:
     from deeperradar.training.data import SceneConfig, SyntheticDataset
 
-    scene = SceneConfig.preset(spec.preset, use_radial_labels=spec.radial_layouts)
+    scene = SceneConfig.preset(
+        spec.preset, use_radial_labels=spec.radial_layouts, condition=condition(spec.condition)
+    )
     return SyntheticDataset(spec.profile, spec.split, seed=spec.seed, size=size, config=scene)
 
 
