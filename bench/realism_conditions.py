@@ -178,8 +178,8 @@ def markdown(res: dict[str, Any]) -> str:
         "## Per condition (mini test frames, seed 0)",
         "",
         "| condition | visibility m | LiDAR range, 10 % target (model) | LiDAR points "
-        "| farthest return above ground m | points < 4 m | camera mean | RMS contrast | sky noise (DN) "
-        "| radar ADC power dB |",
+        "| farthest return above ground m | points < 4 m | camera mean | RMS contrast "
+        "| sky noise (DN) | radar ADC power dB |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, m in res["conditions"].items():

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -176,8 +177,9 @@ def _simulate(args: argparse.Namespace) -> int:
             weather=Weather(fog=args.fog),
             use_radial_labels=args.radial_labels is not None,
             radial_labels_path=None if args.radial_labels is None else str(args.radial_labels),
-            **({"condition": condition(args.condition)} if hasattr(args, "condition") else {}),
         )
+        if hasattr(args, "condition"):  # absent: the scene config's default (clear)
+            config = replace(config, condition=condition(args.condition))
         ds = SyntheticDataset(profile, args.split, seed=args.seed, config=config)
         stop = args.start + args.n_frames
         if stop > len(ds):

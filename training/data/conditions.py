@@ -35,7 +35,7 @@ def rain_optical_extinction_per_m(rate_mm_h: float) -> float:
     Carbonneau's empirical law for free-space optics, ``A = 1.076 R^0.67`` dB/km (R in
     mm/h; cited in ITU-R P.1817 and Kim et al. 2001, "Comparison of laser beam propagation
     at 785 nm and 1550 nm in fog and haze"), converted from dB to nepers."""
-    return 1.076 * rate_mm_h**0.67 / (10.0 * math.log10(math.e)) / 1000.0
+    return float(1.076 * rate_mm_h**0.67 / (10.0 * math.log10(math.e)) / 1000.0)
 
 
 @dataclass(frozen=True)

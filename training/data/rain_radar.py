@@ -100,7 +100,7 @@ def rayleigh_reflectivity(wavelength_m: float, rate_mm_h: float) -> float:
     """eta (m^2/m^3) in the Rayleigh limit, ``pi^5 |K|^2 Z / lambda^4``, Z = 200 R^1.6."""
     a, b = MARSHALL_PALMER
     z_m6 = a * rate_mm_h**b * 1e-18  # mm^6/m^3 -> m^6/m^3
-    return math.pi**5 * K_WATER_SQ * z_m6 / wavelength_m**4
+    return float(math.pi**5 * K_WATER_SQ * z_m6 / wavelength_m**4)
 
 
 def mie_efficiencies(x: float, m: complex) -> tuple[float, float]:
