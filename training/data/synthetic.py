@@ -267,8 +267,15 @@ class SyntheticDataset:
         return self._scene(self._streams(index)[0], index)
 
     def _streams(self, index: int) -> list[np.random.Generator]:
-        """Layout, radar, camera, LiDAR, then the condition's radar, camera and LiDAR streams
-        (children 4-6 of the sequence: the first four are those of ``spawn(4)``)."""
+        """The layout, radar, camera and LiDAR streams of sample ``index``."""
+        return self._spawn(index)[:4]
+
+    def _condition_streams(self, index: int) -> list[np.random.Generator]:
+        """The condition's radar, camera and LiDAR streams: children 4-6 of the sample's
+        sequence (the first four are ``_streams``', whatever the condition)."""
+        return self._spawn(index)[4:]
+
+    def _spawn(self, index: int) -> list[np.random.Generator]:
         if not 0 <= index < self.size:
             raise IndexError(f"index {index} out of range for a dataset of {self.size}")
         ss = np.random.SeedSequence([self.seed, SPLIT_IDS[self.split], int(index)])
@@ -300,15 +307,17 @@ class SyntheticDataset:
         index = int(index)
         if index < 0:
             index += self.size
-        rng_layout, _, _, rng_lidar, _, _, rng_lidar_extra = self._streams(index)
+        rng_layout, _, _, rng_lidar = self._streams(index)
+        rng_extra = self._condition_streams(index)[2]
         scene = self._scene(rng_layout, index)
-        return scene.boxes.astype(np.float32), self._scan(scene, rng_lidar, rng_lidar_extra)[1]
+        return scene.boxes.astype(np.float32), self._scan(scene, rng_lidar, rng_extra)[1]
 
     def __getitem__(self, index: int) -> Sample:
         index = int(index)
         if index < 0:
             index += self.size
-        rng_layout, rng_radar, rng_camera, rng_lidar, *extra = self._streams(index)
+        rng_layout, rng_radar, rng_camera, rng_lidar = self._streams(index)
+        extra = self._condition_streams(index)
         scene = self._scene(rng_layout, index)
         cfg, p, cond = self.config, self.profile, self.config.condition
         if "radar" in cfg.modalities:
