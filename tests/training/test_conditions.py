@@ -3,7 +3,9 @@ it should (and only those), and its physics gives the published or formula value
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,10 +37,14 @@ from deeperradar.training.frames import fingerprint
 from deeperradar.training.selection import frames_for
 
 MINI = load_profile("mini")
-# Digests (training.frames.fingerprint: ADC, image, LiDAR grid, boxes, ignore flags) of mini
-# test frames 0-2, seed 0, default scenes, and the frame cache key of the small config
-# below, recorded on main at 6e028b2, before conditions existed.
-BEFORE_CONDITIONS = ["c69d1460ee975b5b", "d17e23bde353fa3a", "f35456e465d53595"]
+# Mini test frames 0-2 (seed 0, default scenes) as the simulator made them on main at 6e028b2,
+# before conditions existed: the boxes, and the ADC, image and LiDAR grid summarised at fixed
+# cells (what a changed draw order or a stray effect would move by whole counts), and the frame
+# cache key of the small config below. Values, not digests: the ADC is float64 physics rounded
+# to int16 counts, and a CPU whose sin/exp kernels round differently may move a count by one.
+ADC_CELLS = [(0, 0, 0), (3, 17, 2), (10, 40, 5), (20, 100, 9), (31, 63, 12), (63, 127, 15)]
+BEFORE_CONDITIONS = json.loads((Path(__file__).with_name("clear_frames_6e028b2.json")).read_text())
+
 BEFORE_CACHE_KEY = "ab49d87f6885f55c"
 
 
@@ -57,7 +63,22 @@ def test_the_cli_choices_are_the_registry() -> None:
 
 def test_clear_draws_the_frames_made_before_conditions() -> None:
     ds = SyntheticDataset(MINI, "test", seed=0, size=3, config=SceneConfig(condition=CLEAR))
-    assert [fingerprint(ds[i]) for i in range(3)] == BEFORE_CONDITIONS
+    for i, want in enumerate(BEFORE_CONDITIONS):
+        s = ds[i]
+        adc = np.asarray(s.adc)
+        np.testing.assert_allclose(np.asarray(s.boxes, np.float64), want["boxes"], atol=2e-6)
+        assert list(adc.shape) == want["adc_shape"]
+        # int16 counts: one count either way where a CPU rounds the float physics differently
+        got = [[float(adc[c].real), float(adc[c].imag)] for c in ADC_CELLS]
+        np.testing.assert_allclose(got, want["adc_at"], atol=1.0, rtol=0.0)
+        power = float(np.sum(np.abs(adc.astype(np.complex128)) ** 2))
+        assert power == pytest.approx(want["adc_power"], rel=1e-4)
+        assert float(np.abs(adc).max()) == pytest.approx(want["adc_max"], abs=1.5)
+        img = np.asarray(s.image, np.float64)
+        assert float(img.mean()) == pytest.approx(want["image_mean"], abs=0.01)
+        lid = np.asarray(s.lidar_grid, np.float64)
+        assert float(lid.sum()) == pytest.approx(want["lidar_sum"], rel=1e-5)
+    assert fingerprint(ds[0]) != fingerprint(_frame("rain"))  # a condition does move them
 
 
 def test_clear_keeps_the_cache_key_and_the_run_json() -> None:
