@@ -283,8 +283,9 @@ def run_export(config: ExportConfig) -> ExportResult:
         )
     choice = choose_rx(model.mimo, config.n_rx, config.rx)
     tx_choice = choose_tx(model.mimo_tx, ckpt.profile, config.n_tx, config.tx)
-    channels = ChannelConfig.for_profile(ckpt.profile, choice.rx, tx_choice.tx)
-    deploy = DeployModel(model, choice.rx, tx_choice.tx).eval()
+    # the Tx list was checked once, by choose_tx: the stages below take it as checked
+    channels = ChannelConfig.for_profile(ckpt.profile, choice.rx, tx_choice.checked)
+    deploy = DeployModel(model, choice.rx, tx_choice.checked).eval()
     log.info("export: stack %s, %d Rx %s (%s)", deploy.stack, choice.n_rx, choice.rx, choice.how)
     log.info(
         "export: %d Tx %s (%s), unambiguous velocity +-%.2f m/s",
@@ -296,7 +297,7 @@ def run_export(config: ExportConfig) -> ExportResult:
     frames = held_out_frames(ckpt, VERIFY_SPLIT, n_frames, tx_choice.tx)
     feeds = [deploy_feeds(deploy, f.iq, f.image, f.lidar) for f in frames]
     torch_boxes = [
-        source_boxes(model, choice.rx, f.iq, f.image, f.lidar, tx_choice.tx) for f in frames
+        source_boxes(model, choice.rx, f.iq, f.image, f.lidar, tx_choice.checked) for f in frames
     ]
 
     log.info("export: tracing the deploy model to ONNX")

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from deeperradar.hwconfig.ddm_code import DecodableTx
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp.factored import graph_constants
 from deeperradar.runtime.dsp.ra_map import log_affine
@@ -50,11 +51,13 @@ class RadarFrontendGraph(nn.Module):
         rx: tuple[int, ...],
         floor_db: float,
         window: str | None = None,
-        tx: tuple[int, ...] | None = None,
+        tx: DecodableTx | tuple[int, ...] | None = None,
         log_scale: bool = True,
     ) -> None:
         super().__init__()
-        consts = graph_constants(profile, tuple(rx), window, None if tx is None else tuple(tx))
+        if tx is not None and not isinstance(tx, DecodableTx):
+            tx = tuple(tx)  # hashable: the constants are cached by it
+        consts = graph_constants(profile, tuple(rx), window, tx)
         self.profile = profile
         self.rx = consts.rx
         self.tx = consts.tx

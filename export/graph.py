@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from deeperradar.hwconfig.adc import to_complex
+from deeperradar.hwconfig.ddm_code import DecodableTx, as_decodable
 from deeperradar.hwconfig.errors import ExportError
 from deeperradar.runtime.manifest import IMAGE_INPUT, LIDAR_INPUT, RADAR_INPUT
 from deeperradar.training.model import DeeperRadarModel
@@ -29,18 +30,22 @@ from .frontend_graph import RadarFrontendGraph
 class DeployModel(nn.Module):
     """Active-Rx ADC (+ image, LiDAR grid) -> boxes (K, 8): front-end, detector, decode.
 
-    ``tx``: the Tx the radar transmits (ascending; None: all of them).
+    ``tx``: the Tx the radar transmits (ascending; None: all of them), checked here unless it
+    is a ``DecodableTx`` (checked already).
     """
 
     def __init__(
-        self, model: DeeperRadarModel, rx: Sequence[int], tx: Sequence[int] | None = None
+        self,
+        model: DeeperRadarModel,
+        rx: Sequence[int],
+        tx: DecodableTx | Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         cfg = model.config
         self.stack = model.stack
         self.rx = tuple(int(r) for r in rx)
-        every_tx = tuple(range(model.profile.n_tx))
-        self.tx = every_tx if tx is None else tuple(int(t) for t in tx)
+        checked = as_decodable(model.profile, tx)
+        self.tx = checked.tx
         self.has_radar = cfg.detector.has_radar
         self.has_camera = cfg.detector.has_camera
         self.has_lidar = cfg.detector.has_lidar
@@ -56,7 +61,7 @@ class DeployModel(nn.Module):
                 self.rx,
                 cfg.detector.floor_db,
                 cfg.frontend.window,
-                tx=None if self.tx == every_tx else self.tx,  # None: every Tx, the default
+                tx=checked,
             )
         self.detector = model.detector
         self.profile = model.profile
@@ -158,7 +163,7 @@ def source_boxes(
         if subset or model.mimo_tx is not None:
             tx_mask = torch.zeros(1, p.n_tx)
             tx_mask[0, list(range(p.n_tx)) if tx is None else list(tx)] = 1.0
-        transmitted = [int(t) for t in tx] if subset and tx is not None else None
+        transmitted = tx if subset else None  # a DecodableTx stays one: checked once
         adc = torch.from_numpy(to_complex(iq))[None]  # (1, C, N, 16) complex64
         rd = model.frontend.range_doppler(adc)  # the range-Doppler cube of all 16 Rx
         radar = model.radar_input_rd(rd, mask, tx_mask, transmitted)  # (1, A, N)

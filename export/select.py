@@ -4,7 +4,9 @@ score, or a list.
 The choice is made once, from the design modules of a checkpoint, and validated here so that
 every later stage (folding, graph, manifest, CAN) sees a checked, ascending tuple of profile
 Rx indices with ``MIN_ACTIVE_RX <= n_R <= n_rx``, and of Tx indices that the radar's DDM code
-can decode (``hwconfig.ddm_code.check_decodable``: the slots they occupy do not repeat).
+can decode (``hwconfig.ddm_code.check_decodable``: the slots they occupy do not repeat). The
+Tx list is checked here, once: the choice carries it as a ``DecodableTx``, which the later
+stages take as checked.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from functools import partial
 import torch
 
 from deeperradar.hwconfig.channels import MIN_ACTIVE_RX
-from deeperradar.hwconfig.ddm_code import check_decodable, is_decodable, max_velocity_mps
+from deeperradar.hwconfig.ddm_code import DecodableTx, is_decodable, max_velocity_mps
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.training.mimo import MimoDesign, admissible_topk
@@ -114,17 +116,22 @@ def choose_rx(
 
 @dataclass(frozen=True)
 class TxChoice:
-    """The kept transmitters (ascending profile indices), how they were chosen, what follows.
+    """The kept transmitters (checked once), how they were chosen, what follows.
 
-    ``scores``: the Tx design module's learned ``log alpha`` of every Tx (None without a
-    learned Tx design); ``max_velocity_mps``: the unambiguous radial velocity of their DDM
-    code (``hwconfig.ddm_code.max_velocity_mps``).
+    ``checked``: the kept Tx as checked for the profile (``tx``: the same, ascending profile
+    indices); ``scores``: the Tx design module's learned ``log alpha`` of every Tx (None
+    without a learned Tx design); ``max_velocity_mps``: the unambiguous radial velocity of
+    their DDM code (``hwconfig.ddm_code.max_velocity_mps``).
     """
 
-    tx: tuple[int, ...]
+    checked: DecodableTx
     how: str
     scores: tuple[float, ...] | None
     max_velocity_mps: float
+
+    @property
+    def tx(self) -> tuple[int, ...]:
+        return self.checked.tx
 
     @property
     def n_tx(self) -> int:
@@ -141,10 +148,9 @@ class TxChoice:
         }
 
 
-def check_tx_list(profile: Profile, tx: Sequence[int]) -> tuple[int, ...]:
+def check_tx_list(profile: Profile, tx: Sequence[int]) -> DecodableTx:
     """Validate an explicit Tx list (any order): known, distinct, decodable; ascending."""
-    chosen = _sorted_indices(tx, profile.n_tx, "Tx", "transmitters")
-    return tuple(check_decodable(profile, chosen))
+    return DecodableTx(profile, _sorted_indices(tx, profile.n_tx, "Tx", "transmitters"))
 
 
 def choose_tx(
@@ -179,11 +185,10 @@ def choose_tx(
             )
         mask = admissible_topk(mimo_tx.log_alpha, n_tx, partial(is_decodable, profile))
         kept = tuple(int(i) for i in torch.nonzero(mask).flatten())
-        return _tx_choice(profile, tuple(check_decodable(profile, kept)), "top-n", scores)
+        return _tx_choice(profile, DecodableTx(profile, kept), "top-n", scores)
     if mimo_tx is None:
-        return _tx_choice(profile, tuple(range(profile.n_tx)), "all", None)
-    kept = tuple(check_decodable(profile, mimo_tx.selected_rx()))
-    return _tx_choice(profile, kept, "budget", scores)
+        return _tx_choice(profile, DecodableTx(profile), "all", None)
+    return _tx_choice(profile, DecodableTx(profile, mimo_tx.selected_rx()), "budget", scores)
 
 
 def _scores(mimo: MimoDesign) -> tuple[float, ...]:
@@ -191,6 +196,6 @@ def _scores(mimo: MimoDesign) -> tuple[float, ...]:
 
 
 def _tx_choice(
-    profile: Profile, tx: tuple[int, ...], how: str, scores: tuple[float, ...] | None
+    profile: Profile, tx: DecodableTx, how: str, scores: tuple[float, ...] | None
 ) -> TxChoice:
     return TxChoice(tx, how, scores, max_velocity_mps(profile, tx))

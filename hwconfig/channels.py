@@ -19,7 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from .ddm_code import check_decodable
+from .ddm_code import DecodableTx, as_decodable
 from .errors import ConfigError
 from .geometry import rx_chip_bits, tx_chip_bits
 from .profile import Profile
@@ -153,7 +153,7 @@ class ChannelConfig:
         # Validate the index lists before the chip tables are indexed with them.
         _check_indices("rx", rx_t, MAX_RX, MIN_ACTIVE_RX)
         _check_indices("tx", tx_t, MAX_TX, 1)
-        check_decodable(profile, tx_t)
+        as_decodable(profile, tx if isinstance(tx, DecodableTx) else tx_t)
         return cls(
             profile.name,
             profile.hash,

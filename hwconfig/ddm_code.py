@@ -18,11 +18,19 @@ when ``E + d = E`` (mod n_slots), i.e. when O repeats every d slots. So:
 * a set with P < n_slots decodes some targets with their Tx copies permuted (a wrong virtual
   array, a wrong angle), so `check_decodable` refuses it rather than let the radar run it.
 
+A Tx list is checked once, where it enters (an export's choice, a CLI flag): `DecodableTx` is
+the checked list, made only by that check, and every later stage handed one for the same
+profile uses it as it is (`as_decodable`) instead of checking it again.
+
 The full 12-Tx code of the shipped profiles (slots 0, 5..15) does not repeat: P = 16, the full
 ``+- n_chirp / 2`` bins of ``profile.max_velocity_mps``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import overload
 
 from .errors import ConfigError
 from .geometry import TxList, validate_tx
@@ -80,3 +88,48 @@ def check_decodable(profile: Profile, tx: TxList = None) -> list[int]:
             f"which copy is which Tx beyond +-{v:.2f} m/s; choose a subset that does not repeat"
         )
     return tx_idx
+
+
+@dataclass(frozen=True, init=False)
+class DecodableTx(Sequence[int]):
+    """A Tx list checked once for one profile: known, distinct, ascending, decodable.
+
+    ``DecodableTx(profile, tx)`` runs `check_decodable` (``tx`` None: every Tx) and is the
+    only way to make one, so holding one means the check passed; it reads as the ascending
+    tuple of Tx indices. ``profile_hash`` names the profile it was checked for.
+    """
+
+    tx: tuple[int, ...]
+    profile_hash: str
+
+    def __init__(self, profile: Profile, tx: TxList = None) -> None:
+        object.__setattr__(self, "tx", tuple(check_decodable(profile, tx)))
+        object.__setattr__(self, "profile_hash", profile.hash)
+
+    @overload
+    def __getitem__(self, index: int) -> int: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> tuple[int, ...]: ...
+
+    def __getitem__(self, index: int | slice) -> int | tuple[int, ...]:
+        return self.tx[index]
+
+    def __len__(self) -> int:
+        return len(self.tx)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.tx)
+
+
+def as_decodable(profile: Profile, tx: DecodableTx | TxList = None) -> DecodableTx:
+    """``tx`` as a checked Tx list of ``profile``: as it is when already checked for it,
+    else checked now (`check_decodable`'s ConfigError when it is not decodable)."""
+    if isinstance(tx, DecodableTx):
+        if tx.profile_hash != profile.hash:
+            raise ConfigError(
+                f"Tx {list(tx.tx)} were checked for the profile with hash {tx.profile_hash}, "
+                f"not for profile {profile.name!r} ({profile.hash})"
+            )
+        return tx
+    return DecodableTx(profile, tx)

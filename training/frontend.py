@@ -26,7 +26,7 @@ import numpy.typing as npt
 import torch
 from torch import Tensor, nn
 
-from deeperradar.hwconfig.ddm_code import check_decodable
+from deeperradar.hwconfig.ddm_code import as_decodable
 from deeperradar.hwconfig.ddm_code import empty_slots as ddm_empty_slots
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import steering_matrix
@@ -196,7 +196,7 @@ class RadarFrontend(nn.Module):
             return ddm_full(rd, self.tx_offsets)
         empty = self.profile.empty_slots
         if transmitted is not None:
-            empty = ddm_empty_slots(self.profile, check_decodable(self.profile, transmitted))
+            empty = ddm_empty_slots(self.profile, as_decodable(self.profile, transmitted))
         k0 = gap_candidates(rd, self.profile.slot_width, empty, mask)
         return ddm_gap(rd, k0, self.tx_offsets)
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from deeperradar.hwconfig.ddm_code import check_decodable
+from deeperradar.hwconfig.ddm_code import as_decodable
 from deeperradar.hwconfig.errors import ConfigError, DataError
 from deeperradar.hwconfig.profile import Profile
 
@@ -98,7 +98,7 @@ def frames_for(
     A condition other than clear is named in the description with its parameters (clear is
     absent from it, so the caches made before conditions existed stay valid).
     """
-    tx_list = None if tx is None else check_decodable(profile, tx)
+    tx_list = None if tx is None else list(as_decodable(profile, tx))
     if tx_list == list(range(profile.n_tx)):
         tx_list = None  # every Tx transmitting is the all-Tx radar: the same frames
     ds = dataset_for(config, profile, split, tx_list)

@@ -36,7 +36,7 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
-from deeperradar.hwconfig.ddm_code import check_decodable, empty_slots
+from deeperradar.hwconfig.ddm_code import DecodableTx, as_decodable, empty_slots
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.geometry import TxList, steering_matrix, validate_rx
 from deeperradar.hwconfig.profile import Profile
@@ -141,13 +141,15 @@ def _dc_side(profile: Profile, w_range: Float64Array) -> tuple[IntArray, Float64
     return bins, block.T  # (2n, 2B): a wire line (n, iq) @ it
 
 
-def stacked_steering(profile: Profile, rx: Sequence[int], tx: TxList = None) -> Float64Array:
+def stacked_steering(
+    profile: Profile, rx: Sequence[int], tx: DecodableTx | TxList = None
+) -> Float64Array:
     """Steering of the Tx x Rx subset as a real (T * 2R, 2A) matrix: rows (t, re/im, r).
 
     Scaled by D / (T * R) (D = profile.n_virtual: one scale for every subset) and by 1 / W
     (the mean over the W candidates becomes the graph's sum)."""
     rx_idx = validate_rx(profile, rx)
-    tx_idx = check_decodable(profile, tx)
+    tx_idx = as_decodable(profile, tx).tx
     n_r, n_t, n_a = len(rx_idx), len(tx_idx), profile.n_angle
     s = steering_matrix(profile, rx=rx_idx, tx=tx_idx).astype(np.complex128)  # (A, T*R)
     s = s.reshape(n_a, n_t, n_r) * (profile.n_virtual / (n_t * n_r * profile.slot_width))
@@ -158,13 +160,13 @@ def stacked_steering(profile: Profile, rx: Sequence[int], tx: TxList = None) -> 
     return out.reshape(n_t * 2 * n_r, 2 * n_a)
 
 
-def gap_matrix(profile: Profile, tx: TxList = None) -> Float64Array:
+def gap_matrix(profile: Profile, tx: DecodableTx | TxList = None) -> Float64Array:
     """(S, S) 0/1: row s sums the empty slots ``(s + e) mod S`` of candidate Tx0 slot s.
 
     ``e`` runs over the slots no enabled Tx uses (``hwconfig.ddm_code.empty_slots``): with
     all Tx the profile's gap, and every disabled Tx adds its slot."""
     s = profile.n_slots
-    gap = empty_slots(profile, check_decodable(profile, tx))
+    gap = empty_slots(profile, as_decodable(profile, tx))
     if not gap:
         raise ConfigError("the gap test needs at least one empty slot")
     out = np.zeros((s, s), dtype=np.float64)
@@ -179,14 +181,16 @@ def graph_constants(
     profile: Profile,
     rx: tuple[int, ...],
     window: str | None = None,
-    tx: tuple[int, ...] | None = None,
+    tx: DecodableTx | tuple[int, ...] | None = None,
 ) -> GraphConstants:
     """Build (LRU-cached, read-only) the constants for the active Rx ``rx`` (ascending) and
     the enabled Tx ``tx`` (ascending; all when None). A Tx set whose slot pattern repeats is
-    refused (``hwconfig.ddm_code.check_decodable``): the gap test cannot decode it."""
+    refused (``hwconfig.ddm_code.check_decodable``): the gap test cannot decode it. A
+    ``DecodableTx`` is used as checked."""
     name = window_name(profile, window)
     rx_idx = tuple(validate_rx(profile, rx))
-    tx_idx = tuple(check_decodable(profile, tx))
+    tx_set = as_decodable(profile, tx)
+    tx_idx = tx_set.tx
     w, s, n = profile.slot_width, profile.n_slots, profile.n_sample
     if (np.asarray(profile.tx_offsets) % w).any():
         raise ConfigError(f"profile {profile.name!r}: Tx offsets must be whole slots")
@@ -206,8 +210,8 @@ def graph_constants(
         "range_second": np.stack([_iq_first_block(m) for m in r2]),
         "dc_range": dc_range,
         "doppler_dense": _pair_block(dense),
-        "gap": gap_matrix(profile, tx_idx),
-        "steering": stacked_steering(profile, rx_idx, tx_idx),
+        "gap": gap_matrix(profile, tx_set),
+        "steering": stacked_steering(profile, rx_idx, tx_set),
     }
     out: dict[str, Float32Array] = {k: v.astype(np.float32) for k, v in arrays.items()}
     slots: IntArray = np.asarray(profile.tx_slots, dtype=np.int64)[list(tx_idx)].copy()

@@ -38,7 +38,7 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
-from deeperradar.hwconfig.ddm_code import check_decodable
+from deeperradar.hwconfig.ddm_code import as_decodable
 from deeperradar.hwconfig.errors import ConfigError, FrameError
 from deeperradar.hwconfig.geometry import TxList, validate_rx
 from deeperradar.hwconfig.profile import Profile
@@ -192,12 +192,12 @@ def range_azimuth(
     ``tx``: the Tx that transmitted (ascending; all when None) -- the radar ran with
     ``TX_EN_MASK`` set to them, so their slots carry signal and every other slot is part of
     the gap the decoder tests; a set whose slot pattern repeats is refused
-    (``hwconfig.ddm_code.check_decodable``).
+    (``hwconfig.ddm_code.check_decodable``; a ``DecodableTx`` is used as checked).
     Raises ConfigError for bad ``rx``/``tx``/``method``/``window`` and FrameError for an
     ADC of the wrong type, shape or dtype.
     """
     rx_idx = validate_rx(profile, rx)
-    tx_idx = None if tx is None else tuple(check_decodable(profile, tx))
+    tx_idx = None if tx is None else as_decodable(profile, tx).tx
     win = _check_options(profile, method, window)
     _check_adc(adc, profile, len(rx_idx))
     consts = chain_constants(profile, tuple(rx_idx), win, tx_idx)

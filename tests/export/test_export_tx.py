@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import sys
 import uuid
 from pathlib import Path
 from typing import Any
@@ -19,13 +20,14 @@ from deeperradar.export.cli import main as export_main
 from deeperradar.export.exporter import ExportConfig, held_out_frames, run_export
 from deeperradar.export.graph import DeployModel, deploy_feeds, source_boxes
 from deeperradar.export.verify import compare_boxes, session
-from deeperradar.hwconfig import load_profile
+from deeperradar.hwconfig import ddm_code, load_profile
 from deeperradar.hwconfig.adc import unpack_frame
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.ddm_code import max_velocity_mps
 from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
 from deeperradar.hwconfig.errors import ExportError
 from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
+from deeperradar.runtime.dsp.factored import graph_constants
 from deeperradar.runtime.manifest import Manifest
 from deeperradar.runtime.session import run
 from deeperradar.runtime.sinks import read_boxes
@@ -131,6 +133,28 @@ def test_the_export_refuses_a_reference_that_decodes_every_tx(
     with pytest.raises(ExportError, match="disagrees with PyTorch"):
         run_export(ExportConfig(tx_ckpt, out, verify_frames=2, ap_frames=2))
     assert not out.exists()
+
+
+def test_one_export_checks_its_tx_list_once(
+    tx_ckpt: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The Tx list is checked where the export chooses it; every later stage (channels, deploy
+    graph, torch reference, per frame) takes the checked list as it is."""
+    real = ddm_code.check_decodable
+    calls: list[object] = []
+
+    def counting(profile: Any, tx: Any = None) -> list[int]:
+        calls.append(tx)
+        return real(profile, tx)
+
+    for name, mod in list(sys.modules.items()):  # every module that holds the checker
+        if name.startswith("deeperradar") and getattr(mod, "check_decodable", None) is real:
+            monkeypatch.setattr(mod, "check_decodable", counting)
+    graph_constants.cache_clear()  # a cached graph must not hide a check
+    result = run_export(ExportConfig(tx_ckpt, tmp_path / "exp", verify_frames=2, ap_frames=2))
+    kept = load_checkpoint(tx_ckpt).model.selected_tx()
+    assert result.tx_choice is not None and list(result.tx_choice.tx) == kept
+    assert len(calls) == 1, calls
 
 
 @pytest.mark.slow  # one more full export

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import pytest
@@ -59,3 +60,42 @@ def test_check_decodable_refuses_a_repeating_set(mini: Profile) -> None:
         ddm.check_decodable(mini, [5, 0])
     with pytest.raises(ConfigError, match="empty"):
         ddm.check_decodable(mini, [])
+
+
+def test_a_decodable_tx_is_the_checked_list(mini: Profile) -> None:
+    checked = ddm.DecodableTx(mini, [0, 5])
+    assert checked.tx == (0, 5) and tuple(checked) == (0, 5) and list(checked) == [0, 5]
+    assert len(checked) == 2 and checked[1] == 5 and checked.profile_hash == mini.hash
+    assert ddm.DecodableTx(mini).tx == tuple(range(mini.n_tx))  # None: every Tx
+    # made only by the check, with its messages
+    with pytest.raises(ConfigError, match="repeats every 8 of 16 slots"):
+        ddm.DecodableTx(mini, [0, 4])
+    with pytest.raises(ConfigError, match="ascending"):
+        ddm.DecodableTx(mini, [5, 0])
+    with pytest.raises(TypeError):
+        dataclasses.replace(checked, tx=(0, 4))  # no way round the check
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        checked.tx = (0, 4)  # type: ignore[misc]
+
+
+def test_as_decodable_checks_once(mini: Profile, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[object] = []
+    real = ddm.check_decodable
+
+    def counting(profile: Profile, tx: ddm.TxList = None) -> list[int]:
+        calls.append(tx)
+        return real(profile, tx)
+
+    monkeypatch.setattr(ddm, "check_decodable", counting)
+    checked = ddm.as_decodable(mini, (0, 5))
+    assert calls == [(0, 5)]
+    assert ddm.as_decodable(mini, checked) is checked and len(calls) == 1  # not again
+    with pytest.raises(ConfigError, match="repeats"):
+        ddm.as_decodable(mini, [0, 4])
+    assert len(calls) == 2
+
+
+def test_a_tx_list_checked_for_another_profile_is_refused(mini: Profile) -> None:
+    checked = ddm.DecodableTx(load_profile("radial"), [0, 5])
+    with pytest.raises(ConfigError, match="checked for the profile with hash"):
+        ddm.as_decodable(mini, checked)
