@@ -186,7 +186,10 @@ def _train(config: DemoConfig, out: Path, profile: Profile) -> dict[str, Any]:
     # hangs in its first parallel kernel (libgomp is not fork-safe). train() then reads them.
     for split in ("train", "test"):
         frames_for(config.train, profile, split, run_dir / "cache", workers)
-    result = train(config.train, run_dir, resume=resume, progress=config.progress, workers=workers)
+    result = train(
+        config.train, run_dir, resume=resume, progress=config.progress, workers=workers,
+        profile=profile,
+    )  # fmt: skip
     return result.metrics
 
 
@@ -208,7 +211,7 @@ def design_text(config: TrainConfig) -> str:
     return f"{mimo.mode} layout"
 
 
-def _export(config: DemoConfig, out: Path) -> Path:
+def _export(config: DemoConfig, out: Path, profile: Profile) -> Path:
     export_dir = out / "export"
     if _exported(out):
         return export_dir
@@ -224,7 +227,8 @@ def _export(config: DemoConfig, out: Path) -> Path:
             ap_frames=ap_frames(config),
             force=export_dir.exists(),
             sign_key=_signing_key(out),
-        )
+        ),
+        profile,
     )
     return export_dir
 
@@ -413,7 +417,9 @@ def _stage_lines(config: DemoConfig, profile: Profile) -> dict[str, str]:
 
 
 def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -> DemoResult:
-    """Every stage of the demo (module docstring); ``say`` gets one line per stage run."""
+    """Every stage of the demo (module docstring); ``say`` gets one line per stage run.
+
+    The profile is loaded here, once, and handed down as the object to every stage."""
     profile = load_profile(config.train.profile)
     check_udp_port(config.udp_port)  # before minutes of training, not after
     config = _start(config, profile)
@@ -426,7 +432,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     took: dict[str, float] = {}
     stages: list[tuple[str, str, Callable[[], Any]]] = [
         ("training", "train_s", lambda: _train(config, out, profile)),
-        ("export", "export_s", lambda: _export(config, out)),
+        ("export", "export_s", lambda: _export(config, out, profile)),
         ("replay", "replay_s", lambda: _replay(config, out, profile)),
     ]
     with progress_lines(say, config.progress):
@@ -448,7 +454,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     report, announced = stream_export(
         config.train.profile, export, replay, stream, config.frames, config.udp_port,
         config.min_score, announce=lambda line: say(f"      {line}"),
-        trust_key=out / "keys" / "demo-signing.pub",
+        trust_key=out / "keys" / "demo-signing.pub", loaded=profile,
     )  # fmt: skip
     took["stream_s"] = time.perf_counter() - t0
     if report.error is not None and not report.interrupted:

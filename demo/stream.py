@@ -20,6 +20,7 @@ from pathlib import Path
 
 from deeperradar.hwconfig.emu.process import emulator_process
 from deeperradar.hwconfig.errors import ConfigError
+from deeperradar.hwconfig.profile import Profile
 from deeperradar.hwconfig.secoc import KEY_ENV, SecOcKey
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 from deeperradar.runtime.config import RuntimeConfig
@@ -64,12 +65,15 @@ def stream_export(
     announce: Callable[[str], None] | None = None,
     *,
     trust_key: Path | None,
+    loaded: Profile | None = None,
 ) -> tuple[RunReport, list[str]]:
     """Stream ``frames`` frames of ``replay`` from the emulated radar process through the
     runtime running ``export`` (what ``deeperradar-run`` does), outputs into ``stream``;
     returns the run's report and the lines it announced (each also to ``announce`` as it
     happens: "configured" when the radar is configured, not after the stream). ``trust_key``:
-    the public key ``export`` is signed with; None runs it unsigned (``--allow-unsigned``)."""
+    the public key ``export`` is signed with; None runs it unsigned (``--allow-unsigned``).
+    ``profile`` is what the radar process is told (a name or TOML path); ``loaded``: that
+    profile as this process has loaded it, which the runtime then uses as it is."""
     raw = secrets.token_bytes(16)  # this run's SecOC key, shared with the radar process
     group = f"{MCAST_PREFIX}{secrets.randbelow(200) + 20}"
     check_udp_port(udp_port)
@@ -97,7 +101,7 @@ def stream_export(
         mcap=stream / "run.mcap" if _has_foxglove() else None,
     )
     with emulated_radar(profile, replay, group, udp_port, raw.hex()):
-        report = run(runtime, announce=said)
+        report = run(runtime, announce=said, profile=loaded)
     return report, lines
 
 

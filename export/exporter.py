@@ -34,6 +34,7 @@ import onnx
 from deeperradar.hwconfig.adc import quantize
 from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.errors import ConfigError, ExportError
+from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.bundle_trust import SIGNATURE_FILE
 from deeperradar.runtime.manifest import (
     CHANNELS_FILE,
@@ -269,12 +270,14 @@ def _quantize_and_gate(
     return final, metrics
 
 
-def run_export(config: ExportConfig) -> ExportResult:
-    """Export, verify and write one checkpoint (see the module docstring)."""
+def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportResult:
+    """Export, verify and write one checkpoint (see the module docstring).
+
+    ``profile``: the checkpoint's profile when the caller has loaded it (else loaded here)."""
     check_out_dir(config.out, config.force)  # refuse before any work
     signing = config.signing
     signer = None if signing is None else signing.open()  # a wrong passphrase fails here
-    ckpt = load_checkpoint(config.checkpoint)
+    ckpt = load_checkpoint(config.checkpoint, profile)
     model = ckpt.model.eval()
     if config.stack is not None and config.stack != model.stack:
         raise ConfigError(

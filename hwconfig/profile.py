@@ -333,6 +333,22 @@ def load_profile(name_or_path: str | Path) -> Profile:
     return profile_from_dict(raw, source=str(path))
 
 
+def profile_for(name_or_path: str | Path, loaded: Profile | None = None) -> Profile:
+    """The profile a configuration names: ``loaded`` where a caller above has loaded it (the
+    profile is loaded once and handed down as the object), else loaded now.
+
+    A ``loaded`` profile whose name is not the shipped name configured is a ConfigError.
+    """
+    if loaded is None:
+        return load_profile(name_or_path)
+    if Path(name_or_path).suffix != ".toml" and str(name_or_path) != loaded.name:
+        raise ConfigError(
+            f"the configuration names profile {str(name_or_path)!r}, but the profile handed "
+            f"down is {loaded.name!r}"
+        )
+    return loaded
+
+
 def shipped_profiles() -> list[str]:
     """Names of the profiles that ship with the package."""
     return sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))

@@ -147,13 +147,16 @@ def read_manifest(directory: str | Path) -> Manifest:
 
 def load_export(
     directory: str | Path,
-    profile: str | Path | None = None,
+    profile: Profile | str | Path | None = None,
     trust_key: Path | None = None,
     *,
     trust: TrustPolicy | None = None,
     now: int | None = None,
 ) -> tuple[Profile, Export]:
     """The radar profile (``profile``, else the one the manifest names) and the checked export.
+
+    ``profile``: a name or TOML path to load, or a ``Profile`` the caller has loaded (used as
+    it is).
 
     ``trust``: what this runtime accepts (``runtime.trust_store.load_policy``); None: the
     configured trust store, plus ``trust_key`` (an Ed25519 public key, PEM) if given, and no
@@ -162,7 +165,10 @@ def load_export(
     if trust is None:
         trust = load_policy(trust_keys=() if trust_key is None else (trust_key,))
     bundle = _read_bundle(directory, trust, int(time.time()) if now is None else now)
-    loaded = load_profile(bundle.manifest.profile_name if profile is None else profile)
+    if isinstance(profile, Profile):
+        loaded = profile
+    else:
+        loaded = load_profile(bundle.manifest.profile_name if profile is None else profile)
     return loaded, _checked(bundle, loaded, trust)
 
 

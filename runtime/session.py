@@ -36,7 +36,7 @@ from deeperradar.hwconfig.channels import ChannelConfig
 from deeperradar.hwconfig.cli_common import EXIT_BAD_INPUT, EXIT_INTERRUPTED
 from deeperradar.hwconfig.errors import CanError, ConfigError, DeeperRadarError, StreamError
 from deeperradar.hwconfig.files import write_atomic
-from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, load_profile
+from deeperradar.hwconfig.profile import DEFAULT_PROFILE, Profile, profile_for
 from deeperradar.hwconfig.secoc import FreshnessStore
 
 from .bringup import BringupWriter, RaMaps
@@ -179,9 +179,13 @@ def run(
     config: RuntimeConfig,
     announce: Callable[[str], None] | None = None,
     warn: Callable[[str], None] | None = None,
+    *,
+    profile: Profile | None = None,
 ) -> RunReport:
     """The whole run (module doc); ``announce`` gets the one-line "configured ..." message,
-    ``warn`` what must be said before the run (an unsigned export; default: the log)."""
+    ``warn`` what must be said before the run (an unsigned export; default: the log).
+    ``profile``: the radar's profile when the caller has loaded it (else loaded here, from
+    ``config.profile`` or the export's manifest)."""
     stop_condition = "frames" if config.frames else "duration" if config.duration_s else "end"
     session = _Session(config, stop_condition)
     error: DeeperRadarError | None = None
@@ -193,7 +197,7 @@ def run(
 
     with _signals_to(on_signal):
         try:
-            _stream(session, announce, warn or log.warning)
+            _stream(session, announce, warn or log.warning, profile)
         except DeeperRadarError as err:
             error, session.stopped_by = err, "error"
         except KeyboardInterrupt:  # SIGINT outside the main thread's handler
@@ -204,9 +208,10 @@ def run(
 
 
 def _what_runs(
-    config: RuntimeConfig, warn: Callable[[str], None]
+    config: RuntimeConfig, warn: Callable[[str], None], loaded: Profile | None = None
 ) -> tuple[Profile, ChannelConfig, Export | None]:
-    """The profile, the channels and the export (checked before anything is pushed)."""
+    """The profile (``loaded``, when handed down), the channels and the export (checked
+    before anything is pushed)."""
     if config.export is not None:
         trust = load_policy(
             config.trust_store,
@@ -214,21 +219,27 @@ def _what_runs(
             config.allow_unsigned,
             config.radar_id,
         )
-        profile, export = load_export(config.export, config.profile, trust=trust)
+        named: Profile | str | None = config.profile
+        if loaded is not None:
+            named = loaded if config.profile is None else profile_for(config.profile, loaded)
+        profile, export = load_export(config.export, named, trust=trust)
         if export.note is not None:
             warn(export.note)
         return profile, export.channels, export
-    profile = load_profile(config.profile or DEFAULT_PROFILE)
+    profile = profile_for(config.profile or DEFAULT_PROFILE, loaded)
     return profile, _channel_config(config, profile), None
 
 
 def _stream(
-    session: _Session, announce: Callable[[str], None] | None, warn: Callable[[str], None]
+    session: _Session,
+    announce: Callable[[str], None] | None,
+    warn: Callable[[str], None],
+    loaded: Profile | None = None,
 ) -> None:
     """Open every part in order, configure and start the radar, consume until the stop."""
     config = session.config
     config.preflight()
-    profile, channels, export = _what_runs(config, warn)
+    profile, channels, export = _what_runs(config, warn, loaded)
     session.profile, session.channels = profile, channels
     if config.fft_threads is not None:
         spectra.set_fft_workers(config.fft_threads)

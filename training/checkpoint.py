@@ -117,17 +117,20 @@ def check_profile(raw: dict[str, Any], profile: Profile, source: Path) -> None:
 
 
 def load_checkpoint(path: str | Path, profile: Profile | str | None = None) -> Checkpoint:
-    """Rebuild the model of a checkpoint; ``profile`` (if given) must match its hash."""
+    """Rebuild the model of a checkpoint; ``profile`` (if given) must match its hash.
+
+    A ``Profile`` given is the checkpoint's profile as the caller loaded it: used as it is,
+    not loaded again."""
     path = Path(path)
     raw = read_payload(path)
     try:
         config = TrainConfig.from_json(raw["config"])
     except (ValueError, TypeError) as err:
         raise CheckpointError(f"checkpoint {path} has an invalid config: {err}") from err
-    own = load_profile(config.profile)
+    own = profile if isinstance(profile, Profile) else load_profile(config.profile)
     check_profile(raw, own, path)
-    if profile is not None:
-        check_profile(raw, profile if isinstance(profile, Profile) else load_profile(profile), path)
+    if isinstance(profile, str):
+        check_profile(raw, load_profile(profile), path)
     model = DeeperRadarModel(own, config.model)
     try:
         model.load_state_dict(raw["model"])

@@ -27,7 +27,7 @@ import torch
 from torch import Tensor, nn
 
 from deeperradar.hwconfig.errors import CheckpointError, ConfigError
-from deeperradar.hwconfig.profile import Profile, load_profile
+from deeperradar.hwconfig.profile import Profile, profile_for
 
 from . import splits
 from .checkpoint import check_profile, read_payload, save_checkpoint
@@ -86,11 +86,13 @@ def train(
     evaluate_at_end: bool = True,
     on_step: Callable[[int], None] | None = None,
     ra_cache: bool = True,
+    profile: Profile | None = None,
 ) -> RunResult:
     """Train one run into ``out_dir`` (checkpoint.pt, metrics.jsonl, metrics.json).
 
     ``ra_cache``: while the masks are fixed, read each frame's RA map from a cache computed
-    once (``training.ra_cache``) instead of running the front-end at every step."""
+    once (``training.ra_cache``) instead of running the front-end at every step.
+    ``profile``: ``config.profile`` when the caller has loaded it already (else loaded here)."""
     ctx = init_distributed(config.device)
     try:
         return _train(
@@ -104,6 +106,7 @@ def train(
             on_step,
             ctx,
             ra_cache,
+            profile,
         )
     finally:
         shutdown(ctx)
@@ -120,6 +123,7 @@ def _train(
     on_step: Callable[[int], None] | None,
     ctx: DistContext,
     ra_cache: bool,
+    profile: Profile | None = None,
 ) -> RunResult:
     """The run's stages: open the run directory, build, loop the steps, finish."""
     device = resolve_device(config.device, ctx)
@@ -127,7 +131,7 @@ def _train(
         raise ConfigError(
             f"batch_size {config.batch_size} must be divisible by the {ctx.world} processes"
         )
-    profile = load_profile(config.profile)
+    profile = profile_for(config.profile, profile)
     cache = Path(cache_dir) if cache_dir is not None else out / "cache"
     payload = _open_run(config, profile, out, resume)
     start_step = 0 if payload is None else int(payload["step"])

@@ -137,3 +137,14 @@ def test_hash_is_stable_and_ignores_the_description() -> None:
     assert dataclasses.replace(p, description="other words").hash == p.hash
     assert dataclasses.replace(p, n_angle=65).hash != p.hash
     assert isinstance(p, Profile) and p.to_dict()["n_chirp"] == 64
+
+
+def test_a_profile_handed_down_is_used_as_it_is() -> None:
+    from deeperradar.hwconfig.profile import profile_for
+
+    mini = load_profile("mini")
+    assert profile_for("mini", mini) is mini  # not loaded again
+    assert profile_for(PROFILE_DIR / "mini.toml", mini) is mini
+    assert profile_for("mini") == mini  # nothing handed down: loaded here
+    with pytest.raises(ConfigError, match="names profile 'radial', but the profile handed"):
+        profile_for("radial", mini)

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.errors import CheckpointError, ConfigError
 from deeperradar.training.checkpoint import load_checkpoint, previous_path, read_payload
 from deeperradar.training.cli_train import main as train_main
@@ -163,6 +164,10 @@ def test_checkpoint_errors_are_clear_and_lose_nothing(tmp_path: Path, cache: Pat
     assert loaded.step == 2 and loaded.config == cfg
     with pytest.raises(CheckpointError, match="trained for profile 'mini'"):
         load_checkpoint(ckpt, profile="radial")
+    mini = load_profile("mini")  # a profile handed down as the object is used as it is
+    assert load_checkpoint(ckpt, profile=mini).profile is mini
+    with pytest.raises(CheckpointError, match="trained for profile 'mini'"):
+        load_checkpoint(ckpt, profile=load_profile("radial"))
     # A longer run over the same directory resumes; truncating its checkpoint is refused.
     longer = cfg.with_(steps=4)
     with pytest.raises(ConfigError, match="already holds a run"):
