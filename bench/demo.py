@@ -75,7 +75,7 @@ def main() -> int:
         "load_average_start": load_start,
         "load_average_end": load_end,
         "stages_s": summary["took_s"],
-        "n_rx": summary["n_rx"],
+        "n_rx": summary["n_r"],  # this bench's results name n_R "n_rx"
         "rx": summary["rx"],
         "ap_onnx": summary["ap_onnx"],
         "ap_frames": summary["ap_frames"],

@@ -123,11 +123,11 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
         heat, reg = model.detector(radar, img, lid)
         return model.detector.decode(heat, reg)
 
-    budget = choose_rx(model.mimo).n_rx
+    budget = choose_rx(model.mimo).n_r
     jobs: dict[tuple[str, int], Callable[[int], object]] = {("train", 16): train_model}
     diffs: dict[int, float] = {}
     for n_rx in sorted({budget, 7, 16}):
-        rx = choose_rx(model.mimo, n_rx=n_rx).rx
+        rx = choose_rx(model.mimo, n_r=n_rx).rx
         deploy = DeployModel(model, rx).eval()
         pairs = zip(iqs, samples, strict=True)
         feeds = [deploy_feeds(deploy, iq, s.image, s.lidar_grid) for iq, s in pairs]

@@ -204,7 +204,7 @@ def speed_case(profile: str, width: int, n_rx: int, args: Any) -> dict[str, Any]
     cfg = ModelConfig(detector=DetectorConfig(stack="R", width=width))
     model = DeeperRadarModel(p, cfg).eval()
     ds = SyntheticDataset(p, "test", seed=0, size=args.frames)
-    rx = choose_rx(model.mimo, n_rx=n_rx).rx
+    rx = choose_rx(model.mimo, n_r=n_rx).rx
     deploy = DeployModel(model, rx).eval()
     feeds = []
     for i in range(args.frames):

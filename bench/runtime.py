@@ -299,7 +299,7 @@ def run_case(
         "profile": manifest.profile_name,
         "error": error,
         "stack": manifest.stack,
-        "n_rx": manifest.n_rx,
+        "n_rx": manifest.n_r,  # this bench's results name n_R "n_rx"
         "precision": manifest.precision,
         "frames_requested": frames,
         "frames_delivered": stats["frames_delivered"],

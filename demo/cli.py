@@ -141,7 +141,7 @@ def print_summary(summary: dict[str, Any], config: Any, out: Path, stream: Path)
     rows = [
         (
             "receivers",
-            f"n_R = {summary['n_rx']}, Rx {summary['rx']} ({summary.get('design', 'learned')})",
+            f"n_R = {summary['n_r']}, Rx {summary['rx']} ({summary.get('design', 'learned')})",
         ),
         (
             "exported model",

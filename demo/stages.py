@@ -310,7 +310,7 @@ def summarise(
     model = report.summary.get("model") or {}
     drops = {k: v for k, v in report.summary["drops"].items() if v}
     return {
-        "n_rx": manifest.n_rx,
+        "n_r": manifest.n_r,
         "rx": list(manifest.active_rx),
         "ap_onnx": exported.get("ap_onnx"),  # the shipped graph's, at its precision
         "ap_torch": exported.get("ap_torch"),

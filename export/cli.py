@@ -14,7 +14,12 @@ import json
 import logging
 from pathlib import Path
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import (
+    OneLineParser,
+    add_old_spelling,
+    add_version_flag,
+    guarded,
+)
 from deeperradar.runtime.manifest import STACKS
 
 from .cli_signing import add_signing_arguments, signing_from_args
@@ -30,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("checkpoint", type=Path, help="training checkpoint (checkpoint.pt)")
     ap.add_argument("--out", type=Path, required=True, help="export directory to write")
     pick = ap.add_mutually_exclusive_group()
-    pick.add_argument("--n-rx", type=int, help="keep the top-N receivers by learned score")
+    n_r = pick.add_argument("--n-r", type=int, help="keep the top n_R receivers by learned score")
+    add_old_spelling(pick, "--n-rx", n_r)
     pick.add_argument("--rx", help="keep exactly these receivers, e.g. 0,3,7")
     pick_tx = ap.add_mutually_exclusive_group()
     pick_tx.add_argument(
@@ -81,7 +87,7 @@ def _export(args: argparse.Namespace) -> int:
     config = ExportConfig(
         checkpoint=args.checkpoint,
         out=args.out,
-        n_rx=args.n_rx,
+        n_r=args.n_r,
         rx=None if args.rx is None else tuple(parse_rx_list(args.rx)),
         n_tx=args.n_tx,
         tx=None if args.tx is None else tuple(parse_rx_list(args.tx, "--tx")),

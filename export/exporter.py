@@ -85,7 +85,7 @@ class ExportConfig:
 
     checkpoint: Path
     out: Path
-    n_rx: int | None = None
+    n_r: int | None = None  # n_R: keep the top n_R receivers (the profile's n_rx is the array)
     rx: tuple[int, ...] | None = None
     n_tx: int | None = None
     tx: tuple[int, ...] | None = None
@@ -284,12 +284,12 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
             f"checkpoint {config.checkpoint} was trained for stack {model.stack!r}; it has no "
             f"{config.stack!r} model to export"
         )
-    choice = choose_rx(model.mimo, config.n_rx, config.rx)
+    choice = choose_rx(model.mimo, config.n_r, config.rx)
     tx_choice = choose_tx(model.mimo_tx, ckpt.profile, config.n_tx, config.tx)
     # the Tx list was checked once, by choose_tx: the stages below take it as checked
     channels = ChannelConfig.for_profile(ckpt.profile, choice.rx, tx_choice.checked)
     deploy = DeployModel(model, choice.rx, tx_choice.checked).eval()
-    log.info("export: stack %s, %d Rx %s (%s)", deploy.stack, choice.n_rx, choice.rx, choice.how)
+    log.info("export: stack %s, %d Rx %s (%s)", deploy.stack, choice.n_r, choice.rx, choice.how)
     log.info(
         "export: %d Tx %s (%s), unambiguous velocity +-%.2f m/s",
         tx_choice.n_tx, tx_choice.tx, tx_choice.how, tx_choice.max_velocity_mps,

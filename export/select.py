@@ -40,7 +40,8 @@ class RxChoice:
     scores: tuple[float, ...] | None
 
     @property
-    def n_rx(self) -> int:
+    def n_r(self) -> int:
+        """n_R, the count of the kept receivers."""
         return len(self.rx)
 
 
@@ -83,9 +84,9 @@ def parse_rx_list(text: str, flag: str = "--rx") -> list[int]:
 
 
 def choose_rx(
-    mimo: MimoDesign, n_rx: int | None = None, rx: Sequence[int] | None = None
+    mimo: MimoDesign, n_r: int | None = None, rx: Sequence[int] | None = None
 ) -> RxChoice:
-    """Pick the receivers: ``rx`` as given, the top ``n_rx`` by learned score, or the budget.
+    """Pick the receivers: ``rx`` as given, the top ``n_r`` by learned score, or the budget.
 
     Default (both None): the design module's deploy mask, top-round(kappa) by ``log alpha``
     (or its fixed layout in heuristic mode). Top-N ranks by ``log alpha`` (ties to the lower
@@ -93,21 +94,21 @@ def choose_rx(
     """
     total = mimo.n_rx
     scores = None if not mimo.learned else tuple(float(v) for v in mimo.log_alpha.detach())
-    if n_rx is not None and rx is not None:
+    if n_r is not None and rx is not None:
         raise ConfigError("give the number of receivers or their list, not both")
     if rx is not None:
         return RxChoice(check_rx_list(rx, total), "explicit", scores)
-    if n_rx is not None:
-        if isinstance(n_rx, bool) or not isinstance(n_rx, int):
-            raise ConfigError(f"n_R must be an integer, got {n_rx!r}")
-        check_count(n_rx, total)
+    if n_r is not None:
+        if isinstance(n_r, bool) or not isinstance(n_r, int):
+            raise ConfigError(f"n_R must be an integer, got {n_r!r}")
+        check_count(n_r, total)
         if scores is None:
             raise ConfigError(
                 "this checkpoint's design module is a fixed heuristic layout "
                 f"{list(mimo.layout or ())} with no learned scores to rank: pass the Rx list"
             )
         # stable descending order: equal scores keep the lower index first
-        order = torch.argsort(-mimo.log_alpha.detach(), stable=True)[:n_rx]
+        order = torch.argsort(-mimo.log_alpha.detach(), stable=True)[:n_r]
         return RxChoice(tuple(sorted(int(i) for i in order)), "top-n", scores)
     chosen = tuple(mimo.selected_rx())
     check_count(len(chosen), total)

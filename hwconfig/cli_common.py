@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable
-from typing import NoReturn
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
 
 from .errors import DeeperRadarError
 from .version import package_version
@@ -38,6 +38,40 @@ def add_version_flag(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     """``--version``: prints ``PROG VERSION`` and exits 0."""
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     return parser
+
+
+class _OldSpelling(argparse.Action):
+    """A flag's old spelling: sets what the new one sets, with a one-line note on stderr."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, new: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, **kwargs)
+        self.new = new
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        sys.stderr.write(f"{parser.prog}: {option_string} is deprecated, use {self.new}\n")
+        setattr(namespace, self.dest, values)
+
+
+def add_old_spelling(group: Any, old: str, new: argparse.Action) -> argparse.Action:
+    """``old`` as a deprecated, hidden spelling of the flag ``new`` (what ``add_argument``
+    returned) in the same parser or group: the same value, and a one-line deprecation note."""
+    return group.add_argument(  # type: ignore[no-any-return]
+        old,
+        dest=new.dest,
+        type=new.type,
+        nargs=new.nargs,
+        metavar=new.metavar,
+        action=_OldSpelling,
+        new=new.option_strings[0],
+        default=argparse.SUPPRESS,  # the new flag's default stands
+        help=argparse.SUPPRESS,
+    )
 
 
 def module_parser(module: str, description: str) -> OneLineParser:

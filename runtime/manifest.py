@@ -3,15 +3,16 @@
 Written by the exporter as ``DIR/manifest.json`` beside ``DIR/model.onnx`` (and, without the
 ``onnx.sha256`` field, which a file cannot hold of itself, in the .onnx's
 ``metadata_props``); read by ``deeperradar-run DIR`` before anything is pushed to the radar.
-JSON only, never pickle. Schema version 2 (version 1 is the same without ``"tx"``)::
+JSON only, never pickle. Schema version 3 (version 2 calls ``"n_r"`` ``"n_rx"``; version 1
+is version 2 without ``"tx"``)::
 
-    {"schema_version": 2,
+    {"schema_version": 3,
      "profile": {"name": "mini", "hash": "<16 hex>"},
-     "stack": "R+C", "n_rx": 3, "active_rx": [0, 5, 9],
+     "stack": "R+C", "n_r": 3, "active_rx": [0, 5, 9],
      "channels": <hwconfig.channels.ChannelConfig.to_dict()>,
-     "tx": {"active_tx": [3, 7, 11], "n_tx": 3, "n_virtual": 3 * n_rx, "max_velocity_mps": 15.2},
-     "steering": {"shape": [A, 12 * n_rx], "full_shape": [A, 12 * 16], "sparsity": 0.81},
-     "inputs": [{"name": "radar_adc", "shape": [n_chirp, n_rx, n_sample, 2], "dtype": "int16"},
+     "tx": {"active_tx": [3, 7, 11], "n_tx": 3, "n_virtual": 3 * n_r, "max_velocity_mps": 15.2},
+     "steering": {"shape": [A, 12 * n_r], "full_shape": [A, 12 * 16], "sparsity": 0.81},
+     "inputs": [{"name": "radar_adc", "shape": [n_chirp, n_r, n_sample, 2], "dtype": "int16"},
                 {"name": "image", "shape": [H, W, 3], "dtype": "uint8"},
                 {"name": "lidar_grid", "shape": [4, A, N], "dtype": "float32"}],
      "outputs": [{"name": "boxes", "shape": [K, 8], "dtype": "float32",
@@ -26,9 +27,11 @@ exactly as reassembled, with no batch axis; ``image`` is present iff the stack h
 ``lidar_grid`` iff it has L. ``tx`` repeats the channels' Tx set at a glance with what it
 implies: the virtual array n_T * n_R the graph beamforms over (the steering's column count)
 and the unambiguous radial velocity of its DDM code (``hwconfig.ddm_code.max_velocity_mps``),
-which `check_profile` recomputes from the profile. A manifest built with
-``max_velocity_mps`` is version 2, without it version 1; this runtime reads both (a version 1
-export's Tx set is in its channels all the same). Everything here is pure (no files, no
+which `check_profile` recomputes from the profile. ``n_r`` is the kept receivers' count n_R
+(the profile's ``n_rx`` is the array's); versions up to 2 wrote it as ``"n_rx"``. A manifest
+built with ``max_velocity_mps`` is version 3, without it version 1; this runtime reads 1, 2
+and 3 and writes a manifest it read back in its own version (a version 1 export's Tx set is
+in its channels all the same). Everything here is pure (no files, no
 torch): `Manifest.validate` checks the manifest against itself, `Manifest.check_profile`
 against the radar profile and `Manifest.check_onnx` against the bytes of the model file.
 """
@@ -53,8 +56,8 @@ from .manifest_fields import Steering as Steering
 from .manifest_fields import TensorSpec as TensorSpec
 from .manifest_fields import is_int, json_object, plain_json
 
-SCHEMA_VERSION = 2  # the newest this runtime writes
-READABLE_SCHEMAS = (1, 2)
+SCHEMA_VERSION = 3  # the newest this runtime writes
+READABLE_SCHEMAS = (1, 2, 3)
 STACKS = ("R", "C", "L", "R+C", "R+L", "R+C+L")
 PRECISIONS = ("fp32", "int8")
 BOX_COLUMNS = ("score", "x", "y", "z", "w", "l", "h", "yaw")
@@ -69,7 +72,7 @@ _KEYS = (
     "schema_version",
     "profile",
     "stack",
-    "n_rx",
+    "n_r",
     "active_rx",
     "channels",
     "steering",
@@ -80,6 +83,17 @@ _KEYS = (
     "source",
     "exported_metrics",
 )
+
+
+def n_r_key(version: object) -> str:
+    """The key of the kept Rx count in a manifest of schema ``version`` (``"n_rx"`` up to 2)."""
+    return "n_rx" if version in (1, 2) else "n_r"
+
+
+def _keys(version: object) -> tuple[str, ...]:
+    """The top-level keys of a manifest of schema ``version``."""
+    keys = tuple(n_r_key(version) if k == "n_r" else k for k in _KEYS)
+    return keys + (() if version == 1 else ("tx",))
 
 
 def uses(stack: str, modality: str) -> bool:
@@ -112,7 +126,7 @@ class Manifest:
     source: Mapping[str, Any] = field(default_factory=dict)
     exported_metrics: Mapping[str, Any] = field(default_factory=dict)
     max_velocity_mps: float | None = None  # of the Tx set's DDM code; None: a version 1 manifest
-    schema_version: int | None = None  # None: 2 with max_velocity_mps, else 1
+    schema_version: int | None = None  # None: the newest with max_velocity_mps, else 1
 
     def __post_init__(self) -> None:
         if self.schema_version is None:
@@ -130,7 +144,8 @@ class Manifest:
         return self.channels.rx
 
     @property
-    def n_rx(self) -> int:
+    def n_r(self) -> int:
+        """n_R, the count of the kept receivers (the profile's ``n_rx`` is the array's)."""
         return len(self.channels.rx)
 
     @property
@@ -141,7 +156,7 @@ class Manifest:
     @property
     def n_virtual(self) -> int:
         """Virtual channels the graph beamforms over: n_T * n_R."""
-        return len(self.channels.tx) * self.n_rx
+        return len(self.channels.tx) * self.n_r
 
     @property
     def top_k(self) -> int:
@@ -176,17 +191,17 @@ class Manifest:
                 f"manifest is for profile {self.profile_name!r} ({self.profile_hash}) but its "
                 f"channels are for {self.channels.profile_name!r} ({self.channels.profile_hash})"
             )
-        if not MIN_ACTIVE_RX <= self.n_rx <= MAX_RX:
-            raise ExportError(f"n_rx must be in {MIN_ACTIVE_RX}..{MAX_RX}, got {self.n_rx}")
+        if not MIN_ACTIVE_RX <= self.n_r <= MAX_RX:
+            raise ExportError(f"n_R must be in {MIN_ACTIVE_RX}..{MAX_RX}, got {self.n_r}")
         self._validate_signature()
-        n_virtual = len(self.channels.tx) * self.n_rx
+        n_virtual = len(self.channels.tx) * self.n_r
         if (
             self.steering.shape[1] != n_virtual
             or self.steering.shape[0] != (self.steering.full_shape[0])
         ):
             raise ExportError(
                 f"steering shape {list(self.steering.shape)} must be [A, {n_virtual}] "
-                f"({len(self.channels.tx)} Tx x {self.n_rx} Rx) with A as in full_shape "
+                f"({len(self.channels.tx)} Tx x {self.n_r} Rx) with A as in full_shape "
                 f"{list(self.steering.full_shape)}"
             )
         sparsity = 1.0 - self.steering.shape[1] / self.steering.full_shape[1]
@@ -222,7 +237,7 @@ class Manifest:
             )
 
     def tx_dict(self) -> dict[str, Any]:
-        """The ``"tx"`` block of a version 2 manifest: the Tx set and what it implies."""
+        """The ``"tx"`` block of a version 2 or 3 manifest: the Tx set and what it implies."""
         return {
             "active_tx": list(self.active_tx),
             "n_tx": len(self.active_tx),
@@ -253,9 +268,9 @@ class Manifest:
                     f"{expected_rank[spec.name]}, got {spec.dtype} {list(spec.shape)}"
                 )
         radar = self.input(RADAR_INPUT)
-        if radar is not None and (radar.shape[1] != self.n_rx or radar.shape[3] != 2):
+        if radar is not None and (radar.shape[1] != self.n_r or radar.shape[3] != 2):
             raise ExportError(
-                f"input {RADAR_INPUT!r} must be [n_chirp, {self.n_rx}, n_sample, 2] "
+                f"input {RADAR_INPUT!r} must be [n_chirp, {self.n_r}, n_sample, 2] "
                 f"(the wire layout of the active Rx), got {list(radar.shape)}"
             )
         image = self.input(IMAGE_INPUT)
@@ -299,7 +314,7 @@ class Manifest:
         except ConfigError as err:
             raise ExportError(f"manifest channels: {err}") from err
         radar = self.input(RADAR_INPUT)
-        want = [profile.n_chirp, self.n_rx, profile.n_sample, 2]
+        want = [profile.n_chirp, self.n_r, profile.n_sample, 2]
         if radar is not None and list(radar.shape) != want:
             raise ExportError(
                 f"input {RADAR_INPUT!r} shape {list(radar.shape)} does not match profile "
@@ -337,7 +352,7 @@ class Manifest:
             "schema_version": self.schema_version,
             "profile": {"name": self.profile_name, "hash": self.profile_hash},
             "stack": self.stack,
-            "n_rx": self.n_rx,
+            n_r_key(self.schema_version): self.n_r,
             "active_rx": list(self.active_rx),
             "channels": self.channels.to_dict(),
         }
@@ -368,7 +383,7 @@ class Manifest:
                 f"manifest schema_version {version!r}: this runtime reads versions "
                 f"{list(READABLE_SCHEMAS)}"
             )
-        json_object(raw, "", _KEYS + (("tx",) if version == 2 else ()))
+        json_object(raw, "", _keys(version))
         tx_block = raw.get("tx")
         if tx_block is not None:
             json_object(tx_block, "tx", ("active_tx", "n_tx", "n_virtual", "max_velocity_mps"))
@@ -397,11 +412,12 @@ class Manifest:
             max_velocity_mps=None if tx_block is None else tx_block["max_velocity_mps"],
             schema_version=version,
         )
-        # n_rx and active_rx are redundant with the channels on purpose (a reader sees them
+        # n_r and active_rx are redundant with the channels on purpose (a reader sees them
         # at a glance); a hand edit of one but not the others must not go unnoticed.
-        if raw["n_rx"] != manifest.n_rx or raw["active_rx"] != list(manifest.active_rx):
+        key = n_r_key(version)
+        if raw[key] != manifest.n_r or raw["active_rx"] != list(manifest.active_rx):
             raise ExportError(
-                f"manifest n_rx={raw['n_rx']!r} active_rx={raw['active_rx']!r} disagree with "
+                f"manifest {key}={raw[key]!r} active_rx={raw['active_rx']!r} disagree with "
                 f"its channels (rx={list(manifest.active_rx)})"
             )
         if tx_block is not None and dict(tx_block) != manifest.tx_dict():
@@ -424,9 +440,9 @@ def _refuse_constant(name: str) -> float:
     raise ValueError(f"{name} is not JSON")
 
 
-def radar_input(profile: Profile, n_rx: int) -> TensorSpec:
-    """The radar input an export of ``profile`` with ``n_rx`` active Rx must declare."""
-    return TensorSpec(RADAR_INPUT, (profile.n_chirp, n_rx, profile.n_sample, 2), "int16")
+def radar_input(profile: Profile, n_r: int) -> TensorSpec:
+    """The radar input an export of ``profile`` with ``n_r`` active Rx must declare."""
+    return TensorSpec(RADAR_INPUT, (profile.n_chirp, n_r, profile.n_sample, 2), "int16")
 
 
 def boxes_output(top_k: int) -> TensorSpec:

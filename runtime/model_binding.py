@@ -34,7 +34,8 @@ _FIELDS = (
     "steering",
     "inputs",
     "outputs",
-    "n_rx",
+    "n_r",
+    "n_rx",  # schema 1 and 2: the n_r of schema 3
     "source",
     "exported_metrics",
     "schema_version",

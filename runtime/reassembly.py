@@ -234,13 +234,13 @@ class Reassembler(BatchPlacement):
             return DropReason.WRONG_PROFILE, (
                 f"frame is of profile id {h.profile_id}, expected {self.profile.profile_id}"
             )
-        n_rx = len(h.rx)
-        if not 1 <= n_rx <= self.profile.n_rx or h.rx[-1] >= self.profile.n_rx:
+        n_r = len(h.rx)
+        if not 1 <= n_r <= self.profile.n_rx or h.rx[-1] >= self.profile.n_rx:
             return DropReason.WRONG_RX, f"rx mask {h.rx_mask:#06x} is not valid on this profile"
-        if h.adc_nbytes != frame_nbytes(self.profile, n_rx):
+        if h.adc_nbytes != frame_nbytes(self.profile, n_r):
             return DropReason.WRONG_RX, (
-                f"{h.adc_nbytes} ADC bytes do not match {n_rx} Rx "
-                f"({frame_nbytes(self.profile, n_rx)} expected)"
+                f"{h.adc_nbytes} ADC bytes do not match {n_r} Rx "
+                f"({frame_nbytes(self.profile, n_r)} expected)"
             )
         if self._expected_mask is None:
             return DropReason.NOT_CONFIGURED, "no verified channel configuration yet"

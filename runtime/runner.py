@@ -398,7 +398,7 @@ class ModelProcessor:
         m = self.runner.manifest
         return {
             "stack": m.stack,
-            "n_rx": m.n_rx,
+            "n_r": m.n_r,
             "n_tx": len(m.active_tx),
             "precision": m.precision,
             "onnx_sha256": m.onnx.sha256,

@@ -357,7 +357,7 @@ def _announcements(
     if model is not None:
         m = model.runner.manifest
         lines.append(
-            f"model {m.stack} n_rx={m.n_rx} n_tx={len(m.active_tx)} {m.precision} "
+            f"model {m.stack} n_r={m.n_r} n_tx={len(m.active_tx)} {m.precision} "
             f"({m.onnx.file}, sha256 {m.onnx.sha256[:12]}) warmed up in "
             f"{model.runner.warmup_s * 1e3:.1f} ms"
         )

@@ -1,6 +1,6 @@
 """Train the reconstruction task (paper Q1): design module + U-Net, one run per invocation.
 
-``deeperradar-recon --mode learned --n-rx 5 --steps 300 --out runs/recon``: builds (or
+``deeperradar-recon --mode learned --n-r 5 --steps 300 --out runs/recon``: builds (or
 reuses) a cache of range-Doppler cubes and full-array RA maps (.npz), trains, and writes
 ``checkpoint.pt`` (plain dicts and tensors: ``torch.load(..., weights_only=True)``) and
 ``metrics.json``. This module only parses flags into a ``ReconTrainConfig``; the loop,
@@ -15,7 +15,12 @@ import logging
 from dataclasses import fields
 from pathlib import Path
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, guarded
+from deeperradar.hwconfig.cli_common import (
+    OneLineParser,
+    add_old_spelling,
+    add_version_flag,
+    guarded,
+)
 
 from .choices import MODES
 from .recon_config import ReconTrainConfig
@@ -31,13 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
     d = DEFAULTS
     ap.add_argument("--profile", default=d["profile"])
     ap.add_argument("--mode", choices=MODES, default=d["mode"])
-    ap.add_argument("--n-rx", type=float, default=None, help="fixed n_R, or initial kappa")
+    n_r = ap.add_argument("--n-r", type=float, default=None, help="fixed n_R, or initial kappa")
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--layout", type=int, default=d["layout"], help="heuristic pool index 0..8")
     ap.add_argument("--lambda", dest="lam", type=float, default=d["lam"])
     ap.add_argument("--straight-through", action="store_true")
     for f in fields(ReconTrainConfig):
         flag = "--" + f.name.replace("_", "-")
-        if f.name in {"profile", "mode", "n_rx", "layout", "lam", "straight_through"}:
+        if f.name in {"profile", "mode", "n_r", "layout", "lam", "straight_through"}:
             continue
         ap.add_argument(flag, type=type(d[f.name]), default=d[f.name])
     ap.add_argument("--out", type=Path, default=Path("runs/recon"))
@@ -54,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     values = {f.name: getattr(args, f.name) for f in fields(ReconTrainConfig)}
-    if args.mode != "budget" and values["n_rx"] is not None:
-        values["n_rx"] = int(values["n_rx"])
+    if args.mode != "budget" and values["n_r"] is not None:
+        values["n_r"] = int(values["n_r"])
     cfg = ReconTrainConfig(**values)
     from .recon_loop import train  # torch: after the flags (--help stays fast)
 

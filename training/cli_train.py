@@ -16,7 +16,13 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
-from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, interrupted
+from deeperradar.hwconfig.cli_common import (
+    OneLineParser,
+    add_old_spelling,
+    add_version_flag,
+    fail,
+    interrupted,
+)
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
@@ -34,12 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--profile", default=DEFAULT_PROFILE, help="radar profile name or TOML path")
     ap.add_argument("--stack", default="R+C", choices=STACKS)
     ap.add_argument("--mode", default="budget", choices=MODES, help="design module mode")
-    ap.add_argument(
-        "--n-rx",
+    n_r = ap.add_argument(
+        "--n-r",
         type=int,
         default=None,
         help="fixed n_R (heuristic, learned); the initial budget in budget mode",
     )
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--layout", type=int, default=0, help="heuristic pool index 0..8")
     ap.add_argument("--lam", type=float, default=5e-4, help="lambda of the lambda * kappa term")
     ap.add_argument("--straight-through", action="store_true")
@@ -137,11 +144,11 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     from .model import ModelConfig
 
     fixed = args.mode != "budget"
-    if fixed and args.n_rx is None:
-        raise DeeperRadarError(f"--mode {args.mode} needs --n-rx")
+    if fixed and args.n_r is None:
+        raise DeeperRadarError(f"--mode {args.mode} needs --n-r")
     mimo = MimoConfig(
         mode=args.mode,
-        n_active=args.n_rx,
+        n_active=args.n_r,
         layout=args.layout,
         lam=args.lam,
         straight_through=args.straight_through,

@@ -172,7 +172,7 @@ def _train(
             bar.update(1)
             bar.set_postfix(
                 loss=f"{float(task.detach()) / ctx.world:.3f}",
-                n_rx=f"{float(run.model.mimo.kappa().detach()):.2f}",
+                n_r=f"{float(run.model.mimo.kappa().detach()):.2f}",
             )
         if on_step is not None:
             on_step(done)
@@ -341,7 +341,7 @@ def _log_step(
         "step": done,
         "loss": float(vals[0]),
         "kappa": float(model.mimo.kappa().detach()),
-        "n_rx": mimo_summary(model)["n_rx"],
+        "n_r": mimo_summary(model)["n_r"],
         "tau": model.mimo.tau,
         "lr": run.opt.param_groups[0]["lr"],
         "phase": design_phase(config, done - 1),

@@ -6,8 +6,9 @@ them without loading torch; ``training.recon_loop`` trains a run of it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
@@ -22,7 +23,7 @@ class ReconTrainConfig:
 
     profile: str = DEFAULT_PROFILE
     mode: str = "budget"
-    n_rx: float | None = None  # fixed n_R (heuristic/learned) or initial kappa (budget)
+    n_r: float | None = None  # fixed n_R (heuristic/learned) or initial kappa (budget)
     layout: int = 0
     lam: float = 5e-4
     steps: int = 300
@@ -49,14 +50,23 @@ class ReconTrainConfig:
             raise ConfigError(f"steps, batch, n_train, n_test must be >= 1: {self}")
         if not 0.0 <= self.hard_finetune < 1.0:
             raise ConfigError(f"hard_finetune must be in [0, 1), got {self.hard_finetune}")
-        self.mimo_config()  # validates mode, n_rx, layout, lambda
+        self.mimo_config()  # validates mode, n_r, layout, lambda
+
+    @classmethod
+    def from_dict(cls, raw: Mapping[str, Any]) -> ReconTrainConfig:
+        """The configuration a checkpoint or run stored; one stored before the rename names
+        n_R ``"n_rx"``."""
+        values = dict(raw)
+        if "n_rx" in values and "n_r" not in values:
+            values["n_r"] = values.pop("n_rx")
+        return cls(**values)
 
     def mimo_config(self) -> MimoConfig:
         from .mimo import MimoConfig  # beside torch code: only when a run is built
 
         return MimoConfig(
             mode=self.mode,
-            n_active=self.n_rx,
+            n_active=self.n_r,
             layout=self.layout,
             tau=self.tau_start,
             straight_through=self.straight_through,

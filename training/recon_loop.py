@@ -133,7 +133,7 @@ def train(
     n_soft = int(round(cfg.steps * (1.0 - cfg.hard_finetune))) if design.learned else 0
     history: list[dict[str, float]] = []
     t0 = time.perf_counter()
-    bar = progress_for(cfg.steps, f"{cfg.mode} n_R={cfg.n_rx}", "step") if progress else None
+    bar = progress_for(cfg.steps, f"{cfg.mode} n_R={cfg.n_r}", "step") if progress else None
     for step in range(cfg.steps):
         idx = torch.from_numpy(rng.choice(len(rd), cfg.batch, replace=False))
         opt.zero_grad(set_to_none=True)
@@ -166,7 +166,7 @@ def train(
     design.eval()
     metrics: dict[str, Any] = dict(evaluate(unet, frontend, design, test_cache, dr.compress))
     metrics.update(
-        n_rx_deploy=design.n_deploy(),
+        n_r_deploy=design.n_deploy(),
         kappa=float(design.kappa().detach()),
         selected_rx=design.selected_rx(),
         train_seconds=time.perf_counter() - t0,
@@ -198,7 +198,7 @@ def load_checkpoint(path: Path) -> tuple[ReconTrainConfig, UNet, MimoDesign, dic
     """Rebuild a run from its checkpoint (``training.checkpoint``: a weights-only load)."""
     ckpt = read_payload(path)
     try:
-        cfg = ReconTrainConfig(**ckpt["config"])
+        cfg = ReconTrainConfig.from_dict(ckpt["config"])
     except TypeError as err:
         raise CheckpointError(f"{path} is not a reconstruction checkpoint: {err}") from err
     profile = load_profile(cfg.profile)

@@ -40,9 +40,9 @@ class TrainStep(nn.Module):
 
 
 def mimo_summary(model: DeeperRadarModel) -> dict[str, Any]:
-    """The Rx design's state (mode, kappa, kept Rx, scores), with the Tx design's under "tx"
-    when the model has one."""
-    out = _design_summary(model.mimo, "n_rx", "rx")
+    """The Rx design's state (mode, kappa, kept Rx and their count n_R, scores), with the Tx
+    design's under "tx" when the model has one."""
+    out = _design_summary(model.mimo, "n_r", "rx")
     if model.mimo_tx is not None:
         out["tx"] = _design_summary(model.mimo_tx, "n_tx", "tx")
     return out

@@ -121,9 +121,9 @@ class SimulatedSource:
         """Exactly ``tx``: only the enabled Tx are synthesised."""
         return tuple(validate_tx(self._profile, tx))
 
-    def ring_size(self, n_rx: int) -> int:
-        """Distinct frames cached for an Rx set of ``n_rx`` receivers."""
-        return max(1, min(self._n_ring, self._budget // frame_nbytes(self._profile, n_rx)))
+    def ring_size(self, n_r: int) -> int:
+        """Distinct frames cached for an Rx set of ``n_r`` receivers."""
+        return max(1, min(self._n_ring, self._budget // frame_nbytes(self._profile, n_r)))
 
     def frame(self, index: int, rx: tuple[int, ...], tx: tuple[int, ...]) -> bytes:
         key = (tuple(validate_rx(self._profile, rx)), tuple(tx))

@@ -325,12 +325,12 @@ def test_demo_end_to_end_reduced(tmp_path: Path) -> None:
         "model.onnx", "manifest.json", "channels.json", "signature.json"
     }  # fmt: skip
     metrics = json.loads((run / "train" / "metrics.json").read_text())
-    assert manifest["n_rx"] == metrics["mimo"]["n_rx"]  # exported at the learned budget
+    assert manifest["n_r"] == metrics["mimo"]["n_r"]  # exported at the learned budget
     rx = manifest["channels"]["rx"]
     text = out.stdout
     for row in ("receivers", "exported model", "boxes per frame", "latency", "frames dropped"):
         assert row in text, text
-    assert f"n_R = {manifest['n_rx']}, Rx {rx} (learned budget)" in text
+    assert f"n_R = {manifest['n_r']}, Rx {rx} (learned budget)" in text
 
     stream = run / "stream-1"
     summary = json.loads((stream / "summary.json").read_text())

@@ -3,6 +3,7 @@ documented ``deeperradar-train`` command is the recipe run it was taken from."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import shlex
@@ -18,10 +19,11 @@ from deeperradar.export.exporter import ExportConfig, run_export
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.emu.adc_sources import ReplaySource
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
-from deeperradar.runtime.manifest import Manifest
+from deeperradar.runtime.manifest import SCHEMA_VERSION, Manifest
 from deeperradar.runtime.sensor_replay import SensorReplay
 from deeperradar.training.checkpoint import load_checkpoint
 from deeperradar.training.cli_train import build_parser, config_from_args
+from deeperradar.training.experiments.records import n_r_of
 
 
 def test_the_install_carries_the_shipped_model() -> None:
@@ -70,7 +72,8 @@ def test_the_shipped_checkpoint_loads_and_exports(
         )
     )
     metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
-    assert result.manifest.n_rx == metrics["mimo"]["n_rx"]  # at the learned budget
+    # at the learned budget (the shipped metrics.json predates the rename: "n_rx" there)
+    assert result.manifest.n_r == n_r_of(metrics["mimo"])
     assert {p.name for p in (tmp_path / "export").iterdir()} >= {
         "model.onnx",
         "manifest.json",
@@ -111,7 +114,10 @@ def _is_the_shipped_export(fresh: Path) -> None:
     shipped = Manifest.from_json((SHIPPED_EXPORT / "manifest.json").read_text())
     shipped.check_onnx((SHIPPED_EXPORT / "model.onnx").read_bytes())  # the sha, the metadata
     ours = json.loads((fresh / "manifest.json").read_text())
-    theirs = json.loads((SHIPPED_EXPORT / "manifest.json").read_text())
+    # the shipped export may predate this schema (2: n_R as "n_rx"): read as the runtime reads
+    # it and written in this schema, it must be the fresh export, field for field
+    assert ours["schema_version"] == SCHEMA_VERSION
+    theirs = json.loads(dataclasses.replace(shipped, schema_version=SCHEMA_VERSION).to_json())
     for doc in (ours, theirs):
         doc["onnx"].pop("sha256")
         for key in MEASURED:
@@ -169,7 +175,7 @@ def test_the_demo_says_which_model_it_runs_and_prints_its_test_split_ap(
     test = stages._shipped_test_ap(config.out)
     metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
     assert test is not None and test["ap3d"] == metrics["test"]["ap3d"] and test["n_frames"] == 600
-    summary = {"design": stages.design_text(train), "n_rx": 3, "rx": [0, 3, 5], "ap_onnx": None,
+    summary = {"design": stages.design_text(train), "n_r": 3, "rx": [0, 3, 5], "ap_onnx": None,
                "ap_torch": None, "ap_frames": 60, "boxes_per_frame": 0.0, "min_score": 0.3,
                "frames_streamed": 0, "frames_dropped": {}, "frames_refused": {},
                "took_s": {"train_s": 0, "export_s": 0, "replay_s": 0, "stream_s": 0},

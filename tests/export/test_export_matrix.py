@@ -15,13 +15,13 @@ from deeperradar.runtime.manifest import STACKS, Manifest
 MakeCheckpoint = Callable[[str], Path]  # the conftest fixture
 
 
-def _check(out: Path, n_rx: int, stack: str) -> Manifest:
+def _check(out: Path, n_r: int, stack: str) -> Manifest:
     manifest = Manifest.from_json((out / "manifest.json").read_text())
     data = (out / "model.onnx").read_bytes()
     manifest.check_onnx(data)
     p = load_profile("mini")
     manifest.check_profile(p)
-    assert manifest.stack == stack and manifest.n_rx == n_rx
+    assert manifest.stack == stack and manifest.n_r == n_r
     m = manifest.exported_metrics
     m = m.get("fp32_reference", m)  # an INT8 export keeps the fp32 graph's figures apart
     assert m["agreement"]["max_score_diff"] <= 1e-4
@@ -33,13 +33,13 @@ def _check(out: Path, n_rx: int, stack: str) -> Manifest:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n_rx", range(2, 17))
-def test_every_n_rx(ckpt_r: Path, tmp_path: Path, n_rx: int) -> None:
+@pytest.mark.parametrize("n_r", range(2, 17))
+def test_every_n_r(ckpt_r: Path, tmp_path: Path, n_r: int) -> None:
     out = tmp_path / "exp"
-    run_export(ExportConfig(ckpt_r, out, n_rx=n_rx, verify_frames=2, ap_frames=2))
-    manifest = _check(out, n_rx, "R")
-    assert manifest.steering.shape == (64, 12 * n_rx)
-    assert manifest.inputs[0].shape == (64, n_rx, 128, 2)
+    run_export(ExportConfig(ckpt_r, out, n_r=n_r, verify_frames=2, ap_frames=2))
+    manifest = _check(out, n_r, "R")
+    assert manifest.steering.shape == (64, 12 * n_r)
+    assert manifest.inputs[0].shape == (64, n_r, 128, 2)
 
 
 @pytest.mark.slow
@@ -47,13 +47,13 @@ def test_every_n_rx(ckpt_r: Path, tmp_path: Path, n_rx: int) -> None:
 def test_every_stack(make_checkpoint: MakeCheckpoint, tmp_path: Path, stack: str) -> None:
     out = tmp_path / "exp"
     result = run_export(ExportConfig(make_checkpoint(stack), out, verify_frames=2, ap_frames=2))
-    _check(out, result.choice.n_rx, stack)
+    _check(out, result.choice.n_r, stack)
 
 
 @pytest.mark.slow
 def test_int8(ckpt_r: Path, tmp_path: Path) -> None:
     out = tmp_path / "exp"
-    cfg = ExportConfig(ckpt_r, out, n_rx=7, int8=True, verify_frames=2, ap_frames=2, calib_frames=2)
+    cfg = ExportConfig(ckpt_r, out, n_r=7, int8=True, verify_frames=2, ap_frames=2, calib_frames=2)
     run_export(cfg)
     manifest = _check(out, 7, "R")
     assert manifest.precision == "int8"

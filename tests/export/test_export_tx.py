@@ -42,7 +42,7 @@ FAST = ["--verify-frames", "2", "--ap-frames", "2", "--quiet"]
 def tx_ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A tiny R checkpoint with a Tx budget (initial n_T 3) and an Rx budget (n_R 5)."""
     out = tmp_path_factory.mktemp("txbudget")
-    flags = ["--stack", "R", "--width", "8", "--mode", "budget", "--n-rx", "5"]
+    flags = ["--stack", "R", "--width", "8", "--mode", "budget", "--n-r", "5"]
     flags += ["--tx-mode", "budget", "--n-tx", "3", "--n-train", "4", "--n-test", "4"]
     flags += ["--steps", "2", "--batch-size", "2", "--out", str(out), "--quiet"]
     assert train_main(flags) == 0
@@ -79,8 +79,8 @@ def test_export_carries_the_kept_tx(tx_ckpt: Path, exported: Exported) -> None:
     assert summary["tx"] == kept and summary["n_tx"] == len(kept)
     assert summary["max_velocity_mps"] == pytest.approx(v)
     assert manifest.exported_metrics["agreement"]["unmatched"] == 0
-    # the manifest's own Tx block (schema 2), which the runtime checks against the profile
-    assert manifest.schema_version == 2 and manifest.max_velocity_mps == pytest.approx(v)
+    # the manifest's own Tx block (schema 2 on), which the runtime checks against the profile
+    assert manifest.schema_version == 3 and manifest.max_velocity_mps == pytest.approx(v)
     block = json.loads((out / "manifest.json").read_text())["tx"]
     assert block["active_tx"] == kept and block["n_tx"] == len(kept)
     assert block["n_virtual"] == len(kept) * len(manifest.active_rx)

@@ -128,8 +128,8 @@ def _error(capsys: pytest.CaptureFixture[str]) -> str:
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
-        (["--n-rx", "1"], "n_R must be in 2..16, got 1"),
-        (["--n-rx", "17"], "n_R must be in 2..16, got 17"),
+        (["--n-r", "1"], "n_R must be in 2..16, got 1"),
+        (["--n-r", "17"], "n_R must be in 2..16, got 17"),
         (["--rx", "3"], "n_R must be in 2..16, got 1"),
         (["--rx", "1,4,4"], r"Rx [4] listed more than once"),
         (["--rx", "0,16"], r"unknown Rx [16]"),
@@ -210,6 +210,24 @@ def test_force_replaces_and_rx_list_is_honoured(ckpt_r: Path, tmp_path: Path) ->
     assert manifest.active_rx == (0, 7, 15)
     assert manifest.channels.rx_mask == (1 << 0) | (1 << 7) | (1 << 15)
     assert manifest.inputs[0].shape[1] == 3
+
+
+def test_n_r_is_the_kept_count_and_n_rx_the_arrays(
+    ckpt_r: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Two names, two meanings: the export keeps n_R = 3 of the profile's n_rx = 16 receivers.
+    The old spelling --n-rx still works, with a one-line deprecation note."""
+    out = tmp_path / "exp"
+    assert main([str(ckpt_r), "--out", str(out), "--n-rx", "3", *FAST]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["deeperradar-export: --n-rx is deprecated, use --n-r"]
+    raw = json.loads((out / "manifest.json").read_text())
+    assert raw["n_r"] == 3 and "n_rx" not in raw and len(raw["active_rx"]) == 3
+    manifest = Manifest.from_json((out / "manifest.json").read_text())
+    profile = load_profile(manifest.profile_name)
+    assert manifest.n_r == 3 and profile.n_rx == 16
+    assert manifest.inputs[0].shape[1] == manifest.n_r  # the wire carries the kept Rx only
+    assert manifest.steering.full_shape[1] == profile.n_tx * profile.n_rx  # the whole array
 
 
 def test_console_script_prints_one_line(tmp_path: Path) -> None:

@@ -26,9 +26,9 @@ def test_budget_top_n_and_explicit() -> None:
     budget = choose_rx(mimo)
     assert budget.how == "budget" and budget.rx == (3, 11, 12, 13, 14, 15)
     assert budget.rx == tuple(mimo.selected_rx())
-    top = choose_rx(mimo, n_rx=3)
+    top = choose_rx(mimo, n_r=3)
     assert top.how == "top-n" and top.rx == (3, 14, 15) and top.scores is not None
-    assert choose_rx(mimo, n_rx=16).rx == tuple(range(16))
+    assert choose_rx(mimo, n_r=16).rx == tuple(range(16))
     assert choose_rx(mimo, rx=[9, 2, 5]).rx == (2, 5, 9)
 
 
@@ -36,19 +36,19 @@ def test_ties_go_to_the_lower_index() -> None:
     mimo = _design("learned", 4)
     with torch.no_grad():
         mimo.log_alpha.zero_()
-    assert choose_rx(mimo, n_rx=4).rx == (0, 1, 2, 3)
+    assert choose_rx(mimo, n_r=4).rx == (0, 1, 2, 3)
 
 
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"n_rx": 1}, "n_R must be in 2..16"),
-        ({"n_rx": 17}, "n_R must be in 2..16"),
+        ({"n_r": 1}, "n_R must be in 2..16"),
+        ({"n_r": 17}, "n_R must be in 2..16"),
         ({"rx": [4]}, "n_R must be in 2..16"),
         ({"rx": [1, 4, 4]}, r"Rx \[4\] listed more than once"),
         ({"rx": [1, 16]}, r"unknown Rx \[16\]"),
         ({"rx": [-1, 2]}, r"unknown Rx \[-1\]"),
-        ({"rx": [0, 1], "n_rx": 2}, "not both"),
+        ({"rx": [0, 1], "n_r": 2}, "not both"),
     ],
 )
 def test_bad_choices_are_refused(kwargs: dict[str, object], message: str) -> None:
@@ -60,7 +60,7 @@ def test_heuristic_layout_has_no_scores_to_rank() -> None:
     mimo = _design("heuristic", 5)
     assert choose_rx(mimo).rx == tuple(mimo.layout or ())
     with pytest.raises(ConfigError, match="no learned scores"):
-        choose_rx(mimo, n_rx=4)
+        choose_rx(mimo, n_r=4)
 
 
 def test_parse_rx_list() -> None:

@@ -103,8 +103,8 @@ def fixture_graph(inputs: tuple[TensorSpec, ...], k: int = TOP_K, opset: int = 1
     return model.SerializeToString()
 
 
-def fixture_inputs(profile: Profile, stack: str, n_rx: int) -> tuple[TensorSpec, ...]:
-    inputs = [radar_input(profile, n_rx)] if uses(stack, "R") else []
+def fixture_inputs(profile: Profile, stack: str, n_r: int) -> tuple[TensorSpec, ...]:
+    inputs = [radar_input(profile, n_r)] if uses(stack, "R") else []
     if uses(stack, "C"):
         inputs.append(TensorSpec(IMAGE_INPUT, IMAGE_SHAPE, "uint8"))
     if uses(stack, "L"):
@@ -159,7 +159,7 @@ def make_real_export(
     work: Path,
     profile: str = "mini",
     stack: str = "R",
-    n_rx: int = 3,
+    n_r: int = 3,
     extra: tuple[str, ...] = (),
 ) -> Path:
     """A real export: a tiny checkpoint from ``training.loop.train`` (1 step on 2 frames)
@@ -186,7 +186,7 @@ def make_real_export(
     out = work / "export"
     cmd = [
         sys.executable, "-m", "deeperradar.export.cli", str(work / "run" / "checkpoint.pt"),
-        "--out", str(out), "--n-rx", str(n_rx), "--verify-frames", "1", "--ap-frames", "2",
+        "--out", str(out), "--n-r", str(n_r), "--verify-frames", "1", "--ap-frames", "2",
         "--quiet", *extra,
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)

@@ -108,7 +108,7 @@ def test_a_swap_right_after_the_check_never_runs_the_unsigned_model(
     assert rc == 0, err
     summary = json.loads(stats.read_text())
     assert summary["model"]["onnx_sha256"] == bundles["good_sha"]  # the signed model ran
-    assert summary["model"]["n_rx"] == len(GOOD_RX)
+    assert summary["model"]["n_r"] == len(GOOD_RX)
     assert f"rx={list(GOOD_RX)}" in out  # the signed bundle's channels went to the radar
 
 

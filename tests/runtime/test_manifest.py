@@ -130,10 +130,10 @@ _DELETE = object()
 @pytest.mark.parametrize(
     ("path", "value", "match"),
     [
-        ("schema_version", 3, "schema_version 3"),
+        ("schema_version", 4, "schema_version 4"),
         ("stack", "R+X", "stack must be one of"),
         ("precision", "fp16", "precision must be one of"),
-        ("n_rx", 4, "disagree with its channels"),
+        ("n_rx", 4, "disagree with its channels"),  # schema 1: n_R as "n_rx"
         ("active_rx", [0, 5, 10], "disagree with its channels"),
         ("profile.name", "radial", "channels are for 'mini'"),
         ("inputs.0.shape", [64, 4, 128, 2], "the wire layout of the active Rx"),

@@ -41,10 +41,10 @@ def make(tx: tuple[int, ...] = TX, with_velocity: bool = True) -> Manifest:
     )
 
 
-def test_schema_2_carries_the_tx_set_and_its_velocity() -> None:
+def test_schema_3_carries_the_tx_set_and_its_velocity() -> None:
     m = make()
     d = json.loads(m.to_json())
-    assert d["schema_version"] == 2
+    assert d["schema_version"] == 3
     assert d["tx"] == {
         "active_tx": [2, 6, 9],
         "n_tx": 3,
@@ -95,13 +95,13 @@ def test_a_velocity_the_profile_does_not_give_is_refused() -> None:
         m.check_profile(MINI)
 
 
-def test_block_missing_from_schema_2_or_present_in_1_is_refused() -> None:
+def test_block_missing_from_schema_2_on_or_present_in_1_is_refused() -> None:
     d = json.loads(make().to_json())
     del d["tx"]
     with pytest.raises(ExportError, match=r"missing keys \['tx'\]"):
         Manifest.from_dict(d)
     d = json.loads(make().to_json())
-    d["schema_version"] = 1
+    d["schema_version"], d["n_rx"] = 1, d.pop("n_r")  # schema 1 names n_R "n_rx"
     with pytest.raises(ExportError, match=r"unknown keys \['tx'\]"):
         Manifest.from_dict(d)
     with pytest.raises(ExportError, match="schema_version 1 manifest has no max_velocity_mps"):
@@ -120,3 +120,25 @@ def test_a_repeating_tx_set_is_refused_before_any_export() -> None:
     m = Manifest.from_dict(good)
     with pytest.raises(ExportError, match="repeats every 8"):
         m.check_profile(MINI)
+
+
+def test_schema_2_names_n_r_n_rx_and_still_reads() -> None:
+    """An export written before the rename (schema 2, as the shipped one): its kept count is
+    "n_rx"; it reads, writes back as it was (the model's embedded copy still matches), and
+    upgrades to schema 3, where the kept count is "n_r"."""
+    d = json.loads(make().to_json())
+    d["schema_version"], d["n_rx"] = 2, d.pop("n_r")
+    old = Manifest.from_dict(d)
+    assert old.schema_version == 2 and old.n_r == len(RX)
+    assert json.loads(old.to_json()) == d
+    with pytest.raises(ExportError, match="disagree with its channels"):
+        Manifest.from_dict({**d, "n_rx": len(RX) + 1})
+    with pytest.raises(ExportError, match="missing"):
+        Manifest.from_dict({**{k: v for k, v in d.items() if k != "n_rx"}, "n_r": len(RX)})
+    new = json.loads(dataclasses.replace(old, schema_version=3).to_json())
+    assert new["schema_version"] == 3 and new["n_r"] == len(RX) and "n_rx" not in new
+    assert Manifest.from_dict(new) == dataclasses.replace(old, schema_version=3)
+    with pytest.raises(ExportError, match="disagree with its channels"):
+        Manifest.from_dict({**new, "n_r": len(RX) + 1})
+    with pytest.raises(ExportError, match=r"unknown keys \['n_rx'\]"):
+        Manifest.from_dict({**new, "n_rx": len(RX)})  # schema 3 has one name for n_R

@@ -199,7 +199,7 @@ def test_runtime_runs_a_real_export_against_the_emulator_process(
     """The same with a real export (tiny checkpoint through the deeperradar-export CLI)."""
     from export_fixture import make_real_export
 
-    export = make_real_export(tmp_path / "real", "mini", "R", n_rx=5)
+    export = make_real_export(tmp_path / "real", "mini", "R", n_r=5)
     _run_export_in_netns(netns, tmp_path, export, 50_000)
 
 
@@ -375,7 +375,7 @@ def test_a_real_tx_subset_export_runs_against_the_emulator_process(
     from deeperradar.runtime.manifest import Manifest
 
     export = make_real_export(
-        tmp_path / "real", "mini", "R", n_rx=4, extra=("--tx", ",".join(map(str, TX)))
+        tmp_path / "real", "mini", "R", n_r=4, extra=("--tx", ",".join(map(str, TX)))
     )
     manifest = Manifest.from_json((export / "manifest.json").read_text())
     assert manifest.active_tx == TX and manifest.n_virtual == len(TX) * 4

@@ -111,7 +111,7 @@ def test_runtime_runs_a_real_export_without_torch_or_onnx(tmp_path: Path) -> Non
     `deeperradar-export` CLI), run by a process where torch cannot be imported."""
     from export_fixture import make_real_export
 
-    export = make_real_export(tmp_path, "mini", "R", n_rx=3)
+    export = make_real_export(tmp_path, "mini", "R", n_r=3)
     result = _run_export_without_torch(export, tmp_path)
     assert result["lines"] >= 3 and result["model"]["frames_inferred"] == result["lines"]
-    assert result["model"]["n_rx"] == 3
+    assert result["model"]["n_r"] == 3

@@ -194,7 +194,7 @@ def test_bad_export_refused_before_anything_is_pushed(tmp_path: Path, fault: str
         expect = "the export is for profile 'mini', the radar runs 'radial'"
     else:
         text = (export / "manifest.json").read_text()
-        (export / "manifest.json").write_text(text.replace('"n_rx": 4', '"n_rx": 5'))
+        (export / "manifest.json").write_text(text.replace('"n_r": 4', '"n_r": 5'))
         expect = "disagree with its channels"
     log = tmp_path / "can.asc"
     proc = _cli(
@@ -218,7 +218,7 @@ def test_model_flags_need_an_export(tmp_path: Path) -> None:
 def real_export(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from export_fixture import make_real_export
 
-    return make_real_export(tmp_path_factory.mktemp("real"), "mini", "R", n_rx=3)
+    return make_real_export(tmp_path_factory.mktemp("real"), "mini", "R", n_r=3)
 
 
 @pytest.mark.slow
@@ -237,7 +237,7 @@ def test_real_export_end_to_end(real_export: Path, tmp_path: Path) -> None:
         "--boxes-out", str(boxes_out),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert f"model R n_rx={manifest.n_rx}" in proc.stdout
+    assert f"model R n_r={manifest.n_r}" in proc.stdout
 
     rx, k = manifest.active_rx, manifest.top_k
     session = ort.InferenceSession(str(real_export / "model.onnx"))

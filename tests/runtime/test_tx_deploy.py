@@ -132,7 +132,7 @@ def _tx_masks(log: Path) -> tuple[list[int], list[int]]:
 def test_a_tx_subset_export_runs_against_the_emulated_radar(tmp_path: Path) -> None:
     """TX_EN_MASK pushed and echoed, every frame from only those Tx, the model fed them."""
     manifest = write_fixture_export(tmp_path / "export", MINI, RX, tx=TX)
-    assert manifest.channels.tx_mask == TX_MASK and manifest.schema_version == 2
+    assert manifest.channels.tx_mask == TX_MASK and manifest.schema_version == 3
     log = tmp_path / "can.asc"
     report = run(
         RuntimeConfig(

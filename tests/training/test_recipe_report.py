@@ -22,7 +22,7 @@ TINY += ["--steps", "4", "--val-every", "2", "--keep-best", "--quiet"]
 
 def test_two_runs_give_a_paired_table_recomputable_from_the_dumps(tmp_path: Path) -> None:
     cache = tmp_path / "cache"
-    runs = {"h": ["--mode", "heuristic", "--n-rx", "3"], "l": ["--mode", "learned", "--n-rx", "3"]}
+    runs = {"h": ["--mode", "heuristic", "--n-r", "3"], "l": ["--mode", "learned", "--n-r", "3"]}
     for name, mode in runs.items():
         out = tmp_path / name
         assert train_main([*TINY, *mode, "--out", str(out), "--cache-dir", str(cache)]) == 0

@@ -67,7 +67,7 @@ def test_cli_runs_end_to_end_and_checkpoint_reloads(
     tmp_path: Path, mode: str, n_rx: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / mode
-    argv = ["--mode", mode, "--n-rx", n_rx, "--steps", "4", "--batch", "2", "--n-train", "4",
+    argv = ["--mode", mode, "--n-r", n_rx, "--steps", "4", "--batch", "2", "--n-train", "4",
             "--n-test", "2", "--source", "points", "--unet-base", "4", "--out", str(out),
             "--cache-dir", str(tmp_path), "--quiet", "--layout", "3"]  # fmt: skip
     assert cli_recon.main(argv) == 0
@@ -78,13 +78,13 @@ def test_cli_runs_end_to_end_and_checkpoint_reloads(
     cfg, unet, design, saved = recon_loop.load_checkpoint(out / "checkpoint.pt")
     assert cfg.mode == mode and saved["psnr"] == metrics["psnr"]
     assert torch.equal(design.hard_mask(), ckpt["hard_mask"])
-    assert len(design.selected_rx()) == metrics["n_rx_deploy"]
+    assert len(design.selected_rx()) == metrics["n_r_deploy"]
     if mode != "budget":
-        assert metrics["n_rx_deploy"] == int(float(n_rx))
+        assert metrics["n_r_deploy"] == int(float(n_rx))
     assert sorted(tmp_path.glob("recon_cache_*.npz"))  # the cache is shared between runs
 
 
 def test_cli_rejects_bad_config(capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli_recon.main(["--mode", "learned"]) == 2  # no --n-rx
+    assert cli_recon.main(["--mode", "learned"]) == 2  # no --n-r
     err = capsys.readouterr().err
     assert err.startswith("deeperradar-recon: error: ") and "n_active" in err

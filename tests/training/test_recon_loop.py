@@ -17,7 +17,7 @@ PROFILE = load_profile("mini")
 
 
 def test_cache_key_follows_the_simulator(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    cfg = recon_loop.ReconTrainConfig(mode="learned", n_rx=4, source="synthetic")
+    cfg = recon_loop.ReconTrainConfig(mode="learned", n_r=4, source="synthetic")
     key = recon_loop.cache_path(cfg, PROFILE, tmp_path)
     assert key == recon_loop.cache_path(cfg, PROFILE, tmp_path)  # deterministic
     assert key != recon_loop.cache_path(replace(cfg, data_seed=1), PROFILE, tmp_path)
@@ -32,13 +32,13 @@ def test_cli_trains_checkpoint_reloads_and_bad_files_are_clear_errors(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "run"
-    argv = ["--mode", "learned", "--n-rx", "3", "--steps", "2", "--batch", "2", "--n-train",
+    argv = ["--mode", "learned", "--n-r", "3", "--steps", "2", "--batch", "2", "--n-train",
             "2", "--n-test", "2", "--source", "points", "--unet-base", "4", "--out", str(out),
             "--quiet"]  # fmt: skip
     assert cli_recon.main(argv) == 0
     ckpt_path = out / "checkpoint.pt"
     cfg, _, design, metrics = recon_loop.load_checkpoint(ckpt_path)
-    assert cfg.n_rx == 3 and len(design.selected_rx()) == 3 == metrics["n_rx_deploy"]
+    assert cfg.n_r == 3 and len(design.selected_rx()) == 3 == metrics["n_r_deploy"]
     assert not list(out.glob(".*.part"))  # the atomic write left no temp file behind
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(ckpt_path.read_bytes()[:200])
@@ -58,7 +58,7 @@ def test_cli_trains_checkpoint_reloads_and_bad_files_are_clear_errors(
 def test_cli_unknown_profile_is_one_line_error(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    argv = ["--profile", "no-such-profile", "--mode", "learned", "--n-rx", "3", "--out",
+    argv = ["--profile", "no-such-profile", "--mode", "learned", "--n-r", "3", "--out",
             str(tmp_path), "--quiet"]  # fmt: skip
     assert cli_recon.main(argv) == 2
     err = capsys.readouterr().err.strip()

@@ -13,7 +13,7 @@ from deeperradar.training.provenance import paired_differences
 
 
 def _argv(tmp_path: Path, *extra: str) -> list[str]:
-    return ["--n-rx", "3", "16", "--seeds", "0", "1", "--lambdas", "1e-4", "--variants", "st",
+    return ["--n-r", "3", "16", "--seeds", "0", "1", "--lambdas", "1e-4", "--variants", "st",
             "--steps", "2", "--batch", "2", "--n-train", "4", "--n-test", "2", "--source",
             "points", "--unet-base", "4", "--workers", "1", "--out", str(tmp_path / "out"),
             "--runs-dir", str(tmp_path / "runs"), *extra]  # fmt: skip

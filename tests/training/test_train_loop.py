@@ -101,7 +101,7 @@ def test_two_gloo_processes_match_one_process(tmp_path: Path, cache: Path) -> No
         "R+C",
         "--mode",
         "learned",
-        "--n-rx",
+        "--n-r",
         "7",
         "--steps",
         "4",
@@ -210,7 +210,7 @@ def test_cli_bad_input_is_one_line_and_nonzero(
     assert train_main([*TINY, "--device", "tpu", "--out", str(tmp_path / "a")]) == 2
     assert "device must be one of" in capsys.readouterr().err
     assert train_main([*TINY, "--mode", "heuristic", "--out", str(tmp_path / "b")]) == 2
-    assert "needs --n-rx" in capsys.readouterr().err
+    assert "needs --n-r" in capsys.readouterr().err
     if not torch.cuda.is_available():
         assert train_main([*TINY, "--device", "cuda", "--out", str(tmp_path / "c")]) == 2
         assert "no CUDA device" in capsys.readouterr().err
@@ -223,7 +223,7 @@ def test_the_recipe_validates_keeps_the_best_and_ends_on_the_hard_mask(
     design's three phases with the agreement between its samples and the deployed subset."""
     out = tmp_path / "run"
     args = [*TINY, "--n-val", "4", "--steps", "12", "--log-every", "2", "--val-every", "4"]
-    args += ["--keep-best", "--mode", "learned", "--n-rx", "3", "--mimo-warmup", "4"]
+    args += ["--keep-best", "--mode", "learned", "--n-r", "3", "--mimo-warmup", "4"]
     args += ["--hard-steps", "4", "--anneal-noise", "--lr-warmup", "2", "--lr-schedule", "cosine"]
     assert train_main([*args, "--out", str(out), "--cache-dir", str(cache)]) == 0
     recs = [json.loads(ln) for ln in (out / "metrics.jsonl").read_text().splitlines()]

@@ -26,6 +26,8 @@ from typing import Any
 from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
+from .records import n_r_of
+
 log = logging.getLogger(__name__)
 
 SWEEP_NRX = (3, 5, 7, 9, 12, 16)
@@ -190,7 +192,7 @@ def summarise_runs(runs: list[Run], metrics: dict[str, dict[str, Any]]) -> dict[
             for k in ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev")
         }
         if stack in BUDGET_STACKS:
-            entry["n_rx_star"] = [metrics[r.name]["mimo"]["n_rx"] for r in rs]
+            entry["n_rx_star"] = [n_r_of(metrics[r.name]["mimo"]) for r in rs]
             entry["kappa"] = [round(metrics[r.name]["mimo"]["kappa"], 2) for r in rs]
             entry["rx"] = [metrics[r.name]["mimo"]["rx"] for r in rs]
         entry["seeds"] = [r.seed for r in rs]
@@ -199,7 +201,7 @@ def summarise_runs(runs: list[Run], metrics: dict[str, dict[str, Any]]) -> dict[
         {
             "lam": r.lam,
             "seed": r.seed,
-            "n_rx_star": metrics[r.name]["mimo"]["n_rx"],
+            "n_rx_star": n_r_of(metrics[r.name]["mimo"]),
             "kappa": metrics[r.name]["mimo"]["kappa"],
             "rx": metrics[r.name]["mimo"]["rx"],
             "ap3d": ap(r),

@@ -49,7 +49,7 @@ from .receiver_plan import (
     train_config,
 )
 from .receiver_report import report
-from .records import read_json, write_json
+from .records import n_r_of, read_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -250,7 +250,7 @@ def choose_lambdas(
         "lambdas": chosen,
         "full_array_val_ap": full_val,
         "val_ap": val,
-        "n_rx_star": {lam: pilots[lam]["mimo"]["n_rx"] for lam in lams},
+        "n_rx_star": {lam: n_r_of(pilots[lam]["mimo"]) for lam in lams},
         "rule": f"largest lambda within {tol:g} AP and within {2 * tol:g} AP of the full array",
     }
 

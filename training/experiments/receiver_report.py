@@ -22,7 +22,7 @@ from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds
 from ..provenance import provenance
 from .dumps import read_dump
 from .receiver_plan import Plan, plan_profile
-from .records import read_json, write_json
+from .records import n_r_of, read_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +124,7 @@ def summarise(
             for k in dict.fromkeys((metric, SECONDARY)):
                 vals = [recs[n][split][k] for n in names if split in recs[n]]
                 entry[f"{split}_{k}"] = float(np.mean(vals)) if vals else None
-        entry["n_rx_deployed"] = [recs[n]["mimo"]["n_rx"] for n in names]
+        entry["n_rx_deployed"] = [n_r_of(recs[n]["mimo"]) for n in names]
         cells.append(entry)
 
     def paired(a: Cell, b: Cell) -> tuple[list[str], list[str], list[int]] | None:

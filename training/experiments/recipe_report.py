@@ -42,6 +42,7 @@ from ..eval.bootstrap import (
 )
 from ..eval.preds import read_predictions
 from ..provenance import portable_provenance, provenance
+from .records import n_r_of
 
 MODULE = "deeperradar.training.experiments.recipe_report"
 KEYS = ("ap3d", "apbev", "ap3d_0_50", "ap3d_50_100", "apbev_0_50", "apbev_50_100")
@@ -53,7 +54,7 @@ def describe(run: Path) -> dict[str, Any]:
     cfg = json.loads(read_payload(run / "checkpoint.pt")["config"])
     mimo = cfg["model"]["mimo"]
     metrics = json.loads((run / "metrics.json").read_text())
-    n_rx = metrics["mimo"]["n_rx"]
+    n_rx = n_r_of(metrics["mimo"])
     stack = cfg["model"]["detector"]["stack"]
     name = f"{stack.replace('+', '')}-{mimo['mode']}-{n_rx}-s{cfg['seed']}"
     return {"name": name, "stack": stack, "mode": mimo["mode"], "n_rx": n_rx,

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from deeperradar.hwconfig.cli_common import module_parser
+from deeperradar.hwconfig.cli_common import add_old_spelling, module_parser
 from deeperradar.hwconfig.errors import ConfigError, DeeperRadarError
 from deeperradar.hwconfig.files import write_atomic
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE, load_profile
@@ -63,26 +63,31 @@ def make_jobs(args: argparse.Namespace, n_rx_total: int) -> list[dict[str, Any]]
     jobs: list[dict[str, Any]] = []
     per_seed = POOL_SIZE // N_UNIFORM
     for seed in args.seeds:
-        for n in args.n_rx:
+        for n in args.n_r:
             if n == n_rx_total:
                 jobs.append({"kind": "full", "n_rx": n, "seed": seed, "layout": 0,
-                             "cfg": dict(common, mode="heuristic", n_rx=n, seed=seed)})  # fmt: skip
+                             "cfg": dict(common, mode="heuristic", n_r=n, seed=seed)})  # fmt: skip
                 continue
             for j in range(per_seed):
                 layout = seed % N_UNIFORM + N_UNIFORM * j
                 jobs.append({"kind": "heuristic", "n_rx": n, "seed": seed, "layout": layout,
-                             "cfg": dict(common, mode="heuristic", n_rx=n, layout=layout,
+                             "cfg": dict(common, mode="heuristic", n_r=n, layout=layout,
                                          seed=seed)})  # fmt: skip
             for v in args.variants:
                 jobs.append({"kind": LEARNED_KINDS[v], "n_rx": n, "seed": seed,
-                             "cfg": dict(common, mode="learned", n_rx=n, seed=seed,
+                             "cfg": dict(common, mode="learned", n_r=n, seed=seed,
                                          straight_through=v == "st")})  # fmt: skip
         for lam in args.lambdas:
             for v in args.variants:
                 jobs.append({"kind": BUDGET_KINDS[v], "lam": lam, "seed": seed,
-                             "cfg": dict(common, mode="budget", n_rx=args.kappa_init, lam=lam,
+                             "cfg": dict(common, mode="budget", n_r=args.kappa_init, lam=lam,
                                          seed=seed, straight_through=v == "st")})  # fmt: skip
     return jobs
+
+
+def _n_r_deploy(metrics: dict[str, Any]) -> Any:
+    """A run's deployed n_R: ``n_r_deploy``, or ``n_rx_deploy`` as runs before the rename say."""
+    return metrics["n_r_deploy"] if "n_r_deploy" in metrics else metrics["n_rx_deploy"]
 
 
 def job_tag(job: dict[str, Any]) -> str:
@@ -182,8 +187,8 @@ def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int)
             "kind": kind,
             "lambda": lam,
             "kappa": _stats([r["metrics"]["kappa"] for r in runs]),
-            "n_rx_star": _stats([float(r["metrics"]["n_rx_deploy"]) for r in runs]),
-            "n_rx_star_per_seed": [r["metrics"]["n_rx_deploy"] for r in runs],
+            "n_rx_star": _stats([float(_n_r_deploy(r["metrics"])) for r in runs]),
+            "n_rx_star_per_seed": [_n_r_deploy(r["metrics"]) for r in runs],
             "psnr": _stats([float(r["metrics"]["psnr"]) for r in runs]),
             "psnr_input": _stats([float(r["metrics"]["psnr_input"]) for r in runs]),
             "layouts": [r["metrics"]["selected_rx"] for r in runs],
@@ -358,7 +363,8 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
 def build_parser() -> argparse.ArgumentParser:
     ap = module_parser("deeperradar.training.experiments.recon_vs_nrx", __doc__.split("\n")[0])
     ap.add_argument("--profile", default=DEFAULT_PROFILE)
-    ap.add_argument("--n-rx", type=int, nargs="+", default=[3, 5, 7, 9, 12, 16])
+    n_r = ap.add_argument("--n-r", type=int, nargs="+", default=[3, 5, 7, 9, 12, 16])
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--lambdas", type=float, nargs="+", default=[5e-4, 1e-4, 2e-5])
     ap.add_argument("--kappa-init", type=float, default=12.0)
@@ -398,7 +404,10 @@ def _finished_run(job: dict[str, Any], runs_dir: Path, fingerprint: str) -> dict
     except (OSError, json.JSONDecodeError):
         return None  # half-written by an older version: run it again
     want = asdict(ReconTrainConfig(**job["cfg"]))
-    if saved.get("config") != want or saved.get("data_fingerprint") != fingerprint:
+    stored = saved.get("config")
+    if isinstance(stored, dict) and "n_rx" in stored:  # stored before the rename to n_r
+        stored = {("n_r" if k == "n_rx" else k): v for k, v in stored.items()}
+    if stored != want or saved.get("data_fingerprint") != fingerprint:
         return None
     metrics = {k: v for k, v in saved.items() if k != "config"}
     return {k: v for k, v in job.items() if k != "cfg"} | {"tag": job_tag(job), "metrics": metrics}
@@ -424,7 +433,7 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
     profile = load_profile(args.profile)
     if args.replot:
         blob = json.loads((args.out / "results.json").read_text())
-        summary = summarise(blob["runs"], args.n_rx, profile.n_rx)
+        summary = summarise(blob["runs"], args.n_r, profile.n_rx)
         write_markdown(summary, blob["meta"], args.out / "results.md")
         plot(summary, profile.name, args.out)
         return 0
@@ -472,7 +481,7 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
         jobs = [j for j in jobs if job_tag(j) not in {r["tag"] for r in found}]
     wall0 = meta["wall_seconds"]
     log.info("%d runs on %d workers (%d kept)", len(jobs), args.workers, len(results))
-    summary = summarise(results, args.n_rx, profile.n_rx)
+    summary = summarise(results, args.n_r, profile.n_rx)
     with ExitStack() as stack:
         if args.workers > 1:
             pool = stack.enter_context(get_context("spawn").Pool(args.workers))
@@ -489,7 +498,7 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
                      r["metrics"]["kappa"], time.perf_counter() - t0)  # fmt: skip
             meta["floor_db"], meta["ceil_db"] = r["metrics"]["floor_db"], r["metrics"]["ceil_db"]
             meta["wall_seconds"] = wall0 + time.perf_counter() - t0
-            summary = summarise(results, args.n_rx, profile.n_rx)
+            summary = summarise(results, args.n_r, profile.n_rx)
             _write_json(args.out / "results.json", {"meta": meta, "summary": summary,
                                                     "runs": results})  # fmt: skip
     if results:

@@ -42,7 +42,7 @@ from .receiver import (
     train_run,
     until_clock,
 )
-from .records import read_json, write_json
+from .records import n_r_of, read_json, write_json
 from .transmitter_plan import (
     PLANS,
     RECEIVER_RESULTS,
@@ -84,7 +84,7 @@ def choose_tx_lambda(
         "tx_lambda": pick,
         "val_ap": {str(k): v for k, v in val.items()},
         "n_tx_star": {str(k): p["mimo"]["tx"]["n_tx"] for k, p in pilots.items()},
-        "n_rx_star": {str(k): p["mimo"]["n_rx"] for k, p in pilots.items()},
+        "n_rx_star": {str(k): n_r_of(p["mimo"]) for k, p in pilots.items()},
         "full_array_val_ap": full_val,
         "rule": f"largest Tx lambda within {tol:g} AP of the full array (else the best)",
     }
