@@ -23,7 +23,7 @@ from deeperradar.runtime.manifest import SCHEMA_VERSION, Manifest
 from deeperradar.runtime.sensor_replay import SensorReplay
 from deeperradar.training.checkpoint import load_checkpoint
 from deeperradar.training.cli_train import build_parser, config_from_args
-from deeperradar.training.experiments.records import n_r_of
+from deeperradar.training.experiments.records import renamed
 
 
 def test_the_install_carries_the_shipped_model() -> None:
@@ -73,7 +73,7 @@ def test_the_shipped_checkpoint_loads_and_exports(
     )
     metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
     # at the learned budget (the shipped metrics.json predates the rename: "n_rx" there)
-    assert result.manifest.n_r == n_r_of(metrics["mimo"])
+    assert result.manifest.n_r == renamed(metrics)["mimo"]["n_r"]
     assert {p.name for p in (tmp_path / "export").iterdir()} >= {
         "model.onnx",
         "manifest.json",

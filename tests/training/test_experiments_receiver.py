@@ -28,7 +28,7 @@ TINY = Plan(
     budget_seeds=(),
     other_seeds=(),
     stack_seeds=(),
-    n_rx_points=(3,),
+    n_r_points=(3,),
     n_train_eval=4,
     n_boot=20,
 )
@@ -70,7 +70,7 @@ def test_test_split_is_read_only_after_every_choice(
     splits.seal_test()
     receiver.run_experiment(TINY, dirs, jobs=1, until=None)
     chose = [i for i, e in enumerate(reads) if e[0] == "chose"]
-    assert [reads[i][1] for i in chose] == ["training", "lambdas", "n_rx_star"]
+    assert [reads[i][1] for i in chose] == ["training", "lambdas", "n_r_star"]
     tests = [i for i, e in enumerate(reads) if e == ("read", "test")]
     assert tests and min(tests) > chose[-1]  # not one test read before the last choice
     trains = [i for i, e in enumerate(reads) if e == ("read", "train")]
@@ -158,6 +158,7 @@ def test_committed_access_log_reads_test_only_after_every_choice(results_dir: Pa
     events = splits.read_access_log(results_dir / "access.jsonl")
     tests = [i for i, e in enumerate(events) if e.get("split") == "test"]
     chose = [i for i, e in enumerate(events) if e["event"] == "chose"]
+    # the committed log names the choice as it was made, before n_R was renamed
     assert {events[i]["what"] for i in chose} == {"training", "lambdas", "n_rx_star"}
     assert tests and min(tests) > max(chose)
     assert all(events[i]["purpose"] == "final" for i in tests)

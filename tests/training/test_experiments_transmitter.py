@@ -76,7 +76,7 @@ def test_transmitter_experiment_end_to_end(tmp_path: Path, sealed: None) -> None
         assert rec["config"]["model"]["mimo_tx"] is not None
 
     out = report(TX_TINY, dirs, rec_dirs.out)
-    cells = {(c["tx_mode"], c["n_rx"]) for c in out["summary"]["cells"]}
+    cells = {(c["tx_mode"], c["n_r"]) for c in out["summary"]["cells"]}
     assert ("all", 16) in cells and ("heuristic", 16) in cells  # the reused all-Tx cell
     kinds = {c["kind"] for c in out["summary"]["comparisons"]}
     assert {"reduced Tx - all Tx", "learned Tx - heuristic Tx"} <= kinds

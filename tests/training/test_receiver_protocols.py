@@ -32,7 +32,7 @@ PLAN = Plan(
     budget_seeds=(),
     other_seeds=(),
     stack_seeds=(),
-    n_rx_points=(3,),
+    n_r_points=(3,),
     n_train_eval=4,
 )
 

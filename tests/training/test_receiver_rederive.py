@@ -12,6 +12,7 @@ import pytest
 from deeperradar.hwconfig.errors import DataError
 from deeperradar.training.experiments import receiver, receiver_rederive
 from deeperradar.training.experiments.receiver_plan import PLANS
+from deeperradar.training.experiments.records import renamed
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "receiver"
 PLAN = PLANS["receiver"]
@@ -28,7 +29,8 @@ def _copy(tmp_path: Path) -> receiver.Dirs:
 
 
 def test_the_committed_selection_rederives_to_itself() -> None:
-    committed = json.loads((RESULTS / "selection.json").read_text())
+    # committed before n_R was renamed ("n_rx_star"): read under today's names
+    committed = renamed(json.loads((RESULTS / "selection.json").read_text()))
     again = receiver_rederive.selection(PLAN, receiver.Dirs(RESULTS, Path("w"), Path("c")))
     assert {k: v for k, v in again.items() if k != "provenance"} == {
         k: v for k, v in committed.items() if k != "provenance"
@@ -44,7 +46,7 @@ def test_a_choice_the_inputs_do_not_give_is_refused(tmp_path: Path) -> None:
     sel = json.loads(dirs.selection.read_text())
     sel["n_rx_star"]["R+C learned"]["n_rx_star"] = 5  # validation gives 3
     dirs.selection.write_text(json.dumps(sel))
-    with pytest.raises(DataError, match=r"differs .* in \['n_rx_star'\]"):
+    with pytest.raises(DataError, match=r"differs .* in \['n_r_star'\]"):
         receiver_rederive.selection(PLAN, dirs)
     sel = json.loads((RESULTS / "selection.json").read_text())
     run = dirs.out / "runs" / "RC-learned-3-s0" / "run.json"
@@ -52,7 +54,7 @@ def test_a_choice_the_inputs_do_not_give_is_refused(tmp_path: Path) -> None:
     rec["val"]["apbev"] += 20.0  # a validation record that no longer gives the same n_R*
     run.write_text(json.dumps(rec))
     dirs.selection.write_text(json.dumps(sel))
-    with pytest.raises(DataError, match="n_rx_star"):
+    with pytest.raises(DataError, match="n_r_star"):
         receiver_rederive.selection(PLAN, dirs)
 
 

@@ -28,12 +28,12 @@ def test_experiment_records_provenance_pairs_seeds_and_resumes(tmp_path: Path) -
     prov = blob["meta"]["provenance"]
     assert len(prov) == 1 and len(prov[0]["commit"]) == 40 and prov[0]["run_torch_threads"] == 1
     assert prov[0]["data_fingerprint"] == blob["meta"]["data_fingerprint"]
-    row = next(r for r in blob["summary"]["table"] if r["n_rx"] == 3)
+    row = next(r for r in blob["summary"]["table"] if r["n_r"] == 3)
     paired = row["learned_st_paired"]
     learned = {r["seed"]: r["metrics"]["psnr"] for r in blob["runs"]
-               if r["kind"] == "learned_st" and r["n_rx"] == 3}  # fmt: skip
+               if r["kind"] == "learned_st" and r["n_r"] == 3}  # fmt: skip
     heur = {s: np.mean([r["metrics"]["psnr"] for r in blob["runs"] if r["kind"] == "heuristic"
-                        and r["n_rx"] == 3 and r["seed"] == s]) for s in (0, 1)}  # fmt: skip
+                        and r["n_r"] == 3 and r["seed"] == s]) for s in (0, 1)}  # fmt: skip
     want = paired_differences([learned[0], learned[1]], [heur[0], heur[1]])
     assert paired["seeds"] == [0, 1] and paired["n"] == 2
     assert paired["diffs"] == pytest.approx(want["diffs"])

@@ -113,8 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         shown = ax.imshow(amap, cmap="magma", alpha=0.55)
         label = "attention weight, summed over the box centres"
         fig.colorbar(shown, ax=ax, label=label, shrink=0.7)
-        n_rx = int(mask.sum())
-        ax.set_title(f"{name}: n_R={n_rx}\nimage-to-polar attention at the box centres", fontsize=8)
+        n_r = int(mask.sum())
+        ax.set_title(f"{name}: n_R={n_r}\nimage-to-polar attention at the box centres", fontsize=8)
         ax.axis("off")
         var = radar_attention_variance(model)
         ax = axes[1, j]

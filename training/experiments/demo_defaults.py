@@ -33,7 +33,7 @@ from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
 from .. import splits
-from .records import n_r_of, read_json, write_json
+from .records import read_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -246,7 +246,7 @@ def table(grid: Grid, records: list[dict[str, Any]], choice: dict[str, Any]) -> 
         mark = " **chosen**" if c["name"] == choice["candidate"]["name"] else ""
         lines.append(
             f"| {c['name']}{mark} | {c['steps']} | {c['n_train']} | {c['lam']:g} | "
-            f"{n_r_of(r['mimo'])} | {r['val'][m]:.1f} {ci} | {r['val']['ap3d']:.1f} | "
+            f"{r['mimo']['n_r']} | {r['val'][m]:.1f} {ci} | {r['val']['ap3d']:.1f} | "
             f"{r['train_wall_s']:.0f} |"
         )
     lines += ["", f"Within {grid.tol_ap:g} AP of the best: {', '.join(choice['ties'])}.", ""]

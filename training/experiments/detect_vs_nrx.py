@@ -26,7 +26,7 @@ from typing import Any
 from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
-from .records import n_r_of
+from .records import renamed
 
 log = logging.getLogger(__name__)
 
@@ -41,14 +41,14 @@ PLANS_LAMBDAS = (0.02,)  # the larger budget weights of the plans below
 class Run:
     stack: str
     mode: str  # heuristic | learned | budget | none (no radar)
-    n_rx: int | None
+    n_r: int | None
     seed: int
     steps: int
     lam: float = PAPER_LAMBDA
 
     @property
     def name(self) -> str:
-        n = "b" if self.n_rx is None else str(self.n_rx)
+        n = "b" if self.n_r is None else str(self.n_r)
         lam = "" if self.lam == PAPER_LAMBDA else f"-lam{self.lam:g}"
         return f"{self.stack.replace('+', '')}-{self.mode}-{n}{lam}-s{self.seed}"
 
@@ -112,7 +112,7 @@ def run_config(run: Run, plan: Plan, width: int) -> Any:
     from ..model import ModelConfig
 
     if run.mode in ("heuristic", "learned"):
-        mimo = MimoConfig(mode=run.mode, n_active=run.n_rx, layout=run.layout)
+        mimo = MimoConfig(mode=run.mode, n_active=run.n_r, layout=run.layout)
     else:
         mimo = MimoConfig(mode="budget", lam=run.lam)
     model = ModelConfig(detector=DetectorConfig(stack=run.stack, width=width), mimo=mimo)
@@ -133,7 +133,7 @@ def _execute(
     run_dir = out / "runs" / run.name
     done = run_dir / "metrics.json"
     if done.exists():
-        return dict(json.loads(done.read_text()))
+        return dict(renamed(json.loads(done.read_text())))
     result = train(run_config(run, plan, width), run_dir, cache, resume=True)
     return result.metrics
 
@@ -159,18 +159,18 @@ def summarise_runs(runs: list[Run], metrics: dict[str, dict[str, Any]]) -> dict[
 
     have = [r for r in runs if r.name in metrics]
     sweep: dict[str, Any] = {}
-    for n in sorted({r.n_rx for r in have if r.mode in ("heuristic", "learned") and r.n_rx}):
+    for n in sorted({r.n_r for r in have if r.mode in ("heuristic", "learned") and r.n_r}):
         row: dict[str, Any] = {}
         for mode in ("heuristic", "learned"):
-            rs = [r for r in have if r.mode == mode and r.n_rx == n]
+            rs = [r for r in have if r.mode == mode and r.n_r == n]
             if rs:
                 row[mode] = {
                     k: summarise([ap(r, k) for r in rs])
                     for k in ("ap3d", "ap3d_0_50", "ap3d_50_100")
                 }
                 row[mode]["seeds"] = [r.seed for r in rs]
-        heur = {r.seed: ap(r) for r in have if r.mode == "heuristic" and r.n_rx == n}
-        learn = {r.seed: ap(r) for r in have if r.mode == "learned" and r.n_rx == n}
+        heur = {r.seed: ap(r) for r in have if r.mode == "heuristic" and r.n_r == n}
+        learn = {r.seed: ap(r) for r in have if r.mode == "learned" and r.n_r == n}
         common = sorted(set(heur) & set(learn))
         if common:
             row["paired_learned_minus_heuristic"] = paired_differences(
@@ -192,7 +192,7 @@ def summarise_runs(runs: list[Run], metrics: dict[str, dict[str, Any]]) -> dict[
             for k in ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev")
         }
         if stack in BUDGET_STACKS:
-            entry["n_rx_star"] = [n_r_of(metrics[r.name]["mimo"]) for r in rs]
+            entry["n_r_star"] = [metrics[r.name]["mimo"]["n_r"] for r in rs]
             entry["kappa"] = [round(metrics[r.name]["mimo"]["kappa"], 2) for r in rs]
             entry["rx"] = [metrics[r.name]["mimo"]["rx"] for r in rs]
         entry["seeds"] = [r.seed for r in rs]
@@ -201,7 +201,7 @@ def summarise_runs(runs: list[Run], metrics: dict[str, dict[str, Any]]) -> dict[
         {
             "lam": r.lam,
             "seed": r.seed,
-            "n_rx_star": n_r_of(metrics[r.name]["mimo"]),
+            "n_r_star": metrics[r.name]["mimo"]["n_r"],
             "kappa": metrics[r.name]["mimo"]["kappa"],
             "rx": metrics[r.name]["mimo"]["rx"],
             "ap3d": ap(r),
@@ -248,7 +248,7 @@ def markdown(summary: dict[str, Any], plan_name: str, plan: Plan) -> str:
     ]
     for stack, e in summary["stacks"].items():
         nstar = ", ".join(
-            f"{n} ({k})" for n, k in zip(e.get("n_rx_star", []), e.get("kappa", []), strict=True)
+            f"{n} ({k})" for n, k in zip(e.get("n_r_star", []), e.get("kappa", []), strict=True)
         )
         lines.append(
             f"| {stack} | {_fmt(e['ap3d'])} | {_fmt(e['ap3d_0_50'])} | {_fmt(e['ap3d_50_100'])} | "
@@ -263,7 +263,7 @@ def markdown(summary: dict[str, Any], plan_name: str, plan: Plan) -> str:
     ]
     for b in summary.get("budget_R+C", []):
         lines.append(
-            f"| {b['lam']:g} | {b['seed']} | {b['n_rx_star']} | {b['kappa']:.2f} | "
+            f"| {b['lam']:g} | {b['seed']} | {b['n_r_star']} | {b['kappa']:.2f} | "
             f"{b['rx']} | {b['ap3d']:.1f} |"
         )
     return "\n".join(lines) + "\n"
@@ -299,7 +299,7 @@ def plot(
         pts = [b for b in summary.get("budget_R+C", []) if b["lam"] == lam]
         if pts:
             ax.plot(
-                [b["n_rx_star"] for b in pts],
+                [b["n_r_star"] for b in pts],
                 [b["ap3d"] for b in pts],
                 marker="*",
                 markersize=14,
@@ -379,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in runs:
         f = args.out / "runs" / r.name / "metrics.json"
         if f.exists():
-            metrics[r.name] = json.loads(f.read_text())
+            metrics[r.name] = renamed(json.loads(f.read_text()))
     import torch  # noqa: F401  (so provenance records torch's threads)
 
     from ..provenance import provenance

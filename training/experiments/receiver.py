@@ -49,7 +49,7 @@ from .receiver_plan import (
     train_config,
 )
 from .receiver_report import report
-from .records import n_r_of, read_json, write_json
+from .records import read_json, write_json
 
 log = logging.getLogger(__name__)
 
@@ -250,7 +250,7 @@ def choose_lambdas(
         "lambdas": chosen,
         "full_array_val_ap": full_val,
         "val_ap": val,
-        "n_rx_star": {lam: n_r_of(pilots[lam]["mimo"]) for lam in lams},
+        "n_r_star": {lam: pilots[lam]["mimo"]["n_r"] for lam in lams},
         "rule": f"largest lambda within {tol:g} AP and within {2 * tol:g} AP of the full array",
     }
 
@@ -268,7 +268,7 @@ def read_off(
         full = [
             r["val"][metric]
             for r in results.values()
-            if r["run"]["stack"] == stack and r["run"]["n_rx"] == n_full
+            if r["run"]["stack"] == stack and r["run"]["n_r"] == n_full
         ]
         if not full:
             continue
@@ -277,12 +277,12 @@ def read_off(
             vals: dict[int, list[float]] = {}
             for r in results.values():
                 x = r["run"]
-                if x["stack"] == stack and x["mode"] == mode and x["n_rx"] != n_full:
-                    vals.setdefault(x["n_rx"], []).append(r["val"][metric])
+                if x["stack"] == stack and x["mode"] == mode and x["n_r"] != n_full:
+                    vals.setdefault(x["n_r"], []).append(r["val"][metric])
             means = {n: float(np.mean(v)) for n, v in sorted(vals.items())}
             ok = [n for n, v in means.items() if v >= ref - tol]
             out[f"{stack} {mode}"] = {
-                "n_rx_star": min(ok) if ok else n_full,
+                "n_r_star": min(ok) if ok else n_full,
                 "val_ap": means,
                 "full_array_val_ap": ref,
             }
@@ -422,10 +422,10 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
         futs += [pool.submit(train_run, r, plan, choice, dirs, "report", until) for r in more]
         runs += more
         done = {r.name: rec for r, f in zip(runs, futs, strict=True) if (rec := f.result())}
-    sel["n_rx_star"] = read_off(done, n_full, plan.tol_ap, plan.metric)
+    sel["n_r_star"] = read_off(done, n_full, plan.tol_ap, plan.metric)
     sel["trained"] = sorted(done)
     sel["not_trained"] = sorted(r.name for r in runs if r.name not in done)
-    save_selection(dirs, sel, "n_rx_star")
+    save_selection(dirs, sel, "n_r_star")
     # Every choice is written down: only now is the test split simulated and read.
     splits.unseal_test()
     test = splits.load_split(cfg0, profile, "test", "final", dirs.cache, run="build", workers=jobs)

@@ -22,13 +22,13 @@ VAL_PROTOCOLS = ("dontcare", "miss")
 class Run:
     stack: str
     mode: str  # heuristic | learned | budget | none (no radar)
-    n_rx: int | None
+    n_r: int | None
     seed: int
     lam: float | None = None  # the budget weight (budget mode only)
 
     @property
     def name(self) -> str:
-        n = "b" if self.n_rx is None else str(self.n_rx)
+        n = "b" if self.n_r is None else str(self.n_r)
         lam = "" if self.lam is None else f"-lam{self.lam:g}"
         return f"{self.stack.replace('+', '')}-{self.mode}-{n}{lam}-s{self.seed}"
 
@@ -59,7 +59,7 @@ class Plan:
     budget_seeds: tuple[int, ...]  # the R+C learned budgets
     other_seeds: tuple[int, ...]  # R, and n_R 7
     stack_seeds: tuple[int, ...]  # the other stacks at their budget
-    n_rx_points: tuple[int, ...] = (3, 5, 7)
+    n_r_points: tuple[int, ...] = (3, 5, 7)
     pilot_seed: int = 100  # never a reported seed
     n_train_eval: int = 300  # training frames scored for the train AP
     metric: str = "apbev"  # BEV AP@0.5: what range and azimuth decide (see docs/experiments.md)
@@ -106,7 +106,7 @@ PLANS = {
         budget_seeds=(),
         other_seeds=(),
         stack_seeds=(),
-        n_rx_points=(3,),
+        n_r_points=(3,),
         val_protocol="dontcare",
     ),
     # The same with fewer seeds: a rehearsal of the whole pipeline.
@@ -124,7 +124,7 @@ PLANS = {
         budget_seeds=(0,),
         other_seeds=(0,),
         stack_seeds=(0,),
-        n_rx_points=(3,),
+        n_r_points=(3,),
         n_train_eval=8,
         n_boot=50,
     ),
@@ -135,7 +135,7 @@ def key_runs(plan: Plan, n_full: int) -> list[Run]:
     """Priority (a): R+C learned vs heuristic at the two smallest n_R, and the full array."""
     runs = []
     for seed in plan.key_seeds:
-        for n in plan.n_rx_points[:2]:
+        for n in plan.n_r_points[:2]:
             runs += [Run("R+C", "heuristic", n, seed), Run("R+C", "learned", n, seed)]
         runs.append(Run("R+C", "heuristic", n_full, seed))
     return runs
@@ -151,11 +151,11 @@ def other_runs(plan: Plan, n_full: int, lam: float) -> list[Run]:
     stack at its budget (``lam``, the first chosen weight)."""
     runs = []
     for seed in plan.other_seeds:
-        for n in plan.n_rx_points[:2]:
+        for n in plan.n_r_points[:2]:
             runs += [Run("R", "heuristic", n, seed), Run("R", "learned", n, seed)]
         runs.append(Run("R", "heuristic", n_full, seed))
     for seed in plan.other_seeds:
-        for n in plan.n_rx_points[2:]:
+        for n in plan.n_r_points[2:]:
             for stack in ("R+C", "R"):
                 runs += [Run(stack, "heuristic", n, seed), Run(stack, "learned", n, seed)]
     for seed in plan.stack_seeds:
@@ -172,7 +172,7 @@ def train_config(run: Run, plan: Plan, steps: int, weight_decay: float, every: i
     from ..model import ModelConfig
 
     if run.mode in ("heuristic", "learned"):
-        mimo = MimoConfig(mode=run.mode, n_active=run.n_rx, layout=run.seed % 3)
+        mimo = MimoConfig(mode=run.mode, n_active=run.n_r, layout=run.seed % 3)
     else:
         mimo = MimoConfig(mode="budget", lam=PAPER_LAMBDA if run.lam is None else run.lam)
     s = plan.splits

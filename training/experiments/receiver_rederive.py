@@ -39,7 +39,7 @@ from .receiver import (
     read_off,
 )
 from .receiver_plan import PLANS, Plan, budget_runs, key_runs, other_runs, plan_profile
-from .records import read_json, write_json
+from .records import read_json, renamed, write_json
 
 log = logging.getLogger(__name__)
 WRITTEN_BY = "training.experiments.receiver_rederive"
@@ -65,13 +65,13 @@ def selection(plan: Plan, dirs: Dirs) -> dict[str, Any]:
         raise DataError(f"{dirs.selection} does not exist")
     recs = {}
     for path in sorted((dirs.out / "runs").glob("*/run.json")):
-        rec = json.loads(path.read_text())
+        rec = renamed(json.loads(path.read_text()))
         recs[rec["run"]["name"]] = rec
     n_full = int(plan_profile(plan).n_rx)
     training = choose_training(old["training"]["curves"], plan.tol_ap)
     recorded = old["lambdas"]
     pilots = {
-        float(lam): {"val": {plan.metric: ap}, "mimo": {"n_rx": recorded["n_rx_star"][lam]}}
+        float(lam): {"val": {plan.metric: ap}, "mimo": {"n_r": recorded["n_r_star"][lam]}}
         for lam, ap in recorded["val_ap"].items()
     }
     full = full_array_val({"training": training})
@@ -82,7 +82,7 @@ def selection(plan: Plan, dirs: Dirs) -> dict[str, Any]:
         "plan": asdict(plan),
         "lambdas": lambdas,
         "training": training,
-        "n_rx_star": read_off(recs, n_full, plan.tol_ap, plan.metric),
+        "n_r_star": read_off(recs, n_full, plan.tol_ap, plan.metric),
         "trained": sorted(recs),
         "not_trained": sorted(r.name for r in planned if r.name not in recs),
     }

@@ -22,7 +22,7 @@ from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds
 from ..provenance import provenance
 from .dumps import read_dump
 from .receiver_plan import Plan, plan_profile
-from .records import n_r_of, read_json, write_json
+from .records import read_json, renamed, write_json
 
 log = logging.getLogger(__name__)
 
@@ -35,14 +35,14 @@ def keys_of(metric: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(out))
 
 
-Cell = tuple[str, str, int | None, float | None]  # stack, mode, n_rx, lambda
+Cell = tuple[str, str, int | None, float | None]  # stack, mode, n_r, lambda
 
 
 def load_runs(out: Path) -> dict[str, dict[str, Any]]:
     """Every run with a test result and a dump, by name."""
     recs = {}
     for path in sorted((out / "runs").glob("*/run.json")):
-        rec = json.loads(path.read_text())
+        rec = renamed(json.loads(path.read_text()))
         if "test" in rec and (path.parent / "test.jsonl.gz").exists():
             recs[rec["run"]["name"]] = rec
     return recs
@@ -86,7 +86,7 @@ def draws_of(out: Path, recs: dict[str, Any], n_boot: int, keys: tuple[str, ...]
 
 def cell_of(rec: dict[str, Any]) -> Cell:
     r = rec["run"]
-    return (r["stack"], r["mode"], r["n_rx"], r["lam"])
+    return (r["stack"], r["mode"], r["n_r"], r["lam"])
 
 
 def _interval(
@@ -114,7 +114,7 @@ def summarise(
         entry: dict[str, Any] = {
             "stack": cell[0],
             "mode": cell[1],
-            "n_rx": cell[2],
+            "n_r": cell[2],
             "lam": cell[3],
             "seeds": sorted(seeds),
         }
@@ -124,7 +124,7 @@ def summarise(
             for k in dict.fromkeys((metric, SECONDARY)):
                 vals = [recs[n][split][k] for n in names if split in recs[n]]
                 entry[f"{split}_{k}"] = float(np.mean(vals)) if vals else None
-        entry["n_rx_deployed"] = [n_r_of(recs[n]["mimo"]) for n in names]
+        entry["n_r_deployed"] = [recs[n]["mimo"]["n_r"] for n in names]
         cells.append(entry)
 
     def paired(a: Cell, b: Cell) -> tuple[list[str], list[str], list[int]] | None:
@@ -139,7 +139,7 @@ def summarise(
             p = paired((stack, "learned", n, None), (stack, "heuristic", n, None))
             if p:
                 iv = {k: _interval(p[0], draws, k, p[1]) for k in keys_of(metric)}
-                lvh.append({"stack": stack, "n_rx": n, "seeds": p[2], **iv})
+                lvh.append({"stack": stack, "n_r": n, "seeds": p[2], **iv})
             for mode in ("heuristic", "learned"):
                 p = paired((stack, mode, n, None), full)
                 if p:
@@ -148,7 +148,7 @@ def summarise(
                         {
                             "stack": stack,
                             "mode": mode,
-                            "n_rx": n,
+                            "n_r": n,
                             "seeds": p[2],
                             **ivs,
                             "equivalence": equivalence(ivs[metric], tol),
@@ -257,7 +257,7 @@ def markdown(
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in s["cells"]:
-        n = c["n_rx"] if c["n_rx"] else "n_R* " + ",".join(str(x) for x in c["n_rx_deployed"])
+        n = c["n_r"] if c["n_r"] else "n_R* " + ",".join(str(x) for x in c["n_r_deployed"])
         if c["mode"] == "none":
             n = "— (no radar)"
         design = c["mode"] + (f" λ={c['lam']:g}" if c["lam"] is not None else "")
@@ -278,7 +278,7 @@ def markdown(
     ]
     for d in s["learned_minus_heuristic"]:
         lines.append(
-            f"| {d['stack']} | {d['n_rx']} | {_seeds(len(d['seeds']))} | {_dci(d[m])} | "
+            f"| {d['stack']} | {d['n_r']} | {_seeds(len(d['seeds']))} | {_dci(d[m])} | "
             f"{verdict(d[m], 'learned', 'heuristic')} | {_dci(d[f'{m}_0_50'])} | "
             f"{_dci(d[f'{m}_50_100'])} | {_dci(d[m3])} | {verdict(d[m3], 'learned', 'heuristic')} |"
         )
@@ -291,7 +291,7 @@ def markdown(
         f"within ±{plan.tol_ap:g}? | the data bound the difference within | 3D AP diff [95 %] |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    rows = [(d, d["mode"], d["n_rx"]) for d in s["reduced_minus_full"]]
+    rows = [(d, d["mode"], d["n_r"]) for d in s["reduced_minus_full"]]
     rows += [(d, f"budget λ={d['lam']:g}", "n_R*") for d in s["budget_minus_full"]]
     for d, design, n in rows:
         iv, eq = d[m], d["equivalence"]
@@ -306,8 +306,8 @@ def markdown(
         f"array's mean validation {name})",
         "",
     ]
-    for k, v in sel.get("n_rx_star", {}).items():
-        lines.append(f"- {k}: n_R* = {v['n_rx_star']}")
+    for k, v in sel.get("n_r_star", {}).items():
+        lines.append(f"- {k}: n_R* = {v['n_r_star']}")
     lines += [
         "",
         "† one seed: the interval holds the test frames only, not the seed-to-seed spread "
@@ -331,13 +331,13 @@ def _panel(ax: Any, cells: list[dict[str, Any]], key: str, n_full: int) -> None:
             c
             for c in cells
             if c["stack"] == stack
-            and c["n_rx"]
-            and (c["mode"] == mode or (c["n_rx"] == n_full and c["mode"] == "heuristic"))
+            and c["n_r"]
+            and (c["mode"] == mode or (c["n_r"] == n_full and c["mode"] == "heuristic"))
         ]
-        pts.sort(key=lambda c: c["n_rx"])
-        if not [c for c in pts if c["n_rx"] != n_full]:
+        pts.sort(key=lambda c: c["n_r"])
+        if not [c for c in pts if c["n_r"] != n_full]:
             continue
-        x = np.array([c["n_rx"] for c in pts]) + dx
+        x = np.array([c["n_r"] for c in pts]) + dx
         y = np.array([c[key]["point"] for c in pts])
         lo = y - np.array([c[key]["ci95"][0] for c in pts])
         hi = np.array([c[key]["ci95"][1] for c in pts]) - y
@@ -354,7 +354,7 @@ def _panel(ax: Any, cells: list[dict[str, Any]], key: str, n_full: int) -> None:
     star = iter(("black", "tab:purple", "tab:brown", "tab:pink", "tab:olive"))
     for c in cells:
         if c["mode"] == "budget" and c["stack"] in ("R+C", "R"):
-            nr = np.array(c["n_rx_deployed"], dtype=float)
+            nr = np.array(c["n_r_deployed"], dtype=float)
             ax.errorbar(
                 [nr.mean()],
                 [c[key]["point"]],

@@ -4,7 +4,7 @@ Input: run directories of ``deeperradar-train`` (``checkpoint.pt``, ``metrics.js
 ``metrics.jsonl``) whose test predictions were dumped by ``deeperradar-eval --split test
 --dump-preds RUN/test.jsonl.gz`` (the sealed split's one logged read). Output, in ``--out``:
 
-* ``runs/<name>/`` per run: ``run.json`` (stack, mode, n_rx, seed, the configuration, the best
+* ``runs/<name>/`` per run: ``run.json`` (stack, mode, n_r, seed, the configuration, the best
   validation step, the test AP recomputed from the dump), ``metrics.jsonl`` (the learning curve,
   the design's phase and sample/deploy agreement), ``test.jsonl.gz`` (the dump) and
   ``access.jsonl`` (the run's logged split reads);
@@ -42,7 +42,7 @@ from ..eval.bootstrap import (
 )
 from ..eval.preds import read_predictions
 from ..provenance import portable_provenance, provenance
-from .records import n_r_of
+from .records import renamed
 
 MODULE = "deeperradar.training.experiments.recipe_report"
 KEYS = ("ap3d", "apbev", "ap3d_0_50", "ap3d_50_100", "apbev_0_50", "apbev_50_100")
@@ -53,11 +53,11 @@ def describe(run: Path) -> dict[str, Any]:
     """Name, stack, mode, n_R and seed of a run, from its checkpoint's configuration."""
     cfg = json.loads(read_payload(run / "checkpoint.pt")["config"])
     mimo = cfg["model"]["mimo"]
-    metrics = json.loads((run / "metrics.json").read_text())
-    n_rx = n_r_of(metrics["mimo"])
+    metrics = renamed(json.loads((run / "metrics.json").read_text()))
+    n_r = metrics["mimo"]["n_r"]
     stack = cfg["model"]["detector"]["stack"]
-    name = f"{stack.replace('+', '')}-{mimo['mode']}-{n_rx}-s{cfg['seed']}"
-    return {"name": name, "stack": stack, "mode": mimo["mode"], "n_rx": n_rx,
+    name = f"{stack.replace('+', '')}-{mimo['mode']}-{n_r}-s{cfg['seed']}"
+    return {"name": name, "stack": stack, "mode": mimo["mode"], "n_r": n_r,
             "rx": metrics["mimo"]["rx"], "seed": cfg["seed"], "config": cfg,
             "best_val": metrics.get("best_val"), "weights": metrics.get("weights"),
             "train_provenance": portable_provenance(metrics.get("provenance"))}  # fmt: skip
@@ -99,7 +99,7 @@ def report(runs: list[Path], out: Path) -> dict[str, Any]:
     for r in rows:
         if r["mode"] != "learned":
             continue
-        twin = f"{r['stack'].replace('+', '')}-heuristic-{r['n_rx']}-s{r['seed']}"
+        twin = f"{r['stack'].replace('+', '')}-heuristic-{r['n_r']}-s{r['seed']}"
         if twin not in dumps:
             continue
         preds, gts, ignore = dumps[r["name"]]
@@ -124,7 +124,7 @@ def pooled(rows: list[dict[str, Any]], dumps: dict[str, Any]) -> dict[str, Any]:
     the seeds together."""
     by_cell: dict[Cell, dict[int, str]] = {}
     for r in rows:
-        by_cell.setdefault((r["stack"], r["mode"], r["n_rx"]), {})[r["seed"]] = r["name"]
+        by_cell.setdefault((r["stack"], r["mode"], r["n_r"]), {})[r["seed"]] = r["name"]
     n_frames = {len(gts) for _, gts, _ in dumps.values()}
     if len(n_frames) != 1:
         raise DataError(f"the runs were scored on different test sets: {sorted(n_frames)} frames")
@@ -153,7 +153,7 @@ def pooled(rows: list[dict[str, Any]], dumps: dict[str, Any]) -> dict[str, Any]:
         return {"kind": kind, "a": list(a), "b": list(b), "seeds": common,
                 **{k: interval(na, nb, k) for k in keys}}  # fmt: skip
 
-    cells = [{"stack": c[0], "mode": c[1], "n_rx": c[2], "seeds": sorted(seeds),
+    cells = [{"stack": c[0], "mode": c[1], "n_r": c[2], "seeds": sorted(seeds),
               **{k: interval([seeds[s] for s in sorted(seeds)], None, k) for k in keys}}
              for c, seeds in sorted(by_cell.items())]  # fmt: skip
     n_full = max(c[2] for c in by_cell)
@@ -180,7 +180,7 @@ def _pooled_table(pool: dict[str, Any]) -> list[str]:
     ]
     for c in pool["cells"]:
         lines.append(
-            f"| {c['stack']} | {c['mode']} | {c['n_rx']} | {len(c['seeds'])} | "
+            f"| {c['stack']} | {c['mode']} | {c['n_r']} | {len(c['seeds'])} | "
             f"{ci(c['apbev'])} | {ci(c['ap3d'])} |"
         )
     lines += ["", "Paired by seed (same test frames), over seeds and frames:", "",
@@ -236,7 +236,7 @@ def curves(runs: list[Path], names: list[str], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharex=True)
     for run, name in zip(runs, names, strict=True):
-        recs = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines()]
+        recs = [renamed(json.loads(ln)) for ln in (run / "metrics.jsonl").read_text().splitlines()]
         val = [r for r in recs if "val" in r]
         steps = [r["step"] for r in val]
         for ax, key in zip(axes, ("apbev", "ap3d"), strict=True):

@@ -44,6 +44,7 @@ from ..provenance import summarise as _stats
 from ..recon import source_fingerprint
 from ..recon_config import ReconTrainConfig
 from ..recon_loop import load_or_build_cache, train
+from .records import renamed
 
 log = logging.getLogger(__name__)
 _COMMAND = "python -m deeperradar.training.experiments.recon_vs_nrx"
@@ -55,7 +56,7 @@ BUDGET_KINDS = {"plain": "budget", "st": "budget_st"}
 
 
 def make_jobs(args: argparse.Namespace, n_rx_total: int) -> list[dict[str, Any]]:
-    """Every run of the experiment as a dict: kind, n_rx/layout/lam, seed, cfg (kwargs)."""
+    """Every run of the experiment as a dict: kind, n_r/layout/lam, seed, cfg (kwargs)."""
     common = dict(
         profile=args.profile, steps=args.steps, batch=args.batch, n_train=args.n_train,
         n_test=args.n_test, source=args.source, unet_base=args.unet_base, floor_db=args.floor_db,
@@ -65,16 +66,16 @@ def make_jobs(args: argparse.Namespace, n_rx_total: int) -> list[dict[str, Any]]
     for seed in args.seeds:
         for n in args.n_r:
             if n == n_rx_total:
-                jobs.append({"kind": "full", "n_rx": n, "seed": seed, "layout": 0,
+                jobs.append({"kind": "full", "n_r": n, "seed": seed, "layout": 0,
                              "cfg": dict(common, mode="heuristic", n_r=n, seed=seed)})  # fmt: skip
                 continue
             for j in range(per_seed):
                 layout = seed % N_UNIFORM + N_UNIFORM * j
-                jobs.append({"kind": "heuristic", "n_rx": n, "seed": seed, "layout": layout,
+                jobs.append({"kind": "heuristic", "n_r": n, "seed": seed, "layout": layout,
                              "cfg": dict(common, mode="heuristic", n_r=n, layout=layout,
                                          seed=seed)})  # fmt: skip
             for v in args.variants:
-                jobs.append({"kind": LEARNED_KINDS[v], "n_rx": n, "seed": seed,
+                jobs.append({"kind": LEARNED_KINDS[v], "n_r": n, "seed": seed,
                              "cfg": dict(common, mode="learned", n_r=n, seed=seed,
                                          straight_through=v == "st")})  # fmt: skip
         for lam in args.lambdas:
@@ -85,13 +86,11 @@ def make_jobs(args: argparse.Namespace, n_rx_total: int) -> list[dict[str, Any]]
     return jobs
 
 
-def _n_r_deploy(metrics: dict[str, Any]) -> Any:
-    """A run's deployed n_R: ``n_r_deploy``, or ``n_rx_deploy`` as runs before the rename say."""
-    return metrics["n_r_deploy"] if "n_r_deploy" in metrics else metrics["n_rx_deploy"]
-
-
 def job_tag(job: dict[str, Any]) -> str:
-    return "_".join(f"{k}{job[k]}" for k in ("kind", "n_rx", "layout", "lam", "seed") if k in job)
+    # "n_rx" in the tag: the run directories keep the names they had before n_R was renamed
+    label = {"n_r": "n_rx"}
+    keys = ("kind", "n_r", "layout", "lam", "seed")
+    return "_".join(f"{label.get(k, k)}{job[k]}" for k in keys if k in job)
 
 
 def _run(job: dict[str, Any], runs_dir: str, cache_dir: str) -> dict[str, Any]:
@@ -126,7 +125,7 @@ def paired_vs_heuristic(results: list[dict[str, Any]], kind: str, n: int) -> dic
     def by_seed(k: str) -> dict[int, list[float]]:
         out: dict[int, list[float]] = {}
         for r in results:
-            if r["kind"] == k and r["n_rx"] == n:
+            if r["kind"] == k and r["n_r"] == n:
                 out.setdefault(int(r["seed"]), []).append(float(r["metrics"]["psnr"]))
         return out
 
@@ -142,22 +141,22 @@ def paired_vs_heuristic(results: list[dict[str, Any]], kind: str, n: int) -> dic
     return out
 
 
-def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int) -> dict[str, Any]:
+def summarise(results: list[dict[str, Any]], n_r_list: list[int], n_total: int) -> dict[str, Any]:
     """Mean/std PSNR per n_R and kind, the relative gains, and the budget runs per lambda."""
     kinds = [k for k in LEARNED_KINDS.values() if any(r["kind"] == k for r in results)]
     table = []
-    for n in n_rx_list:
+    for n in n_r_list:
 
         def pick(kind: str, key: str = "psnr", n: int = n) -> list[float]:
             want = "full" if n == n_total else kind
             return [float(r["metrics"][key]) for r in results if r["kind"] == want
-                    and r["n_rx"] == n]  # fmt: skip
+                    and r["n_r"] == n]  # fmt: skip
 
         heur = pick("heuristic")
         if not heur:
             continue
         row: dict[str, Any] = {
-            "n_rx": n,
+            "n_r": n,
             "heuristic": _stats(heur),
             "heuristic_best_layout": float(max(heur)),
             "heuristic_input": _stats(pick("heuristic", "psnr_input")),
@@ -176,7 +175,7 @@ def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int)
                 row[f"{kind}_relaxed_mask"] = _stats(pick(kind, "psnr_relaxed_mask"))
                 row[f"{kind}_layouts"] = [
                     r["metrics"]["selected_rx"] for r in results if r["kind"] == kind
-                    and r["n_rx"] == n
+                    and r["n_r"] == n
                 ]  # fmt: skip
         table.append(row)
     budget = []
@@ -187,8 +186,8 @@ def summarise(results: list[dict[str, Any]], n_rx_list: list[int], n_total: int)
             "kind": kind,
             "lambda": lam,
             "kappa": _stats([r["metrics"]["kappa"] for r in runs]),
-            "n_rx_star": _stats([float(_n_r_deploy(r["metrics"])) for r in runs]),
-            "n_rx_star_per_seed": [_n_r_deploy(r["metrics"]) for r in runs],
+            "n_r_star": _stats([float(r["metrics"]["n_r_deploy"]) for r in runs]),
+            "n_r_star_per_seed": [r["metrics"]["n_r_deploy"] for r in runs],
             "psnr": _stats([float(r["metrics"]["psnr"]) for r in runs]),
             "psnr_input": _stats([float(r["metrics"]["psnr_input"]) for r in runs]),
             "layouts": [r["metrics"]["selected_rx"] for r in runs],
@@ -221,7 +220,7 @@ def write_markdown(summary: dict[str, Any], meta: dict[str, Any], path: Path) ->
         head, "|" + "---:|" * (4 + 3 * len(kinds)),
     ]  # fmt: skip
     for r in summary["table"]:
-        cells = [str(r["n_rx"]), _ms(r["heuristic"]), f"{r['heuristic_best_layout']:.2f}"]
+        cells = [str(r["n_r"]), _ms(r["heuristic"]), f"{r['heuristic_best_layout']:.2f}"]
         for k in kinds:
             cells += [_ms(r.get(k)), f"{r.get(f'{k}_gain_pct', float('nan')):+.2f} %"]
         cells.append(_ms(r["heuristic_input"]))
@@ -242,7 +241,7 @@ def write_markdown(summary: dict[str, Any], meta: dict[str, Any], path: Path) ->
             ci = "-" if pd["ci95"] is None else f"[{pd['ci95'][0]:+.2f}, {pd['ci95'][1]:+.2f}]"
             per = ", ".join(f"{d:+.2f}" for d in pd["diffs"])
             lines.append(
-                f"| {r['n_rx']} | {names[k]} | {per} | {pd['mean']:+.2f} ± {pd['std']:.2f} | "
+                f"| {r['n_r']} | {names[k]} | {per} | {pd['mean']:+.2f} ± {pd['std']:.2f} | "
                 f"{ci} | {pd['gain_pct']:+.2f} % | {pd['wins']}/{pd['ties']}/{pd['losses']} | "
                 f"{verdicts.get(pd['verdict'], pd['verdict'])} |"
             )
@@ -254,7 +253,7 @@ def write_markdown(summary: dict[str, Any], meta: dict[str, Any], path: Path) ->
     for r in summary["table"]:
         if not any(f"{k}_relaxed_mask" in r for k in kinds):
             continue
-        cells = [str(r["n_rx"])]
+        cells = [str(r["n_r"])]
         for k in kinds:
             cells += [_ms(r.get(f"{k}_relaxed_mask")), _ms(r.get(k))]
         lines.append("| " + " | ".join(cells) + " |")
@@ -264,7 +263,7 @@ def write_markdown(summary: dict[str, Any], meta: dict[str, Any], path: Path) ->
               "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
     for b in summary["budget"]:
         lines.append(
-            f"| {b['kind']} | {b['lambda']:g} | {_ms(b['kappa'])} | {b['n_rx_star_per_seed']} "
+            f"| {b['kind']} | {b['lambda']:g} | {_ms(b['kappa'])} | {b['n_r_star_per_seed']} "
             f"| {_ms(b['psnr'])} | {_ms(b['psnr_input'])} |"
         )
     lines += [
@@ -307,8 +306,8 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
     import matplotlib.pyplot as plt
 
     profile = load_profile(profile_name)
-    t = [r for r in summary["table"] if r["n_rx"] < profile.n_rx]  # n_R = N_R: input = target
-    n = [r["n_rx"] for r in t]
+    t = [r for r in summary["table"] if r["n_r"] < profile.n_rx]  # n_R = N_R: input = target
+    n = [r["n_r"] for r in t]
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     curves = [("heuristic", "heuristic layouts (pool of 9)", "o--")]
     curves += [(k, {"learned": "learned", "learned_st": "learned, straight-through"}[k], "s-")
@@ -319,10 +318,10 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
     notes = []
     for b in summary["budget"]:
         label = f"{b['kind']} n_R* (lambda={b['lambda']:g})"
-        if b["n_rx_star"]["mean"] >= profile.n_rx - 0.5:
+        if b["n_r_star"]["mean"] >= profile.n_rx - 0.5:
             notes.append(f"{label}: n_R* = {profile.n_rx} (full array)")
             continue
-        ax.errorbar(b["n_rx_star"]["mean"], b["psnr"]["mean"], xerr=b["n_rx_star"]["std"],
+        ax.errorbar(b["n_r_star"]["mean"], b["psnr"]["mean"], xerr=b["n_r_star"]["std"],
                     yerr=b["psnr"]["std"], fmt="*", ms=14, capsize=3, label=label)  # fmt: skip
     if notes:
         ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=7)
@@ -336,12 +335,12 @@ def plot(summary: dict[str, Any], profile_name: str, out: Path) -> None:
     plt.close(fig)
 
     az = np.asarray(profile.rx_az, dtype=np.float64)  # (R,)
-    rows = [(f"{k} n_R={r['n_rx']}", r[f"{k}_layouts"]) for k in summary["kinds"] for r in t
+    rows = [(f"{k} n_R={r['n_r']}", r[f"{k}_layouts"]) for k in summary["kinds"] for r in t
             if f"{k}_layouts" in r]  # fmt: skip
     rows += [(f"{b['kind']} lambda={b['lambda']:g}", b["layouts"]) for b in summary["budget"]]
     for r in t[:1]:  # one heuristic row for reference
-        uniform0 = list(heuristic_pool(profile.rx_az, r["n_rx"])[0])
-        rows.append((f"heuristic n_R={r['n_rx']} (uniform layout 0)", [uniform0]))
+        uniform0 = list(heuristic_pool(profile.rx_az, r["n_r"])[0])
+        rows.append((f"heuristic n_R={r['n_r']} (uniform layout 0)", [uniform0]))
     fig, ax = plt.subplots(figsize=(8, 0.35 * len(rows) + 1.2))
     for i, (label, layouts) in enumerate(rows):
         freq = np.zeros(profile.n_rx)
@@ -400,14 +399,11 @@ def _finished_run(job: dict[str, Any], runs_dir: Path, fingerprint: str) -> dict
     if not path.is_file():
         return None
     try:
-        saved = json.loads(path.read_text())
+        saved = renamed(json.loads(path.read_text()))
     except (OSError, json.JSONDecodeError):
         return None  # half-written by an older version: run it again
     want = asdict(ReconTrainConfig(**job["cfg"]))
-    stored = saved.get("config")
-    if isinstance(stored, dict) and "n_rx" in stored:  # stored before the rename to n_r
-        stored = {("n_r" if k == "n_rx" else k): v for k, v in stored.items()}
-    if stored != want or saved.get("data_fingerprint") != fingerprint:
+    if saved.get("config") != want or saved.get("data_fingerprint") != fingerprint:
         return None
     metrics = {k: v for k, v in saved.items() if k != "config"}
     return {k: v for k, v in job.items() if k != "cfg"} | {"tag": job_tag(job), "metrics": metrics}
@@ -432,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(args: argparse.Namespace, argv: list[str]) -> int:
     profile = load_profile(args.profile)
     if args.replot:
-        blob = json.loads((args.out / "results.json").read_text())
+        blob = renamed(json.loads((args.out / "results.json").read_text()))
         summary = summarise(blob["runs"], args.n_r, profile.n_rx)
         write_markdown(summary, blob["meta"], args.out / "results.md")
         plot(summary, profile.name, args.out)
@@ -457,7 +453,7 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
         "data_fingerprint": fingerprint,
     }  # fmt: skip
     if args.resume and (args.out / "results.json").is_file():
-        old = json.loads((args.out / "results.json").read_text())
+        old = renamed(json.loads((args.out / "results.json").read_text()))
         results = old["runs"]
         stale = sorted({r["metrics"].get("data_fingerprint") for r in results} - {fingerprint})
         if stale:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+import re
 from pathlib import Path
 from typing import Any
 
@@ -17,11 +17,24 @@ def write_json(path: Path, obj: Any) -> None:
 
 
 def read_json(path: Path) -> Any:
-    """The JSON held by ``path``, or None when there is no such file yet."""
-    return json.loads(path.read_text()) if path.exists() else None
+    """The JSON held by ``path`` under today's names (`renamed`), or None when there is no
+    such file yet."""
+    return renamed(json.loads(path.read_text())) if path.exists() else None
 
 
-def n_r_of(record: Mapping[str, Any]) -> Any:
-    """The kept Rx count n_R of a run's record (``train_step.mimo_summary``, a metrics.jsonl
-    line): ``"n_r"``, or ``"n_rx"`` as records written before the rename call it."""
-    return record["n_r"] if "n_r" in record else record["n_rx"]
+def renamed(obj: Any) -> Any:
+    """A record as written before the kept count n_R was renamed, under today's names.
+
+    Records up to then called n_R ``n_rx`` (``n_rx_star``, ``n_rx_deploy``, ...), the name the
+    profile keeps for the array's receiver count; every such key, at any depth, reads as
+    ``n_r`` (``n_r_star``, ...). A record of today is returned as it is.
+    """
+    if isinstance(obj, dict):
+        return {_OLD_N_R.sub("n_r", k) if isinstance(k, str) else k: renamed(v)
+                for k, v in obj.items()}  # fmt: skip
+    if isinstance(obj, list):
+        return [renamed(v) for v in obj]
+    return obj
+
+
+_OLD_N_R = re.compile(r"^n_rx(?=_|$)")

@@ -42,7 +42,7 @@ from .receiver import (
     train_run,
     until_clock,
 )
-from .records import n_r_of, read_json, write_json
+from .records import read_json, write_json
 from .transmitter_plan import (
     PLANS,
     RECEIVER_RESULTS,
@@ -84,7 +84,7 @@ def choose_tx_lambda(
         "tx_lambda": pick,
         "val_ap": {str(k): v for k, v in val.items()},
         "n_tx_star": {str(k): p["mimo"]["tx"]["n_tx"] for k, p in pilots.items()},
-        "n_rx_star": {str(k): n_r_of(p["mimo"]) for k, p in pilots.items()},
+        "n_r_star": {str(k): p["mimo"]["n_r"] for k, p in pilots.items()},
         "full_array_val_ap": full_val,
         "rule": f"largest Tx lambda within {tol:g} AP of the full array (else the best)",
     }
@@ -106,20 +106,20 @@ def read_off_tx(
     for rec in results.values():
         r = rec["run"]
         if r["tx_mode"] in ("heuristic", "learned"):
-            key = (r["stack"], r["tx_mode"], r["n_rx"])
+            key = (r["stack"], r["tx_mode"], r["n_r"])
             groups.setdefault(key, {}).setdefault(r["n_tx"], []).append(rec["val"][metric])
-    for (stack, mode, n_rx), vals in sorted(groups.items()):
+    for (stack, mode, n_r), vals in sorted(groups.items()):
         ref_vals = [
             rec["val"][metric]
             for rec in reused.values()
-            if rec["run"]["stack"] == stack and rec["run"]["n_rx"] == n_rx
+            if rec["run"]["stack"] == stack and rec["run"]["n_r"] == n_r
         ]
         if not ref_vals:
             continue
         ref = float(np.mean(ref_vals))
         means = {n: float(np.mean(v)) for n, v in sorted(vals.items())}
         ok = [n for n, v in means.items() if v >= ref - tol]
-        out[f"{stack} {mode} n_R {n_rx}"] = {
+        out[f"{stack} {mode} n_R {n_r}"] = {
             "n_tx_star": min(ok) if ok else n_tx_all,
             "val_ap": means,
             "all_tx_val_ap": ref,

@@ -29,7 +29,7 @@ class TxRun:
     tx_mode: str
     n_tx: int | None
     rx_mode: str
-    n_rx: int | None
+    n_r: int | None
     seed: int
     lam: float | None = None  # the Rx budget weight (rx_mode budget)
     tx_lam: float | None = None  # the Tx budget weight (tx_mode budget)
@@ -39,7 +39,7 @@ class TxRun:
         if self.tx_mode == "all":
             return self.receiver_run().name
         nt = "b" if self.n_tx is None else str(self.n_tx)
-        nr = "b" if self.n_rx is None else str(self.n_rx)
+        nr = "b" if self.n_r is None else str(self.n_r)
         lam = "" if self.lam is None else f"-lam{self.lam:g}"
         tlam = "" if self.tx_lam is None else f"-tlam{self.tx_lam:g}"
         stack = self.stack.replace("+", "")
@@ -47,7 +47,7 @@ class TxRun:
 
     def receiver_run(self) -> Run:
         """The receiver experiment's run with the same Rx design (every Tx)."""
-        return Run(self.stack, self.rx_mode, self.n_rx, self.seed, self.lam)
+        return Run(self.stack, self.rx_mode, self.n_r, self.seed, self.lam)
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "name": self.name}

@@ -79,7 +79,7 @@ def _draws(recs: dict[str, Any], n_boot: int, keys: tuple[str, ...]) -> dict[str
 
 def _cell(rec: dict[str, Any]) -> Cell:
     r = rec["run"]
-    return (r["stack"], r["tx_mode"], r["n_tx"], r["rx_mode"], r["n_rx"])
+    return (r["stack"], r["tx_mode"], r["n_tx"], r["rx_mode"], r["n_r"])
 
 
 def _iv(
@@ -105,7 +105,7 @@ def summarise(
     for cell, seeds in sorted(by_cell.items(), key=lambda kv: str(kv[0])):
         names = [seeds[s] for s in sorted(seeds)]
         entry: dict[str, Any] = dict(
-            zip(("stack", "tx_mode", "n_tx", "rx_mode", "n_rx"), cell, strict=True)
+            zip(("stack", "tx_mode", "n_tx", "rx_mode", "n_r"), cell, strict=True)
         )
         entry["seeds"] = sorted(seeds)
         for k in keys:
@@ -120,7 +120,7 @@ def summarise(
         txs = [recs[n].get("tx") or list(range(profile.n_tx)) for n in names]
         rxs = [recs[n]["mimo"]["rx"] for n in names]
         entry["n_tx_deployed"] = [len(t) for t in txs]
-        entry["n_rx_deployed"] = [len(r) for r in rxs]
+        entry["n_r_deployed"] = [len(r) for r in rxs]
         entry["virtual_channels"] = [len(t) * len(r) for t, r in zip(txs, rxs, strict=True)]
         entry["max_velocity_mps"] = [round(max_velocity_mps(profile, t), 2) for t in txs]
         entry["reused"] = bool(recs[names[0]].get("_reused"))
@@ -185,9 +185,9 @@ def _verdict(c: dict[str, Any], metric: str) -> str:
 
 def _label(cell: list[Any]) -> str:
     """``R+C, Tx heuristic 3, Rx heuristic 16`` (``budget`` for a learned budget)."""
-    stack, tx_mode, n_tx, rx_mode, n_rx = cell
+    stack, tx_mode, n_tx, rx_mode, n_r = cell
     tx = "all Tx" if tx_mode == "all" else f"Tx {tx_mode}" + ("" if n_tx is None else f" {n_tx}")
-    rx = f"Rx {rx_mode}" + ("" if n_rx is None else f" {n_rx}")
+    rx = f"Rx {rx_mode}" + ("" if n_r is None else f" {n_r}")
     return f"{stack}, {tx}, {rx}"
 
 
@@ -209,7 +209,7 @@ def markdown(s: dict[str, Any], plan: TxPlan, steps: int) -> str:
     for c in s["cells"]:
         twin = _ci(c["twin_" + m]) if "twin_" + m in c else "= deploy"
         nt = c["n_tx_deployed"][0] if c["tx_mode"] == "all" else c["n_tx"] or "b"
-        nr = c["n_rx"] if c["n_rx"] is not None else "b"
+        nr = c["n_r"] if c["n_r"] is not None else "b"
         val = "" if c[f"val_{m}"] is None else f"{c[f'val_{m}']:.1f}"
         tr = "" if c[f"train_{m}"] is None else f"{c[f'train_{m}']:.1f}"
         tx_mode = c["tx_mode"] + (" ‡" if c["reused"] else "")
