@@ -15,6 +15,7 @@ import sys
 import tomllib
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -182,3 +183,35 @@ def test_guarded_turns_errors_and_ctrl_c_into_one_line_and_the_exit_codes(
         "deeperradar-x: error: this needs the [train] extra (torch is not installed): "
         "pip install 'deeperradar[train]'",
     ]
+
+
+def _parsers() -> dict[str, Any]:
+    from deeperradar.export.cli import build_parser as export_parser
+    from deeperradar.training.cli_recon import build_parser as recon_parser
+    from deeperradar.training.cli_train import build_parser as train_parser
+    from deeperradar.training.experiments.recon_vs_nrx import build_parser as recon_vs_nrx
+
+    return {
+        "deeperradar-train": train_parser,
+        "deeperradar-recon": recon_parser,
+        "deeperradar-export": export_parser,
+        "python -m deeperradar.training.experiments.recon_vs_nrx": recon_vs_nrx,
+    }
+
+
+@pytest.mark.parametrize("prog", sorted(_parsers()))
+def test_the_old_n_rx_flag_is_n_r_with_a_deprecation_note(
+    prog: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--n-rx`` (n_R's name before the profile's array count kept it) still works where
+    committed commands use it: the same value as ``--n-r``, one line on stderr."""
+    parser = _parsers()[prog]()
+    required = {"deeperradar-export": ["x.pt", "--out", "x"], "deeperradar-train": ["--out", "x"]}
+    extra = required.get(prog, [])
+    new = parser.parse_args([*extra, "--n-r", "5"])
+    assert capsys.readouterr().err == ""
+    old = parser.parse_args([*extra, "--n-rx", "5"])
+    assert old == new and "n_rx" not in vars(old)
+    err = capsys.readouterr().err.splitlines()
+    assert err == [f"{parser.prog}: --n-rx is deprecated, use --n-r"]
+    assert "--n-rx" not in parser.format_help()  # documented only under its new name
