@@ -33,13 +33,14 @@ RESULTS = REPO / "bench" / "results"
 def table(doc: dict[str, Any]) -> str:
     """The markdown table of one ``demo.json`` (bench/tables.py renders the docs' copy)."""
     st = doc["stages_s"]
+    n_r = doc["n_r"] if "n_r" in doc else doc["n_rx"]  # results made before the rename: "n_rx"
     ap3d = (doc["ap_onnx"] or {}).get("ap3d")
     start, end = doc["load_average_start"][0], doc["load_average_end"][0]
     return (
         "| wall (s) | CPU (s) | train / export / replay / stream (s) | n_R | AP3D (%) | "
         "load avg start / end |\n|---|---|---|---|---|---|\n"
         f"| {doc['wall_s']:.0f} | {doc['cpu_s']:.0f} | {st['train_s']:.0f} / "
-        f"{st['export_s']:.0f} / {st['replay_s']:.0f} / {st['stream_s']:.0f} | {doc['n_rx']} | "
+        f"{st['export_s']:.0f} / {st['replay_s']:.0f} / {st['stream_s']:.0f} | {n_r} | "
         f"{'-' if ap3d is None else f'{ap3d:.1f}'} | {start:.1f} / {end:.1f} |\n"
     )
 
@@ -75,7 +76,7 @@ def main() -> int:
         "load_average_start": load_start,
         "load_average_end": load_end,
         "stages_s": summary["took_s"],
-        "n_rx": summary["n_r"],  # this bench's results name n_R "n_rx"
+        "n_r": summary["n_r"],
         "rx": summary["rx"],
         "ap_onnx": summary["ap_onnx"],
         "ap_frames": summary["ap_frames"],

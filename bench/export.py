@@ -126,8 +126,8 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
     budget = choose_rx(model.mimo).n_r
     jobs: dict[tuple[str, int], Callable[[int], object]] = {("train", 16): train_model}
     diffs: dict[int, float] = {}
-    for n_rx in sorted({budget, 7, 16}):
-        rx = choose_rx(model.mimo, n_r=n_rx).rx
+    for n_r in sorted({budget, 7, 16}):
+        rx = choose_rx(model.mimo, n_r=n_r).rx
         deploy = DeployModel(model, rx).eval()
         pairs = zip(iqs, samples, strict=True)
         feeds = [deploy_feeds(deploy, iq, s.image, s.lidar_grid) for iq, s in pairs]
@@ -140,9 +140,9 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
         fp32 = export_onnx(deploy, feeds[0])
         s32 = session(to_bytes(fp32), threads)
         s8 = session(quantize_int8(fp32, feeds), threads)
-        jobs[("deploy", n_rx)] = deploy_eager
-        jobs[("fp32", n_rx)] = lambda i, s=s32, f=feeds: s.run(None, f[i])
-        jobs[("int8", n_rx)] = lambda i, s=s8, f=feeds: s.run(None, f[i])
+        jobs[("deploy", n_r)] = deploy_eager
+        jobs[("fp32", n_r)] = lambda i, s=s32, f=feeds: s.run(None, f[i])
+        jobs[("int8", n_r)] = lambda i, s=s8, f=feeds: s.run(None, f[i])
         if det.has_radar:
             wires = [wire(iq, rx) for iq in iqs]
             mat = frontend_session(RadarFrontendGraph(p, rx, floor), wires[0], threads)
@@ -151,11 +151,11 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
                 iq_c = wires[i].transpose(0, 2, 1, 3)  # (C, N, n_R, 2) view
                 return log_compress(range_azimuth(to_complex(iq_c), p, rx=list(rx)), p, floor)
 
-            jobs[("fe_numpy", n_rx)] = numpy_chain
-            jobs[("fe_onnx", n_rx)] = lambda i, s=mat, w=wires: s.run(None, {"radar_adc": w[i]})
+            jobs[("fe_numpy", n_r)] = numpy_chain
+            jobs[("fe_onnx", n_r)] = lambda i, s=mat, w=wires: s.run(None, {"radar_adc": w[i]})
             ref = np.asarray(numpy_chain(0))
             got = np.asarray(mat.run(None, {"radar_adc": wires[0]})[0])[0]
-            diffs[n_rx] = float(np.abs(got - ref).max())
+            diffs[n_r] = float(np.abs(got - ref).max())
     stats = round_robin(jobs, n_frames, repeats)
     t_train = stats[("train", 16)]["median_ms"]
     names = {
@@ -165,25 +165,25 @@ def run_case(profile_name: str, stack: str, n_frames: int, repeats: int, threads
         "int8": "ORT int8",
     }
     rows = []
-    for (kind, n_rx), st in stats.items():
+    for (kind, n_r), st in stats.items():
         if kind in names:
-            label = "budget" if kind != "train" and n_rx == budget else ""
-            rows.append({"what": names[kind], "n_rx": n_rx, "label": label, **st})
+            label = "budget" if kind != "train" and n_r == budget else ""
+            rows.append({"what": names[kind], "n_r": n_r, "label": label, **st})
             rows[-1]["speedup_vs_train"] = t_train / st["median_ms"]
     fe_rows = []
-    for n_rx, diff in diffs.items():
-        row: dict[str, Any] = {"n_rx": n_rx, "label": "budget" if n_rx == budget else ""}
+    for n_r, diff in diffs.items():
+        row: dict[str, Any] = {"n_r": n_r, "label": "budget" if n_r == budget else ""}
         for kind in ("numpy", "onnx"):
-            if (f"fe_{kind}", n_rx) in stats:
-                row[f"{kind}_ms"] = stats[(f"fe_{kind}", n_rx)]["median_ms"]
-                row[f"{kind}_min_ms"] = stats[(f"fe_{kind}", n_rx)]["min_ms"]
+            if (f"fe_{kind}", n_r) in stats:
+                row[f"{kind}_ms"] = stats[(f"fe_{kind}", n_r)]["median_ms"]
+                row[f"{kind}_min_ms"] = stats[(f"fe_{kind}", n_r)]["min_ms"]
         row["max_abs_diff_vs_numpy"] = diff
         fe_rows.append(row)
     return {
         "profile": p.name,
         "profile_hash": p.hash,
         "stack": stack,
-        "budget_n_rx": budget,
+        "budget_n_r": budget,
         "frames": n_frames,
         "simulate_s_per_frame": sim_s / n_frames,
         "repeats": repeats,
@@ -212,7 +212,7 @@ def markdown(res: dict[str, Any]) -> str:
             "|---|---:|---:|---:|",
         ]
         for r in case["model"]:
-            n = f"{r['n_rx']}" + (" (budget)" if r.get("label") else "")
+            n = f"{r['n_r']}" + (" (budget)" if r.get("label") else "")
             lines.append(
                 f"| {r['what']} | {n} | {r['median_ms']:.1f} ({r['min_ms']:.1f}) | "
                 f"{r['speedup_vs_train']:.2f}x |"
@@ -225,7 +225,7 @@ def markdown(res: dict[str, Any]) -> str:
                 "|---:|---:|---:|---:|---:|",
             ]
             for f in case["frontend"]:
-                n = f"{f['n_rx']}" + (" (budget)" if f.get("label") else "")
+                n = f"{f['n_r']}" + (" (budget)" if f.get("label") else "")
                 lines.append(
                     f"| {n} | {f['numpy_ms']:.2f} ({f['numpy_min_ms']:.2f}) | "
                     f"{f['onnx_ms']:.2f} ({f['onnx_min_ms']:.2f}) | "

@@ -1,7 +1,7 @@
 """The exported radial graph, this tree's beside an earlier commit's, in one ONNX Runtime run.
 
     python bench/graph_speed.py                      # radial R, n_R 16 and 7, vs 31441bc
-    python bench/graph_speed.py --n-rx 16 --rounds 40 --baseline 31441bc
+    python bench/graph_speed.py --n-r 16 --rounds 40 --baseline 31441bc
 
 One tiny trained radial checkpoint (bench/runtime.py's, cached under ``--work``) is exported
 twice: by this tree and by the baseline commit's tree (``git archive`` into a temporary
@@ -37,6 +37,7 @@ import onnxruntime as ort
 from ort_profile import op_summary
 from record import provenance, write_results
 
+from deeperradar.hwconfig.cli_common import add_old_spelling
 from deeperradar.runtime.runner import SessionConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -68,15 +69,16 @@ def baseline_tree(commit: str, into: Path) -> Path:
     return into
 
 
-def export(ckpt: Path, n_rx: int, out: Path, tree: Path | None) -> bytes:
+def export(ckpt: Path, n_r: int, out: Path, tree: Path | None) -> bytes:
     """``deeperradar-export CKPT --n-rx N`` by this tree or by ``tree``; the ONNX bytes."""
     if not (out / "model.onnx").exists():
         env = dict(os.environ)
         if tree is not None:
             env["PYTHONPATH"] = str(tree) + os.pathsep + env.get("PYTHONPATH", "")
+        # --n-rx: the old spelling of --n-r, the one a baseline tree before the rename knows
         cmd = [
             sys.executable, "-m", "deeperradar.export.cli", str(ckpt), "--out", str(out),
-            "--n-rx", str(n_rx), "--force", "--verify-frames", "1", "--ap-frames", "2",
+            "--n-rx", str(n_r), "--force", "--verify-frames", "1", "--ap-frames", "2",
             "--quiet",
         ]  # fmt: skip
         proc = subprocess.run(
@@ -167,7 +169,7 @@ def markdown(doc: dict[str, Any]) -> str:
     for c in doc["cases"]:
         t = c["timing"]
         lines.append(
-            f"| {c['n_rx']} | {t['old']['wall_ms_median']:.1f} / {t['old']['wall_ms_min']:.1f} | "
+            f"| {c['n_r']} | {t['old']['wall_ms_median']:.1f} / {t['old']['wall_ms_min']:.1f} | "
             f"{t['new']['wall_ms_median']:.1f} / {t['new']['wall_ms_min']:.1f} | "
             f"{t['new_over_old_wall']:.2f}x | {t['old']['cpu_ms_median']:.1f} | "
             f"{t['new']['cpu_ms_median']:.1f} | {t['new_over_old_cpu']:.2f}x | "
@@ -176,7 +178,7 @@ def markdown(doc: dict[str, Any]) -> str:
     for c in doc["cases"]:
         for which in ("old", "new"):
             ops = c["ops"][which]
-            head = f"**n_R {c['n_rx']}, {which} graph**: ORT kernel sum {ops['kernel_sum_ms']:.1f}"
+            head = f"**n_R {c['n_r']}, {which} graph**: ORT kernel sum {ops['kernel_sum_ms']:.1f}"
             lines += [
                 "",
                 head
@@ -196,7 +198,8 @@ def markdown(doc: dict[str, Any]) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/deeperradar-bench-graph"))
-    ap.add_argument("--n-rx", default="16,7")
+    n_r = ap.add_argument("--n-r", default="16,7")
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--rounds", type=int, default=20)
     ap.add_argument("--baseline", default=BASELINE)
     ap.add_argument("--out", type=Path, default=RESULTS)
@@ -214,18 +217,18 @@ def main() -> int:
     ckpt = rt_bench.checkpoint(args.work, "radial", "R")
     with tempfile.TemporaryDirectory() as tmp:
         tree = baseline_tree(args.baseline, Path(tmp))
-        for n_rx in (int(v) for v in args.n_rx.split(",")):
+        for n_r in (int(v) for v in args.n_r.split(",")):
             models = {  # the baseline's export is cached; this tree's is made afresh
-                "old": export(ckpt, n_rx, args.work / f"old_{args.baseline}_{n_rx}", tree),
-                "new": export(ckpt, n_rx, Path(tmp) / f"new_{n_rx}", None),
+                "old": export(ckpt, n_r, args.work / f"old_{args.baseline}_{n_r}", tree),
+                "new": export(ckpt, n_r, Path(tmp) / f"new_{n_r}", None),
             }
             case = {
-                "n_rx": n_rx,
+                "n_r": n_r,
                 "timing": interleaved(models, args.rounds),
                 "ops": {name: op_profile(m, 5) for name, m in models.items()},
             }
             doc["cases"].append(case)
-            print(f"n_R {n_rx}: {json.dumps(case['timing'])}", flush=True)
+            print(f"n_R {n_r}: {json.dumps(case['timing'])}", flush=True)
     doc["load_average_end"] = os.getloadavg()
     md = markdown(doc)
     write_results("graph_speed", doc, md, args.out)

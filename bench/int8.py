@@ -15,7 +15,7 @@ hold when absolute numbers drift).
   --int8`` judges it: AP3D / APBEV fp32 vs INT8, matched-box recall and precision, frames whose
   boxes agree, and PASS or what failed; with the latency of both graphs.
 - **speed** (``--profiles``): random weights of the default detector (``--widths``), stack R,
-  ``--n-rx`` receivers, simulated frames (calibrated on the same frames: the cost of a graph
+  ``--n-r`` receivers, simulated frames (calibrated on the same frames: the cost of a graph
   does not depend on its weights). No gate figures here: random weights find nothing.
 
 Writes bench/results/int8.{json,md}: provenance (commit, versions, CPU, threads), the CPU's
@@ -53,6 +53,7 @@ from deeperradar.export.select import choose_rx
 from deeperradar.export.verify import ap_summary, session
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import quantize
+from deeperradar.hwconfig.cli_common import add_old_spelling
 from deeperradar.training.checkpoint import load_checkpoint
 from deeperradar.training.data.synthetic import SyntheticDataset
 from deeperradar.training.detector import DetectorConfig
@@ -152,11 +153,11 @@ def _int8_sessions(
     return sessions, quant_s
 
 
-def gate_case(path: Path, n_rx: int, frames: int, calib_frames: int, args: Any) -> dict[str, Any]:
+def gate_case(path: Path, n_r: int, frames: int, calib_frames: int, args: Any) -> dict[str, Any]:
     """Every config on a trained checkpoint: the INT8 gate's figures and the latency."""
     ckpt = load_checkpoint(path)
     model = ckpt.model.eval()
-    rx = choose_rx(model.mimo, n_rx).rx
+    rx = choose_rx(model.mimo, n_r).rx
     deploy = DeployModel(model, rx).eval()
     test = held_out_frames(ckpt, VERIFY_SPLIT, frames)
     feeds = [deploy_feeds(deploy, f.iq, f.image, f.lidar) for f in test]
@@ -190,21 +191,21 @@ def gate_case(path: Path, n_rx: int, frames: int, calib_frames: int, args: Any) 
         "profile": ckpt.profile.name,
         "stack": model.stack,
         "width": model.config.detector.width,
-        "n_rx": n_rx,
+        "n_r": n_r,
         "frames": len(test),
         "calibration_frames": len(calib),
         "rows": rows,
     }
 
 
-def speed_case(profile: str, width: int, n_rx: int, args: Any) -> dict[str, Any]:
+def speed_case(profile: str, width: int, n_r: int, args: Any) -> dict[str, Any]:
     """Every config on random weights of one size: latency only."""
     p = load_profile(profile)
     torch.manual_seed(0)
     cfg = ModelConfig(detector=DetectorConfig(stack="R", width=width))
     model = DeeperRadarModel(p, cfg).eval()
     ds = SyntheticDataset(p, "test", seed=0, size=args.frames)
-    rx = choose_rx(model.mimo, n_r=n_rx).rx
+    rx = choose_rx(model.mimo, n_r=n_r).rx
     deploy = DeployModel(model, rx).eval()
     feeds = []
     for i in range(args.frames):
@@ -228,7 +229,7 @@ def speed_case(profile: str, width: int, n_rx: int, args: Any) -> dict[str, Any]
     return {
         "profile": profile,
         "width": width,
-        "n_rx": n_rx,
+        "n_r": n_r,
         "frames": args.frames,
         "fp32_kernel_share": share,
         "rows": rows,
@@ -254,7 +255,7 @@ def markdown(res: dict[str, Any]) -> str:
     for case in res["gate"]:
         lines += [
             f"**gate: trained {case['profile']} {case['stack']} (width {case['width']}), "
-            f"n_R {case['n_rx']}, {case['frames']} held-out frames, "
+            f"n_R {case['n_r']}, {case['frames']} held-out frames, "
             f"{case['calibration_frames']} calibration frames**",
             "",
             "| config | fp32 ms | int8 ms | int8 / fp32, paired | AP3D fp32 | AP3D int8 | "
@@ -275,7 +276,7 @@ def markdown(res: dict[str, Any]) -> str:
     for case in res["speed"]:
         lines += [
             f"**speed: {case['profile']}, random weights, width {case['width']}, "
-            f"n_R {case['n_rx']}**: Conv kernels are "
+            f"n_R {case['n_r']}**: Conv kernels are "
             f"{100 * case['fp32_kernel_share']['conv']:.0f} % of the fp32 graph's kernel time",
             "",
             "| config | fp32 ms | int8 ms | int8 / fp32, paired | min / min |",
@@ -298,7 +299,8 @@ def main() -> None:
     ap.add_argument("--calib-frames", type=int, default=16)
     ap.add_argument("--profiles", nargs="*", default=["mini", "radial"])
     ap.add_argument("--widths", type=int, nargs="+", default=[16], help="detector widths")
-    ap.add_argument("--n-rx", type=int, default=7)
+    n_r = ap.add_argument("--n-r", type=int, default=7)
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--frames", type=int, default=3, help="simulated frames per speed case")
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
@@ -313,11 +315,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     load_before = os.getloadavg()
     gate = [
-        gate_case(path, args.n_rx, args.gate_frames, args.calib_frames, args)
+        gate_case(path, args.n_r, args.gate_frames, args.calib_frames, args)
         for path in args.checkpoint
     ]
     speed = [
-        speed_case(prof, width, args.n_rx, args) for prof in args.profiles for width in args.widths
+        speed_case(prof, width, args.n_r, args) for prof in args.profiles for width in args.widths
     ]
     res = {
         "provenance": provenance(threads=args.threads),

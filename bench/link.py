@@ -47,9 +47,9 @@ RESULTS = Path(__file__).resolve().parent / "results"
 N_RX = (3, 7, 16)
 
 
-def layout(n_rx: int, total: int = 16) -> list[int]:
-    """n_rx receivers spread over the array (ascending)."""
-    return sorted({round(i * (total - 1) / (n_rx - 1)) for i in range(n_rx)})
+def layout(n_r: int, total: int = 16) -> list[int]:
+    """n_r receivers spread over the array (ascending)."""
+    return sorted({round(i * (total - 1) / (n_r - 1)) for i in range(n_r)})
 
 
 def _stream(
@@ -80,9 +80,7 @@ def _stream(
     )
 
 
-def run_case(
-    profile_name: str, n_rx: int, seconds: float, faults: dict[str, Any]
-) -> dict[str, Any]:
+def run_case(profile_name: str, n_r: int, seconds: float, faults: dict[str, Any]) -> dict[str, Any]:
     """One case, in this process: receiver here, streamer in a forked child."""
     from deeperradar.hwconfig import load_profile
     from deeperradar.hwconfig.emu.adc_sources import SimulatedSource
@@ -93,7 +91,7 @@ def run_case(
     from deeperradar.runtime.udp_receiver import UdpReceiver
 
     profile = load_profile(profile_name)
-    rx = layout(n_rx, profile.n_rx)
+    rx = layout(n_r, profile.n_rx)
     ctx = mp.get_context("fork")  # before any thread starts in this process
     result_q = ctx.Queue()
     stats = LinkStats()
@@ -134,11 +132,11 @@ def run_case(
     d = stats.as_dict()
     return {
         "profile": profile_name,
-        "n_rx": n_rx,
+        "n_r": n_r,
         "rx": rx,
         "seconds": seconds,
         "faults": faults,
-        "frame_mib": (profile.n_chirp * profile.n_sample * n_rx * 4) / 2**20,
+        "frame_mib": (profile.n_chirp * profile.n_sample * n_r * 4) / 2**20,
         "target_fps": profile.frame_rate_hz,
         "fps": d["fps"],
         "frames_sent": sender["frames_sent"],
@@ -270,7 +268,7 @@ def markdown(results: dict[str, Any]) -> str:
         lost = c["datagrams_sent"] - c["datagrams_received"]
         drops = ", ".join(f"{k} {v}" for k, v in c["drops"].items()) or "0"
         lines.append(
-            f"| {c['profile']} | {c['n_rx']} | {c['frame_mib']:.2f} | {c['target_fps']:.0f} "
+            f"| {c['profile']} | {c['n_r']} | {c['frame_mib']:.2f} | {c['target_fps']:.0f} "
             f"| {_fmt(c['fps'], '.2f')} | {c['frames_sent']} | {c['frames_delivered']} | {drops} "
             f"| {lost} / {c['datagrams_sent']} | {_fmt(c['latency_p50_ms'])} / "
             f"{_fmt(c['latency_p99_ms'])} | {c['peak_rss_receiver_mib']:.0f} / "
@@ -286,7 +284,7 @@ def markdown(results: dict[str, Any]) -> str:
     for c in results["faults"]:
         drops = ", ".join(f"{k} {v}" for k, v in c["drops"].items()) or "0"
         lines.append(
-            f"| {c['n_rx']} | {c['frames_sent']} | {c['frames_delivered']} | {drops} "
+            f"| {c['n_r']} | {c['frames_sent']} | {c['frames_delivered']} | {drops} "
             f"| {c['accounted']} | {c['corrupt_delivered']} |"
         )
     lines += [
@@ -307,7 +305,7 @@ def main() -> int:
         help="only the CAN configuration timing (-> link_config.json/.md)",
     )
     p.add_argument("--trials", type=int, default=20, help="configuration trials per case")
-    p.add_argument("--case", help=argparse.SUPPRESS)  # internal: profile:n_rx:seconds:faults
+    p.add_argument("--case", help=argparse.SUPPRESS)  # internal: profile:n_r:seconds:faults
     p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args()
     if args.case:

@@ -1,7 +1,7 @@
 """Profile of the radar front-end: ONNX Runtime per op, numpy per stage, each against its roofline.
 
     python bench/profile_frontend.py                      # radial, n_R 7 and 16, 1 thread
-    python bench/profile_frontend.py --n-rx 16 --repeats 20
+    python bench/profile_frontend.py --n-r 16 --repeats 20
 
 In one process and one run: the machine's float32 matmul rate (numpy/OpenBLAS and ONNX
 Runtime/MLAS, 1 thread, large square product) and its memory bandwidth (a 256 MB copy, read +
@@ -39,6 +39,7 @@ from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.export.onnx_io import to_bytes
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import to_complex
+from deeperradar.hwconfig.cli_common import add_old_spelling
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
 
@@ -257,7 +258,7 @@ def run_case(p: Profile, n_r: int, repeats: int, limits: dict[str, float]) -> di
         for k, v in sorted(stages.items(), key=lambda kv: -kv[1]["ms"])
     ]
     return {
-        "n_rx": n_r,
+        "n_r": n_r,
         "rx": list(rx),
         "ort_run_ms": ort_ms,
         "ort_kernel_sum_ms": sum(r["ms"] for r in ops),
@@ -298,7 +299,7 @@ def markdown(res: dict[str, Any]) -> str:
     ]
     for case in res["cases"]:
         lines += [
-            f"**n_R {case['n_rx']}**: ONNX front-end {case['ort_run_ms']:.1f} ms per frame "
+            f"**n_R {case['n_r']}**: ONNX front-end {case['ort_run_ms']:.1f} ms per frame "
             f"(kernels {case['ort_kernel_sum_ms']:.1f}), numpy chain "
             f"{case['numpy_total_ms']:.1f} ms.",
             "",
@@ -330,7 +331,8 @@ def _row(r: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="radial")
-    ap.add_argument("--n-rx", type=int, nargs="+", default=[7, 16])
+    n_r = ap.add_argument("--n-r", type=int, nargs="+", default=[7, 16])
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--repeats", type=int, default=12)
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results"))
     args = ap.parse_args()
@@ -342,7 +344,7 @@ def main() -> None:
     load_before = os.getloadavg()
     with threadpool_limits(1):
         limits = machine_limits(5)
-        cases = [run_case(p, n, args.repeats, limits) for n in args.n_rx]
+        cases = [run_case(p, n, args.repeats, limits) for n in args.n_r]
     res = {
         "profile": p.name,
         "provenance": provenance(threads=1),

@@ -3,12 +3,12 @@
     python bench/runtime.py                      # the table: mini + radial, R + R+C, n_R 3/7/16
     python bench/runtime.py --soak 10000         # the mini soak (runs ~17 min at 10 Hz)
     python bench/runtime.py --quick              # few frames per case, smoke test
-    python bench/runtime.py --profiles radial --stacks R --n-rx 7,16 --old 31441bc
+    python bench/runtime.py --profiles radial --stacks R --n-r 7,16 --old 31441bc
                                                  # each case again on 31441bc's code
 
 Preparation (cached under ``--work``, default /tmp/deeperradar-bench-runtime): per profile
 and stack a tiny checkpoint from ``training.loop.train`` (the weights do not change the
-cost of a dense graph), exported with ``deeperradar-export --n-rx N`` for each n_R; per
+cost of a dense graph), exported with ``deeperradar-export --n-r N`` for each n_R; per
 export a replay directory of simulated frames (``training.data.SyntheticDataset``, int16,
 the export's Rx) with the camera sidecar (``runtime.sensor_replay``) for R+C.
 
@@ -59,6 +59,7 @@ import numpy as np
 from record import provenance, write_results
 
 from deeperradar.hwconfig.can_options import DEFAULT_CHANNELS
+from deeperradar.hwconfig.cli_common import add_old_spelling
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -101,14 +102,14 @@ def checkpoint(work: Path, profile: str, stack: str) -> Path:
     return path
 
 
-def export(work: Path, ckpt: Path, profile: str, stack: str, n_rx: int) -> Path:
-    """``deeperradar-export CKPT --n-rx N`` (cached)."""
-    out = work / f"export_{profile}_{stack}_{n_rx}"
+def export(work: Path, ckpt: Path, profile: str, stack: str, n_r: int) -> Path:
+    """``deeperradar-export CKPT --n-r N`` (cached)."""
+    out = work / f"export_{profile}_{stack}_{n_r}"
     if (out / "manifest.json").exists():
         return out
     cmd = [
         sys.executable, "-m", "deeperradar.export.cli", str(ckpt), "--out", str(out),
-        "--n-rx", str(n_rx), "--force", "--verify-frames", "1", "--ap-frames", "2", "--quiet",
+        "--n-r", str(n_r), "--force", "--verify-frames", "1", "--ap-frames", "2", "--quiet",
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
     if proc.returncode != 0:
@@ -299,7 +300,7 @@ def run_case(
         "profile": manifest.profile_name,
         "error": error,
         "stack": manifest.stack,
-        "n_rx": manifest.n_r,  # this bench's results name n_R "n_rx"
+        "n_r": manifest.n_r,
         "precision": manifest.precision,
         "frames_requested": frames,
         "frames_delivered": stats["frames_delivered"],
@@ -357,7 +358,7 @@ def table(rows: list[dict[str, Any]]) -> str:
         emu = r.get("emulator_cpu_s")
         emu_ms = None if emu is None else 1e3 * emu / max(1, r["frame_span"])
         body += (
-            f"| {r['profile']} | {r['stack']} | {r['n_rx']} | {r['frames_delivered']} | "
+            f"| {r['profile']} | {r['stack']} | {r['n_r']} | {r['frames_delivered']} | "
             f"{_f(r['fps'], 2)} | {drops} | {_f(r['latency_p50_ms'])} / "
             f"{_f(r['latency_p99_ms'])} | {_f(r['infer_p50_ms'])} / {_f(r['infer_p99_ms'])} | "
             f"{cpu_ms:.0f} | {_f(emu_ms, 0)} | {r['peak_rss_mib']:.0f} | "
@@ -372,13 +373,14 @@ def main() -> int:
     ap.add_argument("--work", type=Path, default=Path("/tmp/deeperradar-bench-runtime"))
     ap.add_argument("--profiles", default=",".join(PROFILES))
     ap.add_argument("--stacks", default=",".join(STACKS))
-    ap.add_argument("--n-rx", default=",".join(map(str, N_RX)))
+    n_r = ap.add_argument("--n-r", default=",".join(map(str, N_RX)))
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--frames-mini", type=int, default=150, help="frames per mini case (15 s)")
     ap.add_argument("--frames-radial", type=int, default=75, help="frames per radial case (15 s)")
     ap.add_argument("--replay-frames", type=int, default=8, help="distinct frames (looped)")
     ap.add_argument("--ort-threads", type=int, default=2)
     ap.add_argument("--soak", type=int, metavar="N", help="only the mini soak of N frames")
-    ap.add_argument("--soak-n-rx", type=int, default=7)
+    ap.add_argument("--soak-n-r", type=int, default=7)
     ap.add_argument("--quick", action="store_true", help="20 frames per case")
     ap.add_argument("--tag", default="", help="suffix of the results files (runtime_TAG.json)")
     ap.add_argument("--table-from", type=Path, metavar="JSON", help="only print a results table")
@@ -394,19 +396,19 @@ def main() -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     prov = provenance(threads={"ort": args.ort_threads})
     cases: list[tuple[str, str, int]] = (
-        [("mini", "R", args.soak_n_rx)]
+        [("mini", "R", args.soak_n_r)]
         if args.soak
         else [
             (p, s, n)
             for p in args.profiles.split(",")
             for s in args.stacks.split(",")
-            for n in (int(v) for v in args.n_rx.split(","))
+            for n in (int(v) for v in args.n_r.split(","))
         ]
     )
     prepared = []
-    for profile, stack, n_rx in cases:
+    for profile, stack, n_r in cases:
         ckpt = checkpoint(args.work, profile, stack)
-        exp = export(args.work, ckpt, profile, stack, n_rx)
+        exp = export(args.work, ckpt, profile, stack, n_r)
         prepared.append((profile, exp, replay(args.work, exp, args.replay_frames)))
         print(f"prepared {exp.name}", flush=True)
     rows = []
@@ -443,7 +445,7 @@ def main() -> int:
             table(old_rows)
             + "\n"
             + "\n".join(
-                f"- {r['profile']} {r['stack']} n_R {r['n_rx']}: CPU ms / frame new/old = "
+                f"- {r['profile']} {r['stack']} n_R {r['n_r']}: CPU ms / frame new/old = "
                 f"{_cpu_ms(r) / _cpu_ms(r['old']):.2f}"
                 for r in rows
                 if "old" in r

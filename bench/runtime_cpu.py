@@ -1,7 +1,7 @@
 """Where a radial frame's CPU goes end to end: link path, ONNX Runtime per op, 1 vs 2 threads.
 
     python bench/runtime_cpu.py                    # radial R, n_R 7 and 16
-    python bench/runtime_cpu.py --n-rx 16 --stacks R,R+C
+    python bench/runtime_cpu.py --n-r 16 --stacks R,R+C
 
 Uses the exports bench/runtime.py prepares (same ``--work``, built here if missing).
 Measured per frame, as CPU time of this process (``getrusage``: what a frame costs whatever
@@ -51,6 +51,7 @@ from record import load_average, provenance, write_results
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes
 from deeperradar.hwconfig.adc_auth import AdcMacKey
+from deeperradar.hwconfig.cli_common import add_old_spelling
 from deeperradar.hwconfig.emu.adc_stream import AdcStreamer
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.hwconfig.udp_packets import (
@@ -100,13 +101,13 @@ def old_reassembler(work: Path) -> Any:
 
 
 def _datagrams(
-    n_rx: int, frames: int, key: AdcMacKey | None
+    n_r: int, frames: int, key: AdcMacKey | None
 ) -> tuple[list[bytes], list[list[bytes]]]:
-    """``frames`` radial records of ``n_rx`` Rx (sealed with ``key``) and their datagrams."""
+    """``frames`` radial records of ``n_r`` Rx (sealed with ``key``) and their datagrams."""
     p = load_profile("radial")
-    rx = tuple(range(n_rx))
+    rx = tuple(range(n_r))
     rng = np.random.default_rng(0)
-    adc = rng.integers(-400, 400, frame_nbytes(p, n_rx) // 2).astype(np.int16).tobytes()
+    adc = rng.integers(-400, 400, frame_nbytes(p, n_r) // 2).astype(np.int16).tobytes()
     records = [
         frame_record(
             FrameHeader(i, indices_to_mask(rx), (1 << p.n_tx) - 1, len(adc), p.profile_id, i),
@@ -235,16 +236,16 @@ def _new_side(
     }
 
 
-def link_costs(n_rx: int, frames: int, old: Any) -> dict[str, float]:
+def link_costs(n_r: int, frames: int, old: Any) -> dict[str, float]:
     """CPU ms per frame (median over ``frames``: robust to a loaded machine's spikes) of the
-    runtime's receive side at radial ``n_rx``: the old path (``OLD_COMMIT``) and the new one
+    runtime's receive side at radial ``n_r``: the old path (``OLD_COMMIT``) and the new one
     on the same datagrams, the MAC's share, in one run."""
     p = load_profile("radial")
-    rx = tuple(range(n_rx))
+    rx = tuple(range(n_r))
     key = AdcMacKey(os.urandom(16))
-    records, wire = _datagrams(n_rx, frames, None)
+    records, wire = _datagrams(n_r, frames, None)
     out = {**_old_side(p, rx, wire, old), **_new_side(p, rx, records, wire, None)}
-    records, wire = _datagrams(n_rx, frames, key)
+    records, wire = _datagrams(n_r, frames, key)
     out.update(_new_side(p, rx, records, wire, key))
     return {k: 1e3 * statistics.median(v) for k, v in out.items()}
 
@@ -273,12 +274,12 @@ class _FixedSource:
 
 
 def _radar_child(
-    rate_hz: float, n_rx: int, key: bytes, dest: tuple[str, int], seconds: float, conn: Any
+    rate_hz: float, n_r: int, key: bytes, dest: tuple[str, int], seconds: float, conn: Any
 ) -> None:
     """The emulated radar in its own process (fork): says its source address, waits for go,
     streams for ``seconds``, says how many frames it sent."""
     prof = dataclasses.replace(load_profile("radial"), frame_rate_hz=rate_hz)
-    with AdcStreamer(prof, _FixedSource(prof), dest, rx=tuple(range(n_rx))) as radar:
+    with AdcStreamer(prof, _FixedSource(prof), dest, rx=tuple(range(n_r))) as radar:
         radar.set_mac(AdcMacKey(key))
         conn.send(radar.source_address)
         conn.recv()
@@ -288,14 +289,14 @@ def _radar_child(
         conn.send((radar.frame_counter, radar.overruns))
 
 
-def paced_case(n_rx: int, rate_hz: float, seconds: float, model: bytes) -> dict[str, Any]:
-    """The emulated radar (a forked process) at ``rate_hz`` (radial, ``n_rx``, SecOC MAC on)
+def paced_case(n_r: int, rate_hz: float, seconds: float, model: bytes) -> dict[str, Any]:
+    """The emulated radar (a forked process) at ``rate_hz`` (radial, ``n_r``, SecOC MAC on)
     -> ``UdpReceiver`` (the new path) -> drop-oldest queue of 2 -> ONNX Runtime (1 thread) on
     every frame: fps through ORT, drops by reason, latency radar timestamp -> ORT done
     (p50/p99), and the runtime's CPU ms per frame through ORT (this process: receive,
     reassembly, MAC, ORT; not the radar's)."""
     prof = dataclasses.replace(load_profile("radial"), frame_rate_hz=rate_hz)
-    rx = tuple(range(n_rx))
+    rx = tuple(range(n_r))
     key = os.urandom(16)
     stats = LinkStats()
     queue: FrameQueue[AssembledFrame] = FrameQueue(
@@ -307,7 +308,7 @@ def paced_case(n_rx: int, rate_hz: float, seconds: float, model: bytes) -> dict[
     ctx = multiprocessing.get_context("fork")  # before any thread or ORT session here
     conn, child_conn = ctx.Pipe()
     child = ctx.Process(
-        target=_radar_child, args=(rate_hz, n_rx, key, receiver.address, seconds, child_conn)
+        target=_radar_child, args=(rate_hz, n_r, key, receiver.address, seconds, child_conn)
     )
     child.start()
     receiver.radar = conn.recv()
@@ -347,7 +348,7 @@ def paced_case(n_rx: int, rate_hz: float, seconds: float, model: bytes) -> dict[
     span = (done_ns[-1] - done_ns[0]) / 1e9 if len(done_ns) > 1 else 0.0
     lat = np.array(latency) if latency else np.array([np.nan])
     return {
-        "n_rx": n_rx,
+        "n_r": n_r,
         "rate_hz": rate_hz,
         "frames_sent": sent,
         "radar_overruns": overruns,
@@ -428,7 +429,7 @@ def markdown(doc: dict[str, Any]) -> str:
         "",
     ]
     for case in doc["cases"]:
-        lines += [f"**{case['stack']}, n_R {case['n_rx']}**", "", "| step | CPU ms / frame |"]
+        lines += [f"**{case['stack']}, n_R {case['n_r']}**", "", "| step | CPU ms / frame |"]
         lines += ["|---|---:|"] + [f"| {k} | {v:.1f} |" for k, v in case["link"].items()]
         for t in (1, 2):
             r = case["ort"][f"threads_{t}"]
@@ -468,7 +469,7 @@ def markdown(doc: dict[str, Any]) -> str:
         for c in doc["paced"]:
             fps = "-" if c["fps"] is None else f"{c['fps']:.1f}"
             lines.append(
-                f"| {c['n_rx']} | {c['rate_hz']:g} | {c['frames_sent']} ({c['radar_overruns']}) | "
+                f"| {c['n_r']} | {c['rate_hz']:g} | {c['frames_sent']} ({c['radar_overruns']}) | "
                 f"{c['frames_through_ort']} | {fps} | {c['drops'] or 0} | "
                 f"{c['latency_ms_p50']:.0f} / {c['latency_ms_p99']:.0f} | "
                 f"{c['runtime_cpu_ms_per_frame']:.0f} |"
@@ -502,7 +503,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/deeperradar-bench-runtime"))
     ap.add_argument("--stacks", default="R")
-    ap.add_argument("--n-rx", default="7,16")
+    n_r = ap.add_argument("--n-r", default="7,16")
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--frames", type=int, default=5, help="link frames per case")
     ap.add_argument("--rounds", type=int, default=8, help="ORT runs per thread count")
     ap.add_argument("--out", type=Path, default=RESULTS)
@@ -519,14 +521,14 @@ def main() -> int:
     models: dict[int, bytes] = {}
     for stack in args.stacks.split(","):
         ckpt = rt_bench.checkpoint(args.work, "radial", stack)
-        for n_rx in (int(v) for v in args.n_rx.split(",")):
-            model = rt_bench.export(args.work, ckpt, "radial", stack, n_rx) / "model.onnx"
+        for n_r in (int(v) for v in args.n_r.split(",")):
+            model = rt_bench.export(args.work, ckpt, "radial", stack, n_r) / "model.onnx"
             onnx_bytes = model.read_bytes()
-            models.setdefault(n_rx, onnx_bytes)
+            models.setdefault(n_r, onnx_bytes)
             case = {
                 "stack": stack,
-                "n_rx": n_rx,
-                "link": link_costs(n_rx, args.frames, old),
+                "n_r": n_r,
+                "link": link_costs(n_r, args.frames, old),
                 "ort": ort_threads(onnx_bytes, args.rounds),
                 "ops": ort_ops(onnx_bytes, 5),
             }
@@ -534,9 +536,9 @@ def main() -> int:
             print(markdown({"provenance": {**prov, "load_average_end": os.getloadavg()},
                             "cases": [case]}), flush=True)  # fmt: skip
     paced = [
-        paced_case(n_rx, rate, args.paced_s, models[n_rx])
-        for n_rx, rate in ((16, 10.0), (7, 20.0))
-        if n_rx in models and args.paced_s > 0
+        paced_case(n_r, rate, args.paced_s, models[n_r])
+        for n_r, rate in ((16, 10.0), (7, 20.0))
+        if n_r in models and args.paced_s > 0
     ]
     doc = {"provenance": prov, "cases": cases, "paced": paced}
     write_results(

@@ -4,7 +4,7 @@
     OMP_NUM_THREADS=1 python bench/tx_cost.py --profiles mini --repeats 30
     python bench/tx_cost.py --markdown-only                   # re-render the table
 
-Per profile, n_R in ``--n-rx`` and n_T in ``--n-tx``, with the Tx subset the greedy rule of
+Per profile, n_R in ``--n-r`` and n_T in ``--n-tx``, with the Tx subset the greedy rule of
 ``hwconfig.ddm_code.decodable_subsets_in_order`` takes from a fixed spread-out ranking
 (azimuth-only Tx first, so a set never repeats its slot pattern):
 
@@ -53,6 +53,7 @@ from threadpoolctl import threadpool_limits
 from deeperradar.export.frontend_graph import RadarFrontendGraph
 from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, quantize, to_complex
+from deeperradar.hwconfig.cli_common import add_old_spelling
 from deeperradar.hwconfig.ddm_code import (
     decodable_subsets_in_order,
     empty_slots,
@@ -70,24 +71,24 @@ RANKING = (11, 3, 7, 5, 9, 4, 10, 6, 8, 0, 1, 2)
 RX_SETS = {7: (1, 2, 6, 9, 10, 13, 15)}  # n_R 16 is all of them
 
 
-def rx_set(profile: Profile, n_rx: int) -> tuple[int, ...]:
-    if n_rx == profile.n_rx:
-        return tuple(range(n_rx))
-    if n_rx in RX_SETS:
-        return RX_SETS[n_rx]
-    return tuple(int(r) for r in np.linspace(0, profile.n_rx - 1, n_rx).round())
+def rx_set(profile: Profile, n_r: int) -> tuple[int, ...]:
+    if n_r == profile.n_rx:
+        return tuple(range(n_r))
+    if n_r in RX_SETS:
+        return RX_SETS[n_r]
+    return tuple(int(r) for r in np.linspace(0, profile.n_rx - 1, n_r).round())
 
 
-def numpy_flops(p: Profile, tx: tuple[int, ...], n_rx: int) -> dict[str, float]:
+def numpy_flops(p: Profile, tx: tuple[int, ...], n_r: int) -> dict[str, float]:
     """Real FLOPs of the numpy gap chain per frame, by stage (FFT: 5 n log2 n per complex FFT)."""
     c, n, w, a = p.n_chirp, p.n_sample, p.slot_width, p.n_angle
     n_tx, n_empty = len(tx), len(empty_slots(p, tx))
     return {
-        "window": 2.0 * c * n * n_rx,
-        "range_fft": 5.0 * n * math.log2(n) * c * n_rx,
-        "doppler_fft": 5.0 * c * math.log2(c) * n * n_rx,
-        "gap_test": 4.0 * c * n * n_rx + float(n_empty) * c * n,
-        "beamform": 8.0 * (n * w) * (n_tx * n_rx) * a,
+        "window": 2.0 * c * n * n_r,
+        "range_fft": 5.0 * n * math.log2(n) * c * n_r,
+        "doppler_fft": 5.0 * c * math.log2(c) * n * n_r,
+        "gap_test": 4.0 * c * n * n_r + float(n_empty) * c * n,
+        "beamform": 8.0 * (n * w) * (n_tx * n_r) * a,
         "magnitude": 4.0 * (n * w) * a,
     }
 
@@ -148,8 +149,8 @@ def round_robin(jobs: dict[Any, Callable[[], object]], repeats: int) -> dict[Any
     }
 
 
-def run_case(p: Profile, n_rx: int, n_txs: list[int], repeats: int, threads: int) -> dict:
-    rx = rx_set(p, n_rx)
+def run_case(p: Profile, n_r: int, n_txs: list[int], repeats: int, threads: int) -> dict:
+    rx = rx_set(p, n_r)
     rng = np.random.default_rng(0)
     jobs: dict[Any, Callable[[], object]] = {}
     rows = []
@@ -169,13 +170,13 @@ def run_case(p: Profile, n_rx: int, n_txs: list[int], repeats: int, threads: int
         jobs[("numpy", n_tx)] = chain
         jobs[("onnx", n_tx)] = lambda s=sess, w=wire: s.run(None, {"radar_adc": w})
         diff = float(np.abs(sess.run(None, {"radar_adc": wire})[0][0] - chain()).max())
-        fl = numpy_flops(p, tx, n_rx)
-        ddm_bytes = frame_nbytes(p, n_rx)
+        fl = numpy_flops(p, tx, n_r)
+        ddm_bytes = frame_nbytes(p, n_r)
         rows.append(
             {
                 "n_tx": n_tx,
                 "tx": list(tx),
-                "n_virtual": len(tx) * n_rx,
+                "n_virtual": len(tx) * n_r,
                 "adc_bytes_ddm": ddm_bytes,
                 "adc_bytes_tdm_same_doppler": len(tx) * ddm_bytes,
                 "chirps_ddm": p.n_chirp,
@@ -203,7 +204,7 @@ def run_case(p: Profile, n_rx: int, n_txs: list[int], repeats: int, threads: int
             row[f"{kind}_vs_full"] = row[f"{kind}_ms"] / full[f"{kind}_ms"]
             # the minimum is what other processes on a shared machine disturb least
             row[f"{kind}_min_vs_full"] = row[f"{kind}_min_ms"] / full[f"{kind}_min_ms"]
-    return {"profile": p.name, "profile_hash": p.hash, "n_rx": n_rx, "rx": list(rx), "rows": rows}
+    return {"profile": p.name, "profile_hash": p.hash, "n_r": n_r, "rx": list(rx), "rows": rows}
 
 
 def ratio(case: dict[str, Any], row: dict[str, Any], kind: str) -> str:
@@ -230,7 +231,7 @@ def markdown(res: dict[str, Any]) -> str:
     ]
     for case in res["cases"]:
         lines += [
-            f"**{case['profile']}, n_R = {case['n_rx']}** (Rx {case['rx']})",
+            f"**{case['profile']}, n_R = {case['n_r']}** (Rx {case['rx']})",
             "",
             "| n_T | Tx | ADC KiB DDM | ADC KiB TDM | active ms DDM / TDM | v_max m/s DDM / TDM "
             "| numpy MFLOP | ONNX MatMul MFLOP | numpy ms (min) | ONNX ms (min) | numpy / 12 Tx "
@@ -255,7 +256,8 @@ def markdown(res: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profiles", nargs="+", default=["mini", "radial"])
-    ap.add_argument("--n-rx", nargs="+", type=int, default=[7, 16])
+    n_r = ap.add_argument("--n-r", nargs="+", type=int, default=[7, 16])
+    add_old_spelling(ap, "--n-rx", n_r)
     ap.add_argument("--n-tx", nargs="+", type=int, default=[1, 2, 3, 6, 9, 12])
     ap.add_argument("--repeats", type=int, default=None, help="default: 20 mini, 15 radial")
     ap.add_argument("--threads", type=int, default=1)
@@ -279,21 +281,22 @@ def main() -> None:
     done: dict[str, Any] = json.loads(partial.read_text()) if resume else {}
     cases: list[dict] = done.get("cases", [])
     load_before = done.get("loadavg_before", os.getloadavg())
-    have = {(c["profile"], c["n_rx"]) for c in cases}
+    # a partial file written before the rename names n_R "n_rx"
+    have = {(c["profile"], c["n_r"] if "n_r" in c else c["n_rx"]) for c in cases}
     with threadpool_limits(args.threads):
         for name in args.profiles:
             p = load_profile(name)
             repeats = args.repeats or (20 if name == "mini" else 15)
-            for n_rx in args.n_rx:
-                if (name, n_rx) in have:
+            for n_r in args.n_r:
+                if (name, n_r) in have:
                     continue
                 t0 = time.perf_counter()
-                case = run_case(p, n_rx, args.n_tx, repeats, args.threads)
+                case = run_case(p, n_r, args.n_tx, repeats, args.threads)
                 case["repeats"], case["wall_s"] = repeats, time.perf_counter() - t0
                 cases.append(case)
                 keep = {"cases": cases, "loadavg_before": load_before, "provenance": prov}
                 write_results("tx_cost.partial", keep, None, args.out)
-                print(f"{name} n_R={n_rx}: {case['wall_s']:.0f} s", flush=True)
+                print(f"{name} n_R={n_r}: {case['wall_s']:.0f} s", flush=True)
     res = {
         "provenance": done.get("provenance", prov),
         "threads": args.threads,

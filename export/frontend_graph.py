@@ -85,7 +85,7 @@ class RadarFrontendGraph(nn.Module):
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
-        """The radar input's shape: (n_chirp, n_rx_active, n_sample, 2)."""
+        """The radar input's shape: (n_chirp, n_r, n_sample, 2)."""
         p = self.profile
         return (p.n_chirp, len(self.rx), p.n_sample, 2)
 

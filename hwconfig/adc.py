@@ -1,13 +1,13 @@
 """The one ADC byte layout: int16 I/Q of the enabled receivers, as the radar sends it.
 
-Logical frame (everything in Python): complex ``(n_chirp, n_sample, n_rx_active)``, the
+Logical frame (everything in Python): complex ``(n_chirp, n_sample, n_r)``, the
 active Rx in ascending profile order. Integer frame: int16 ``(n_chirp, n_sample,
-n_rx_active, 2)`` with I then Q on the last axis.
+n_r, 2)`` with I then Q on the last axis.
 
 Wire and disk layout (UDP payloads, replay files): int16 little-endian in the order
 ``(chirp, rx, sample, iq)`` -- per chirp, per active Rx, every sample as I then Q. That is
 how a cascade front-end emits a chirp channel by channel, so one chirp is one contiguous
-block of ``n_rx_active * n_sample * 4`` bytes.
+block of ``n_r * n_sample * 4`` bytes.
 """
 
 from __future__ import annotations
@@ -27,39 +27,37 @@ IqArray = npt.NDArray[np.int16]
 ComplexArray = npt.NDArray[np.complex64]
 
 
-def frame_nbytes(profile: Profile, n_rx_active: int) -> int:
-    """Bytes of one frame of ``n_rx_active`` receivers on the wire."""
-    if not 1 <= n_rx_active <= profile.n_rx:
-        raise FrameError(f"n_rx_active must be in 1..{profile.n_rx}, got {n_rx_active}")
-    return profile.n_chirp * profile.n_sample * n_rx_active * BYTES_PER_SAMPLE
+def frame_nbytes(profile: Profile, n_r: int) -> int:
+    """Bytes of one frame of ``n_r`` receivers on the wire."""
+    if not 1 <= n_r <= profile.n_rx:
+        raise FrameError(f"n_R must be in 1..{profile.n_rx}, got {n_r}")
+    return profile.n_chirp * profile.n_sample * n_r * BYTES_PER_SAMPLE
 
 
 def _check_iq(iq: npt.NDArray[np.generic]) -> None:
     if iq.ndim != 4 or iq.shape[-1] != 2:
-        raise FrameError(f"expected int16 I/Q (n_chirp, n_sample, n_rx, 2), got shape {iq.shape}")
+        raise FrameError(f"expected int16 I/Q (n_chirp, n_sample, n_r, 2), got shape {iq.shape}")
     if iq.dtype != np.int16:
         raise FrameError(f"expected dtype int16, got {iq.dtype}")
 
 
 def pack_frame(iq: IqArray) -> bytes:
-    """Serialise int16 I/Q ``(n_chirp, n_sample, n_rx, 2)`` to the wire layout."""
+    """Serialise int16 I/Q ``(n_chirp, n_sample, n_r, 2)`` to the wire layout."""
     _check_iq(iq)
     wire = np.ascontiguousarray(iq.transpose(0, 2, 1, 3), dtype=WIRE_DTYPE)  # (C, R, N, 2)
     return wire.tobytes()
 
 
-def unpack_frame(
-    buf: bytes | bytearray | memoryview, profile: Profile, n_rx_active: int
-) -> IqArray:
-    """Parse one wire-layout frame into int16 I/Q ``(n_chirp, n_sample, n_rx_active, 2)``."""
-    expected = frame_nbytes(profile, n_rx_active)
+def unpack_frame(buf: bytes | bytearray | memoryview, profile: Profile, n_r: int) -> IqArray:
+    """Parse one wire-layout frame into int16 I/Q ``(n_chirp, n_sample, n_r, 2)``."""
+    expected = frame_nbytes(profile, n_r)
     if len(buf) != expected:
         raise FrameError(
-            f"frame of {n_rx_active} Rx on profile {profile.name!r} must be {expected} bytes, "
+            f"frame of {n_r} Rx on profile {profile.name!r} must be {expected} bytes, "
             f"got {len(buf)}"
         )
     wire = np.frombuffer(buf, dtype=WIRE_DTYPE).reshape(
-        profile.n_chirp, n_rx_active, profile.n_sample, 2
+        profile.n_chirp, n_r, profile.n_sample, 2
     )  # (C, R, N, 2)
     out: IqArray = wire.transpose(0, 2, 1, 3).astype(np.int16)  # (C, N, R, 2), native order
     return out
@@ -88,7 +86,7 @@ class QuantizeStats:
 def quantize_with_stats(adc: ComplexArray, profile: Profile) -> tuple[IqArray, QuantizeStats]:
     """Complex ADC counts -> int16 I/Q, rounded and clipped at +-``profile.full_scale``."""
     if adc.ndim != 3:
-        raise FrameError(f"expected complex (n_chirp, n_sample, n_rx), got shape {adc.shape}")
+        raise FrameError(f"expected complex (n_chirp, n_sample, n_r), got shape {adc.shape}")
     parts = np.stack([adc.real, adc.imag], axis=-1)  # (C, N, R, 2)
     fs = profile.full_scale
     saturated = int(np.count_nonzero(np.abs(parts) > fs))

@@ -67,7 +67,7 @@ class ArrayErrors:
             )
 
     def virtual_gain(self, rx: Sequence[int] | None = None) -> ComplexArray:
-        """Complex error of each virtual channel, Tx-major (n_tx * n_rx_sel,)."""
+        """Complex error of each virtual channel, Tx-major (n_tx * n_r,)."""
         rx_idx = list(range(len(self.rx_gain))) if rx is None else [int(r) for r in rx]
         out: ComplexArray = (self.tx_gain[:, None] * self.rx_gain[None, rx_idx]).reshape(-1)
         return out
@@ -125,7 +125,7 @@ def calibrated_steering_matrix(
     angles: FloatArray | None = None,
     rx: Sequence[int] | None = None,
 ) -> npt.NDArray[np.complex64]:
-    """Steering matrix that knows the errors, (n_angle, n_tx * n_rx_sel) complex64, Tx-major.
+    """Steering matrix that knows the errors, (n_angle, n_tx * n_r) complex64, Tx-major.
 
     Row theta is ``conj(a_true(theta)) / e_v``: the true response of each virtual channel
     (its real position) with its complex error divided out, so ``S @ x`` of a target at

@@ -130,7 +130,7 @@ class ChannelConfig:
         return mask_of(self.tx)
 
     @property
-    def n_rx_active(self) -> int:
+    def n_r(self) -> int:
         return len(self.rx)
 
     # ------------------------------------------------------------------ building

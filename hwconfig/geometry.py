@@ -3,7 +3,7 @@
 Conventions (DESIGN 3.2): radar frame x forward, y left, z up; azimuth positions lie along
 +y, elevation along +z. The profile stores positions in half-wavelength units at the
 design frequency; they are converted to metres here, once. Virtual channel
-``v = t * n_rx_sel + j`` (Tx-major) sits at ``p_t + p_r`` for the j-th selected Rx r.
+``v = t * n_r + j`` (Tx-major) sits at ``p_t + p_r`` for the j-th selected Rx r.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def validate_tx(profile: Profile, tx: TxList) -> list[int]:
 def virtual_positions_m(
     profile: Profile, rx: Sequence[int] | None = None, tx: Sequence[int] | None = None
 ) -> FloatArray:
-    """Virtual-channel positions p_t + p_r, shape (n_tx_sel * n_rx_sel, 2), Tx-major."""
+    """Virtual-channel positions p_t + p_r, shape (n_t * n_r, 2), Tx-major."""
     rx_idx = validate_rx(profile, rx)
     tx_idx = validate_tx(profile, tx)
     pt = tx_positions_m(profile)[tx_idx]  # (T, 2)
@@ -102,7 +102,7 @@ def steering_matrix(
     rx: Sequence[int] | None = None,
     tx: Sequence[int] | None = None,
 ) -> ComplexArray:
-    """Azimuth steering matrix S, shape (n_angle, n_tx_sel * n_rx_sel), complex64.
+    """Azimuth steering matrix S, shape (n_angle, n_t * n_r), complex64.
 
     Row i is ``conj(a(theta_i))`` with ``a_v(theta) = exp(j 2 pi p_v sin(theta) / lambda)``
     over the virtual channels of the selected Tx and Rx (Tx-major, all Tx when ``tx`` is

@@ -138,11 +138,11 @@ def _scatterer_sum(
     tx_idx: list[int],
     errors: ArrayErrors | None,
 ) -> ComplexArray:
-    """Noise-free ADC (n_chirp, n_sample, n_rx_sel) complex64 of the scatterers.
+    """Noise-free ADC (n_chirp, n_sample, n_r) complex64 of the scatterers.
 
     Scatterers that share direction and velocity exactly (a distributed return drawn on a
     direction grid) share their slow-time x space factor, so they are summed over fast time
-    first: the cost is (groups x n_chirp n_rx) @ (groups x n_sample) plus K x n_sample.
+    first: the cost is (groups x n_chirp n_r) @ (groups x n_sample) plus K x n_sample.
     """
     n_c, n_s, lam = profile.n_chirp, profile.n_sample, profile.wavelength_m
     r = np.asarray(scatterers.range_m, np.float64)  # (K,)

@@ -62,7 +62,7 @@ class RaMaps:
 
     def __call__(self, frame: AssembledFrame) -> RaMap:
         t0 = time.perf_counter()
-        adc = to_complex(frame.iq(self.profile))  # (n_chirp, n_sample, n_rx_active)
+        adc = to_complex(frame.iq(self.profile))  # (n_chirp, n_sample, n_r)
         # decoded with the Tx that transmitted it (the receiver delivers only the configured set)
         ra = range_azimuth(adc, self.profile, list(frame.rx), method=self.method, tx=frame.tx)
         return RaMap(ra, time.perf_counter() - t0)

@@ -46,7 +46,7 @@ class AssembledFrame:
         ]
 
     def iq(self, profile: Profile) -> IqArray:
-        """int16 I/Q (n_chirp, n_sample, n_rx_active, 2)."""
+        """int16 I/Q (n_chirp, n_sample, n_r, 2)."""
         return unpack_frame(self.adc_bytes, profile, len(self.rx))
 
     @property

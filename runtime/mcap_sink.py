@@ -328,7 +328,7 @@ class FoxgloveSink:
             update = scene_update(result.above(self.min_score), stamp)
             self._boxes.log(update, log_time=self._at(BOXES_TOPIC, stamp))
         if self.ra_map:
-            adc = to_complex(frame.iq(self.profile))  # (n_chirp, n_sample, n_rx_active)
+            adc = to_complex(frame.iq(self.profile))  # (n_chirp, n_sample, n_r)
             ra = range_azimuth(adc, self.profile, list(frame.rx), tx=frame.tx)  # (A, R)
             image = _rgb(ra_image(ra, min_px=1), stamp, RADAR_FRAME)
             self._ra.log(image, log_time=self._at(RA_TOPIC, stamp))

@@ -297,7 +297,7 @@ class ModelRunner:
         self.check_channels(frame)
         assert self._radar_shape is not None  # only called for stacks with R
         try:
-            # (n_chirp, n_rx, n_sample, 2): the hwconfig.adc wire layout, a view of the record
+            # (n_chirp, n_r, n_sample, 2): the hwconfig.adc wire layout, a view of the record
             return np.frombuffer(frame.adc_bytes, dtype=WIRE_DTYPE).reshape(self._radar_shape)
         except ValueError as err:
             raise FrameError(

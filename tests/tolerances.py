@@ -219,7 +219,7 @@ def ra_reference(
     tx_idx = tuple(range(p.n_tx)) if tx is None else tuple(check_decodable(p, tx))
     x = np.asarray(adc).astype(np.complex128)  # (C, N, R)
     if x.shape != (p.n_chirp, p.n_sample, len(rx_idx)):
-        raise ValueError(f"adc must be (n_chirp, n_sample, n_rx_sel), got {x.shape}")
+        raise ValueError(f"adc must be (n_chirp, n_sample, n_r), got {x.shape}")
     m = np.ones(len(rx_idx)) if weights is None else np.asarray(weights, dtype=np.float64)
     rd, d_rd = rd_reference(p, x, rx_idx)  # (C, n_range, R), (n_range, R)
     n_c, n_range, _ = rd.shape

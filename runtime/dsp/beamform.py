@@ -1,7 +1,7 @@
 """Beamforming of DDM virtual snapshots, and the per-(profile, Rx) constants it needs.
 
 The beamformer is one complex64 matrix product ``y = X @ S^T``: X the snapshots of
-``ddm_decode`` flattened to (n_range * n_cand, n_tx * n_rx) in hwconfig's Tx-major order, S the
+``ddm_decode`` flattened to (n_range * n_cand, n_tx * n_r) in hwconfig's Tx-major order, S the
 steering matrix of the selected Rx (``hwconfig.geometry.steering_matrix``). numpy hands it to
 BLAS ``cgemm`` with the long axis as rows, the shape it runs fastest (bench/profile_frontend.py).
 """
@@ -36,7 +36,7 @@ class ChainConstants:
     window (n_chirp, n_sample, 1) float32 is the Doppler x range window (each sum-normalised);
     dc_bins (B,) the range bins DC removal changes and dc_spectrum (B,) complex64 the window's
     spectrum there (the chain removes DC after the range FFT, at those bins only);
-    steering_t (n_tx_sel * n_rx_sel, n_angle) complex64 is S^T; tx_offsets (n_tx_sel,) Doppler
+    steering_t (n_t * n_r, n_angle) complex64 is S^T; tx_offsets (n_t,) Doppler
     bins of the listed Tx.
     """
 
@@ -91,14 +91,13 @@ def chain_constants(
 def with_steering(
     consts: ChainConstants, profile: Profile, steering: npt.ArrayLike
 ) -> ChainConstants:
-    """``consts`` with another Tx-major steering matrix (n_angle, n_tx_sel * len(consts.rx)),
+    """``consts`` with another Tx-major steering matrix (n_angle, n_t * len(consts.rx)),
     e.g. one calibrated for a radar's channel errors (``hwconfig.array_errors``)."""
     s = np.asarray(steering)
     expected = (profile.n_angle, len(consts.tx) * len(consts.rx))
     if s.shape != expected or not np.iscomplexobj(s):
         raise ConfigError(
-            f"steering must be complex (n_angle, n_tx_sel * n_rx_sel) = {expected}, "
-            f"got {s.dtype} {s.shape}"
+            f"steering must be complex (n_angle, n_t * n_r) = {expected}, got {s.dtype} {s.shape}"
         )
     s_t = np.ascontiguousarray(s.astype(np.complex64).T)
     s_t.flags.writeable = False
@@ -108,10 +107,10 @@ def with_steering(
 def beamform(snapshots: Complex64Array, steering: Complex64Array) -> Complex64Array:
     """Beamform DDM snapshots with a Tx-major steering matrix (as hwconfig builds it).
 
-    ``snapshots`` (n_range, n_cand, n_tx, n_rx) complex64 from ``ddm_decode``; ``steering``
-    (n_angle, n_tx * n_rx) complex64, column v = t * n_rx + r, row conj(a(theta)). Returns y
+    ``snapshots`` (n_range, n_cand, n_tx, n_r) complex64 from ``ddm_decode``; ``steering``
+    (n_angle, n_tx * n_r) complex64, column v = t * n_r + r, row conj(a(theta)). Returns y
     (n_range, n_cand, n_angle) complex64 with
-    ``y[i, c, a] = sum_{t, r} steering[a, t*n_rx + r] * snapshots[i, c, t, r]``.
+    ``y[i, c, a] = sum_{t, r} steering[a, t*n_r + r] * snapshots[i, c, t, r]``.
     """
     return beamform_t(snapshots, np.ascontiguousarray(steering.T))
 
@@ -160,19 +159,19 @@ _SHARED_MIN_SAVING = 0.45
 
 
 def beamform_t(snapshots: Complex64Array, steering_t: Complex64Array) -> Complex64Array:
-    """``beamform`` with S^T (n_tx * n_rx, n_angle) given: one cgemm, (n_range, n_cand, A).
+    """``beamform`` with S^T (n_tx * n_r, n_angle) given: one cgemm, (n_range, n_cand, A).
 
     Channels at one azimuth position have equal steering rows: their snapshots are summed
     first (``shared_rows``), so the cgemm runs over the U distinct rows instead of all D;
     the same sum of the same products, in another order.
     """
-    n_range, n_cand, n_tx, n_rx = snapshots.shape
-    if steering_t.shape[0] != n_rx * n_tx:
+    n_range, n_cand, n_tx, n_r = snapshots.shape
+    if steering_t.shape[0] != n_r * n_tx:
         raise ConfigError(
             f"steering has {steering_t.shape[0]} columns, snapshots give "
-            f"{n_tx}*{n_rx}={n_rx * n_tx} virtual channels"
+            f"{n_tx}*{n_r}={n_r * n_tx} virtual channels"
         )
-    x = snapshots.reshape(n_range * n_cand, n_tx * n_rx)  # contiguous from the gather
+    x = snapshots.reshape(n_range * n_cand, n_tx * n_r)  # contiguous from the gather
     shared = shared_rows(steering_t)
     if len(shared.first) <= (1.0 - _SHARED_MIN_SAVING) * x.shape[1]:
         xs = x[:, shared.first]  # (M, U) the first channel of each position

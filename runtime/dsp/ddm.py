@@ -43,12 +43,12 @@ IntArray = npt.NDArray[np.int64]
 def doppler_power(rd: Complex64Array, weights: Float32Array | None = None) -> Float32Array:
     """Rx-summed power ``sum_r w_r^2 |rd[..., r]|^2`` for the gap test, (n_doppler, n_range).
 
-    ``rd`` is the RD cube (n_doppler, n_range, n_rx) complex64; ``weights`` (n_rx,) are the
+    ``rd`` is the RD cube (n_doppler, n_range, n_r) complex64; ``weights`` (n_r,) are the
     mask values of the Rx (all 1 when None), so the gap test sees exactly the masked signal
     that is beamformed.
     """
-    n_d, n_r, n_rx = rd.shape
-    v = np.ascontiguousarray(rd).view(np.float32).reshape(n_d, n_r, n_rx, 2)  # re/im pairs
+    n_d, n_range, n_r = rd.shape
+    v = np.ascontiguousarray(rd).view(np.float32).reshape(n_d, n_range, n_r, 2)  # re/im pairs
     if weights is None:
         out: Float32Array = np.einsum("dnri,dnri->dn", v, v)  # one pass, no |x| temporary
     else:
@@ -97,14 +97,14 @@ def ddm_decode(
 
     ``x[i, c, t, r] = rd[(tx0_bins[i, c] + o_t) mod n_doppler, range_start + i, r]``.
 
-    Shapes: ``rd`` (n_doppler, n_range, n_rx) complex64; ``tx_offsets`` (n_tx,) Doppler
+    Shapes: ``rd`` (n_doppler, n_range, n_r) complex64; ``tx_offsets`` (n_tx,) Doppler
     bins; ``tx0_bins`` (n_i, n_cand) Tx0 bins of range bins ``range_start ..
     range_start + n_i - 1`` (``full_tx0_bins`` or ``gap_tx0_bins``; all of them by default).
-    Returns (n_range, n_cand, n_tx, n_rx) complex64: virtual channel v = t * n_rx + r
+    Returns (n_range, n_cand, n_tx, n_r) complex64: virtual channel v = t * n_r + r
     (hwconfig's Tx-major order) is ``x[..., t, r]``. Each (t) picks a whole Rx row, so the
     gather copies contiguous rows and its output is the beamformer's operand as it is.
     """
-    n_dop, n_range, n_rx = rd.shape
+    n_dop, n_range, n_r = rd.shape
     if tx0_bins.ndim != 2 or not 0 <= range_start <= n_range - tx0_bins.shape[0]:
         raise ConfigError(
             f"tx0_bins must be (n_i, n_cand) for range bins {range_start}.. of {n_range}, "
@@ -114,5 +114,5 @@ def ddm_decode(
     dop = (tx0_bins[:, :, None] + offs[None, None, :]) % n_dop  # (n_i, n_cand, T)
     rng = np.arange(range_start, range_start + tx0_bins.shape[0], dtype=np.int64)
     rows = dop * n_range + rng[:, None, None]
-    out: Complex64Array = np.take(rd.reshape(n_dop * n_range, n_rx), rows, axis=0)
+    out: Complex64Array = np.take(rd.reshape(n_dop * n_range, n_r), rows, axis=0)
     return out

@@ -1,13 +1,13 @@
 """ADC frame -> normalised range-azimuth (RA) map: the numpy reference chain (DESIGN 3.3).
 
-Chain, for the complex ADC ``(n_chirp, n_sample, n_rx_sel)`` of the selected Rx, which stays in
+Chain, for the complex ADC ``(n_chirp, n_sample, n_r)`` of the selected Rx, which stays in
 that axis order throughout (docs/frontend.md: the RD cube is (Doppler, range, Rx)):
 
 1. both windows (sum-normalised, the profile's kind) in one product;
 2. range FFT over samples, in place; DC removal (each (Rx, chirp)'s mean over samples) as
    the exact correction it is in the spectrum: only the range bins where the window's spectrum
    is non-zero change (0, 1 and N-1 for Hann);
-3. Doppler FFT over chirps, in place -> RD cube (n_chirp, n_range, n_rx_sel);
+3. Doppler FFT over chirps, in place -> RD cube (n_chirp, n_range, n_r);
 4. DDM decoding: Tx0 candidates by the gap test (``method="gap"``, default; slot_width
    candidates per range bin) or every Doppler bin (``method="full"``, the RADIal
    reference), then the virtual-channel gather of whole Rx rows (see ``ddm``);
@@ -63,14 +63,14 @@ METHODS = ("gap", "full")
 _FULL_ROWS_PER_BLOCK = 8192
 
 
-def _check_adc(adc: object, profile: Profile, n_rx_sel: int) -> Complex64Array:
+def _check_adc(adc: object, profile: Profile, n_r: int) -> Complex64Array:
     if not isinstance(adc, np.ndarray):
         raise FrameError(f"ADC must be a numpy array, got {type(adc).__name__}")
-    expected = (profile.n_chirp, profile.n_sample, n_rx_sel)
+    expected = (profile.n_chirp, profile.n_sample, n_r)
     if adc.shape != expected:
         raise FrameError(
-            f"ADC for profile {profile.name!r} with {n_rx_sel} Rx must have shape "
-            f"(n_chirp, n_sample, n_rx)={expected}, got {adc.shape}"
+            f"ADC for profile {profile.name!r} with {n_r} Rx must have shape "
+            f"(n_chirp, n_sample, n_r)={expected}, got {adc.shape}"
         )
     if adc.dtype != np.complex64:
         raise FrameError(
@@ -88,9 +88,9 @@ def _check_options(profile: Profile, method: str, window: str | None) -> str:
 def range_doppler(
     adc: Complex64Array, profile: Profile, rx: RxList = None, window: str | None = None
 ) -> Complex64Array:
-    """Range-Doppler cube of the listed Rx, complex64 (n_chirp, n_range, n_rx_sel).
+    """Range-Doppler cube of the listed Rx, complex64 (n_chirp, n_range, n_r).
 
-    ``adc`` is complex64 (n_chirp, n_sample, n_rx_sel), validated as in ``range_azimuth``.
+    ``adc`` is complex64 (n_chirp, n_sample, n_r), validated as in ``range_azimuth``.
 
     Steps 1-3 of the chain; Doppler bins unshifted (bin k = k / n_chirp cycles per chirp),
     so Tx t of a target with Doppler bin f_D sits at (f_D + o_t) mod n_chirp.
@@ -131,15 +131,15 @@ def _ra_core(
 ) -> Float32Array:
     rd = _range_doppler(adc, consts, times)  # (C, n_range, R)
     s_t = consts.steering_t  # (T*R, A), row t*R + r
-    n_chirp, n_range, n_rx_sel = rd.shape
-    n_tx_sel = len(consts.tx)
+    n_chirp, n_range, n_r = rd.shape
+    n_t = len(consts.tx)
     if weights is not None or tx_weights is not None:
         # m ⊙ x folded into the steering: the smallest operand of the largest product
-        w_r = np.ones(n_rx_sel, np.float32) if weights is None else weights
-        w_t = np.ones(n_tx_sel, np.float32) if tx_weights is None else tx_weights
+        w_r = np.ones(n_r, np.float32) if weights is None else weights
+        w_t = np.ones(n_t, np.float32) if tx_weights is None else tx_weights
         s_t = s_t * np.outer(w_t, w_r).reshape(-1)[:, None].astype(np.complex64)
-    sum_r = float(n_rx_sel if weights is None else weights.sum())
-    sum_t = float(n_tx_sel if tx_weights is None else tx_weights.sum())
+    sum_r = float(n_r if weights is None else weights.sum())
+    sum_t = float(n_t if tx_weights is None else tx_weights.sum())
     norm = np.float32(profile.n_virtual / (sum_t * sum_r))  # D / sum(m ⊙ 1)
     t_ddm = t_bf = 0.0
     if method == "gap":

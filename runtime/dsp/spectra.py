@@ -1,6 +1,6 @@
 """FFT windows and the in-place FFTs of the numpy chain, with an explicit backend and thread count.
 
-The chain keeps one cube layout from the ADC to the beamformer, ``(n_chirp, n_sample, n_rx)``
+The chain keeps one cube layout from the ADC to the beamformer, ``(n_chirp, n_sample, n_r)``
 = (Doppler, range, Rx) once transformed (docs/frontend.md), so both FFTs run in place along an
 axis that is not the last: scipy's pocketfft does that at the speed of a contiguous transform
 (bench/profile_frontend.py) and saves the two whole-cube transposes a last-axis FFT would need.

@@ -71,7 +71,7 @@ def test_wrong_sizes_and_types_rejected(tiny: Profile) -> None:
         unpack_frame(buf[:-1], tiny, 3)
     with pytest.raises(FrameError):
         unpack_frame(buf, tiny, 2)
-    with pytest.raises(FrameError, match="n_rx_active"):
+    with pytest.raises(FrameError, match="n_R must be in"):
         frame_nbytes(tiny, 17)
     with pytest.raises(FrameError, match="int16"):
         pack_frame(iq.astype(np.int32))  # type: ignore[arg-type]

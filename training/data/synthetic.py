@@ -234,7 +234,7 @@ class SyntheticDataset:
             self.array_errors = None
 
     def calibrated_steering(self, rx: list[int] | None = None) -> npt.NDArray[np.complex64]:
-        """Steering matrix (n_angle, n_tx * n_rx_sel) that knows this radar's channel errors
+        """Steering matrix (n_angle, n_tx * n_r) that knows this radar's channel errors
         (``hwconfig.array_errors.calibrated_steering_matrix``); the ideal one without errors."""
         errors = self.array_errors or ArrayErrors.ideal(self.profile)
         return calibrated_steering_matrix(self.profile, errors, rx=rx)
