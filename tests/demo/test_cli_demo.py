@@ -96,8 +96,8 @@ def _replay(directory: Path, camera: bool = True) -> tuple[SimulatedSource, list
     return source, images
 
 
-def _wire(adc: bytes, n_rx: int) -> np.ndarray:
-    iq = unpack_frame(adc, MINI, n_rx)  # (C, N, R, 2)
+def _wire(adc: bytes, n_r: int) -> np.ndarray:
+    iq = unpack_frame(adc, MINI, n_r)  # (C, N, R, 2)
     return np.ascontiguousarray(iq.transpose(0, 2, 1, 3))  # the graph's radar input layout
 
 

@@ -28,13 +28,13 @@ def tiny() -> Profile:
 
 
 def test_byte_layout_known_answer(tiny: Profile) -> None:
-    n_rx = 2
-    iq = np.zeros((16, 2, n_rx, 2), np.int16)  # (chirp, sample, rx, iq)
+    n_r = 2
+    iq = np.zeros((16, 2, n_r, 2), np.int16)  # (chirp, sample, rx, iq)
     c, n, r, k = np.indices(iq.shape)
     iq[...] = 1000 * c + 100 * r + 10 * n + k
     iq[0, 1, 0, 1] = -2  # a negative value, two's complement on the wire
     buf = pack_frame(iq)
-    assert len(buf) == frame_nbytes(tiny, n_rx) == 16 * 2 * n_rx * 4
+    assert len(buf) == frame_nbytes(tiny, n_r) == 16 * 2 * n_r * 4
     # (chirp 0, rx 0): s0 I, s0 Q, s1 I, s1 Q; then (chirp 0, rx 1); then chirp 1.
     assert buf[:8] == struct.pack("<4h", 0, 1, 10, -2)
     assert buf[8:16] == struct.pack("<4h", 100, 101, 110, 111)
@@ -42,7 +42,7 @@ def test_byte_layout_known_answer(tiny: Profile) -> None:
     expected = [
         int(iq[cc, nn, rr, kk])
         for cc in range(16)
-        for rr in range(n_rx)
+        for rr in range(n_r)
         for nn in range(2)
         for kk in range(2)
     ]
@@ -51,9 +51,9 @@ def test_byte_layout_known_answer(tiny: Profile) -> None:
 
 def test_round_trip(tiny: Profile) -> None:
     rng = np.random.default_rng(0)
-    for n_rx in (1, 5, 16):
-        iq = rng.integers(-32768, 32768, size=(16, 2, n_rx, 2)).astype(np.int16)
-        back = unpack_frame(pack_frame(iq), tiny, n_rx)
+    for n_r in (1, 5, 16):
+        iq = rng.integers(-32768, 32768, size=(16, 2, n_r, 2)).astype(np.int16)
+        back = unpack_frame(pack_frame(iq), tiny, n_r)
         assert back.dtype == np.int16 and back.flags.writeable
         np.testing.assert_array_equal(back, iq)
 

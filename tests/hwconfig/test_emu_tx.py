@@ -61,13 +61,13 @@ def collect(sock: socket.socket, n: int, limit_s: float = 30.0) -> list[tuple[Fr
     return frames
 
 
-def power_near_offsets(adc: bytes, n_rx: int) -> np.ndarray:
+def power_near_offsets(adc: bytes, n_r: int) -> np.ndarray:
     """Rx-summed RD power within +-1 Doppler bin of each Tx's offset o_t, per Tx (12,).
 
     The default scene's targets move by under a slot's tenth, so a transmitting Tx puts its
     copies there and a silent one leaves noise and the window's leakage from its neighbours
     (slots W = 4 bins apart on mini)."""
-    iq = unpack_frame(adc, MINI, n_rx)  # (C, N, R, 2)
+    iq = unpack_frame(adc, MINI, n_r)  # (C, N, R, 2)
     power = doppler_power(range_doppler(to_complex(iq), MINI, rx=list(RX)))  # (C, n_range)
     c = MINI.n_chirp
     return np.array([sum(power[(o + k) % c].sum() for k in range(-1, 2)) for o in MINI.tx_offsets])

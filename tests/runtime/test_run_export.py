@@ -34,9 +34,9 @@ RX = (0, 3, 7, 12)
 ALL_TX = tuple(range(MINI.n_tx))
 
 
-def wire(adc: bytes, n_rx: int) -> np.ndarray:
+def wire(adc: bytes, n_r: int) -> np.ndarray:
     """Wire bytes as the graph's radar input (chirp, rx, sample, I/Q), via hwconfig.adc."""
-    iq = unpack_frame(adc, MINI, n_rx)  # (C, N, R, 2)
+    iq = unpack_frame(adc, MINI, n_r)  # (C, N, R, 2)
     return np.ascontiguousarray(iq.transpose(0, 2, 1, 3))
 
 

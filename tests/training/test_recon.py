@@ -62,12 +62,12 @@ def test_data_range_is_fixed_and_matches_runtime_log_compress() -> None:
         data_range(p, floor_db=500.0)
 
 
-@pytest.mark.parametrize("mode,n_rx", [("learned", "4"), ("heuristic", "5"), ("budget", "7.5")])
+@pytest.mark.parametrize("mode,n_r", [("learned", "4"), ("heuristic", "5"), ("budget", "7.5")])
 def test_cli_runs_end_to_end_and_checkpoint_reloads(
-    tmp_path: Path, mode: str, n_rx: str, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, mode: str, n_r: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / mode
-    argv = ["--mode", mode, "--n-r", n_rx, "--steps", "4", "--batch", "2", "--n-train", "4",
+    argv = ["--mode", mode, "--n-r", n_r, "--steps", "4", "--batch", "2", "--n-train", "4",
             "--n-test", "2", "--source", "points", "--unet-base", "4", "--out", str(out),
             "--cache-dir", str(tmp_path), "--quiet", "--layout", "3"]  # fmt: skip
     assert cli_recon.main(argv) == 0
@@ -80,7 +80,7 @@ def test_cli_runs_end_to_end_and_checkpoint_reloads(
     assert torch.equal(design.hard_mask(), ckpt["hard_mask"])
     assert len(design.selected_rx()) == metrics["n_r_deploy"]
     if mode != "budget":
-        assert metrics["n_r_deploy"] == int(float(n_rx))
+        assert metrics["n_r_deploy"] == int(float(n_r))
     assert sorted(tmp_path.glob("recon_cache_*.npz"))  # the cache is shared between runs
 
 

@@ -64,3 +64,11 @@ def test_cli_unknown_profile_is_one_line_error(
     err = capsys.readouterr().err.strip()
     assert err.startswith("deeperradar-recon: error:") and "no-such-profile" in err
     assert "\n" not in err
+
+
+def test_a_config_stored_before_the_rename_reads_with_n_r() -> None:
+    """Checkpoints and runs stored before n_R was renamed name it "n_rx"."""
+    old = recon_loop.ReconTrainConfig.from_dict({"mode": "learned", "n_rx": 4, "steps": 3})
+    assert old == recon_loop.ReconTrainConfig(mode="learned", n_r=4, steps=3)
+    new = {"mode": "learned", "n_r": 5}
+    assert recon_loop.ReconTrainConfig.from_dict(new).n_r == 5
