@@ -37,7 +37,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for stack, n_r in CASES:
-            flags = ("--mode", "heuristic", "--n-rx", n_r, "--width", "16")
+            flags = ("--mode", "heuristic", "--n-r", n_r, "--width", "16")
             rates: dict[str, list[float]] = {"cached": [], "plain": []}
             for i in range(args.repeats):
                 for kind, extra in (("cached", ()), ("plain", ("--no-ra-cache",))):

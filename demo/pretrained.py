@@ -41,7 +41,7 @@ CHECKPOINT = "checkpoint.pt"
 METRICS = "metrics.json"
 # The recipe run the demo ships (docs/results/recipe/COMMAND.md), as deeperradar-train flags.
 TRAIN_ARGS = (
-    "--profile mini --stack R+C --mode learned --n-rx 3 --width 16 --n-train 4000 --n-val 400 "
+    "--profile mini --stack R+C --mode learned --n-r 3 --width 16 --n-train 4000 --n-val 400 "
     "--n-test 600 --data-seed 0 --batch-size 8 --lr 2e-3 --lr-warmup 500 --lr-schedule cosine "
     "--lr-final 0.05 --weight-decay 1e-4 --val-every 1000 --keep-best --log-every 50 "
     "--checkpoint-every 500 --mimo-warmup 2000 --hard-steps 2000 --anneal-noise --seed 0 "

@@ -75,7 +75,7 @@ def _losses(out: Path) -> list[float]:
 
 def test_a_cached_run_trains_as_an_uncached_one(tmp_path: Path) -> None:
     cache = tmp_path / "frames"
-    args = [*TINY, "--stack", "R+C", "--mode", "heuristic", "--n-rx", "3", "--steps", "3"]
+    args = [*TINY, "--stack", "R+C", "--mode", "heuristic", "--n-r", "3", "--steps", "3"]
     args += ["--log-every", "1", "--cache-dir", str(cache)]
     assert train_main([*args, "--out", str(tmp_path / "cached")]) == 0
     assert train_main([*args, "--out", str(tmp_path / "plain"), "--no-ra-cache"]) == 0
@@ -102,7 +102,7 @@ def test_a_cached_run_trains_as_an_uncached_one(tmp_path: Path) -> None:
 
 def test_a_learned_run_reads_the_cache_in_its_hard_phase_only(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    args = [*TINY, "--stack", "R", "--mode", "learned", "--n-rx", "3", "--steps", "6"]
+    args = [*TINY, "--stack", "R", "--mode", "learned", "--n-r", "3", "--steps", "6"]
     args += ["--log-every", "1", "--mimo-warmup", "2", "--hard-steps", "2"]
     assert train_main([*args, "--out", str(out), "--cache-dir", str(tmp_path / "frames")]) == 0
     assert [(r["phase"], r["ra_cached"]) for r in _records(out)] == [

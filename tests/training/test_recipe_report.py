@@ -68,7 +68,7 @@ def test_pooled_cells_and_pairs_are_means_over_seeds_with_intervals() -> None:
     for seed in (0, 1, 2):
         for mode, jitter in (("learned", 0.2), ("heuristic", 0.9)):
             name = f"RC-{mode}-3-s{seed}"
-            rows.append({"name": name, "stack": "R+C", "mode": mode, "n_rx": 3, "seed": seed})
+            rows.append({"name": name, "stack": "R+C", "mode": mode, "n_r": 3, "seed": seed})
             dumps[name] = _dumps(10 * seed + (mode == "learned"), jitter)
     pool = pooled(rows, dumps)
     ap = {n: evaluate(p, g, ignore=i)["ap3d"] for n, (p, g, i) in dumps.items()}
@@ -81,7 +81,7 @@ def test_pooled_cells_and_pairs_are_means_over_seeds_with_intervals() -> None:
     assert pair["ap3d"]["point"] == pytest.approx(diff) and diff > 10.0
     lo, hi = pair["ap3d"]["ci95"]
     assert 0.0 < lo <= hi and pair["ap3d"]["n_seeds"] == 3  # the better detector, resolved
-    rows.append({"name": "RC-heuristic-3-s9", "stack": "R+C", "mode": "heuristic", "n_rx": 3,
+    rows.append({"name": "RC-heuristic-3-s9", "stack": "R+C", "mode": "heuristic", "n_r": 3,
                  "seed": 9})  # fmt: skip
     dumps["RC-heuristic-3-s9"] = _dumps(9, 0.5, n_frames=39)
     with pytest.raises(DataError, match="different test sets"):
