@@ -5,7 +5,7 @@
     python bench/tx_cost.py --markdown-only                   # re-render the table
 
 Per profile, n_R in ``--n-r`` and n_T in ``--n-tx``, with the Tx subset the greedy rule of
-``hwconfig.ddm_code.decodable_subsets_in_order`` takes from a fixed spread-out ranking
+``first_decodable`` takes from a fixed spread-out ranking
 (azimuth-only Tx first, so a set never repeats its slot pattern):
 
 - ADC bytes per frame (``hwconfig.adc.frame_nbytes``): under DDM every Rx hears all enabled
@@ -55,8 +55,8 @@ from deeperradar.hwconfig import load_profile
 from deeperradar.hwconfig.adc import frame_nbytes, quantize, to_complex
 from deeperradar.hwconfig.cli_common import add_old_spelling
 from deeperradar.hwconfig.ddm_code import (
-    decodable_subsets_in_order,
     empty_slots,
+    is_decodable,
     max_velocity_mps,
     period_slots,
 )
@@ -149,13 +149,27 @@ def round_robin(jobs: dict[Any, Callable[[], object]], repeats: int) -> dict[Any
     }
 
 
+def first_decodable(p: Profile, ranked: tuple[int, ...], n_tx: int) -> tuple[int, ...]:
+    """The first ``n_tx`` Tx of ``ranked`` that the radar can decode: the top ``n_tx``, or with
+    its lowest-ranked members swapped one at a time for the next ones (the Tx design's rule,
+    ``training.mimo.admissible_topk``, on a fixed ranking)."""
+    top = list(ranked[:n_tx])
+    trials = [top] + [
+        [*top[:i], *top[i + 1 :], c] for i in range(n_tx - 1, -1, -1) for c in ranked[n_tx:]
+    ]
+    for t in trials:
+        if is_decodable(p, sorted(t)):
+            return tuple(sorted(t))
+    raise SystemExit(f"no decodable set of {n_tx} Tx in profile {p.name!r}")
+
+
 def run_case(p: Profile, n_r: int, n_txs: list[int], repeats: int, threads: int) -> dict:
     rx = rx_set(p, n_r)
     rng = np.random.default_rng(0)
     jobs: dict[Any, Callable[[], object]] = {}
     rows = []
     for n_tx in n_txs:
-        tx = tuple(decodable_subsets_in_order(p, RANKING, n_tx))
+        tx = first_decodable(p, RANKING, n_tx)
         iq = quantize(
             simulate_adc(p, default_scene(p), rx=list(rx), tx=list(tx), noise_std=3.0, rng=rng),
             p,
