@@ -32,7 +32,8 @@ cycles them, re-packing only the frame header) and ``deeperradar-run DIR
 
 With ``--old COMMIT`` each case runs a second time right after, both processes on that
 commit's package (``git archive`` into ``--work``, first on PYTHONPATH), so the two codes
-are compared on the same machine at nearly the same load.
+are compared on the same machine at nearly the same load. The old code runs the same graph,
+exported with ``--manifest-schema 2`` (the schema that calls the kept count ``n_rx``).
 
 The soak runs one mini R export for ``--soak`` frames, samples the runtime's VmRSS every
 second, and checks that every frame between the first and the last is accounted for
@@ -102,15 +103,21 @@ def checkpoint(work: Path, profile: str, stack: str) -> Path:
     return path
 
 
-def export(work: Path, ckpt: Path, profile: str, stack: str, n_r: int) -> Path:
-    """``deeperradar-export CKPT --n-r N`` (cached)."""
-    out = work / f"export_{profile}_{stack}_{n_r}"
+def export(
+    work: Path, ckpt: Path, profile: str, stack: str, n_r: int, schema: int | None = None
+) -> Path:
+    """``deeperradar-export CKPT --n-r N`` (cached); ``schema``: the manifest schema to write
+    (2 for ``--old`` code from before the kept count was named n_r; the graph is the same)."""
+    suffix = "" if schema is None else f"_s{schema}"
+    out = work / f"export_{profile}_{stack}_{n_r}{suffix}"
     if (out / "manifest.json").exists():
         return out
     cmd = [
         sys.executable, "-m", "deeperradar.export.cli", str(ckpt), "--out", str(out),
         "--n-r", str(n_r), "--force", "--verify-frames", "1", "--ap-frames", "2", "--quiet",
     ]  # fmt: skip
+    if schema is not None:
+        cmd += ["--manifest-schema", str(schema)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
     if proc.returncode != 0:
         raise SystemExit(f"export failed: {' '.join(cmd)}\n{proc.stderr[-3000:]}")
@@ -409,11 +416,12 @@ def main() -> int:
     for profile, stack, n_r in cases:
         ckpt = checkpoint(args.work, profile, stack)
         exp = export(args.work, ckpt, profile, stack, n_r)
-        prepared.append((profile, exp, replay(args.work, exp, args.replay_frames)))
+        old_exp = export(args.work, ckpt, profile, stack, n_r, schema=2) if args.old else None
+        prepared.append((profile, exp, replay(args.work, exp, args.replay_frames), old_exp))
         print(f"prepared {exp.name}", flush=True)
     rows = []
     with netns() as ns:
-        for profile, exp, rep in prepared:
+        for profile, exp, rep, old_exp in prepared:
             if args.soak:
                 frames = args.soak
             elif args.quick:
@@ -423,9 +431,10 @@ def main() -> int:
             row = run_case(ns, exp, rep, frames, args.ort_threads, args.work / f"run_{exp.name}")
             rows.append(row)
             print(table([row]).splitlines()[-1], flush=True)
-            if args.old:
+            if old_exp is not None:  # the same graph, its manifest in the old code's schema
                 env = old_code(args.work, args.old)
-                old = run_case(ns, exp, rep, frames, args.ort_threads, args.work / "run_old", env)
+                out_old = args.work / "run_old"
+                old = run_case(ns, old_exp, rep, frames, args.ort_threads, out_old, env)
                 old["code"] = args.old
                 row["old"] = old
                 print(table([old]).splitlines()[-1] + f" <- {args.old}", flush=True)

@@ -62,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
         "default: the gate's own, export.int8_gate.Int8Gate.min_score)",
     )
     ap.add_argument("--threads", type=int, default=1, help="ONNX Runtime threads")
+    ap.add_argument(
+        "--manifest-schema",
+        type=int,
+        choices=(2, 3),
+        help="manifest schema to write: 3 (the newest, default) or 2 for runtimes that read "
+        "the kept count as n_rx",
+    )
     add_signing_arguments(ap)
     ap.add_argument("--quiet", action="store_true", help="only errors and the summary")
     return add_version_flag(ap)
@@ -98,6 +105,7 @@ def _export(args: argparse.Namespace) -> int:
         ap_frames=args.ap_frames,
         calib_frames=args.calib_frames,
         threads=args.threads,
+        manifest_schema=args.manifest_schema,
         signing=signing_from_args(args),
         int8_gate=Int8Gate()
         if args.int8_min_score is None

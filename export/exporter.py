@@ -42,6 +42,7 @@ from deeperradar.runtime.manifest import (
     LIDAR_INPUT,
     MANIFEST_FILE,
     RADAR_INPUT,
+    SCHEMA_VERSION,
     Manifest,
     OnnxFile,
     TensorSpec,
@@ -99,6 +100,9 @@ class ExportConfig:
     sign_key: Path | None = None  # Ed25519 private key (PEM, mode 600): sign the bundle
     signing: SigningConfig | None = None  # how to sign (passphrase, external signer, version)
     int8_gate: Int8Gate = field(default_factory=Int8Gate)
+    # The manifest's schema: the newest (None), or 2 for a runtime from before the kept count
+    # was named "n_r" (schema 2 calls it "n_rx"; the graph is the same).
+    manifest_schema: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "checkpoint", Path(self.checkpoint))
@@ -108,6 +112,10 @@ class ExportConfig:
                 object.__setattr__(self, name, tuple(getattr(self, name)))
         if self.sign_key is not None and self.signing is None:
             object.__setattr__(self, "signing", SigningConfig(key=Path(self.sign_key)))
+        if self.manifest_schema not in (None, 2, SCHEMA_VERSION):
+            raise ConfigError(
+                f"manifest schema must be 2 or {SCHEMA_VERSION}, got {self.manifest_schema!r}"
+            )
         for name in ("verify_frames", "ap_frames", "calib_frames", "threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -207,7 +215,9 @@ def build_manifest(
     opset: int,
     precision: str,
     exported_metrics: dict[str, Any],
+    schema: int | None = None,
 ) -> Manifest:
+    """The export's manifest (``schema``: None for the newest, or an older readable one)."""
     p = ckpt.profile
     return Manifest(
         p.name,
@@ -222,6 +232,7 @@ def build_manifest(
         source=_plain(_source(ckpt)),
         exported_metrics=_plain(exported_metrics),
         max_velocity_mps=velocity_for(p, channels),  # schema 2: the manifest's Tx block
+        schema_version=schema,
     )
 
 
@@ -349,7 +360,9 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
         precision = "int8"
 
     opset = opset_of(final)
-    draft = build_manifest(ckpt, deploy, channels, "0" * 64, opset, precision, metrics)
+    draft = build_manifest(
+        ckpt, deploy, channels, "0" * 64, opset, precision, metrics, config.manifest_schema
+    )
     data = to_bytes(with_metadata(final, draft))  # the copy inside holds no sha256
     manifest = dataclasses.replace(draft, onnx=OnnxFile(ONNX_FILE, sha256_hex(data), opset))
     files = {

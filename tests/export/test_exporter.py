@@ -305,3 +305,25 @@ def test_unwritable_output_is_refused_before_the_export_runs(
     assert main([str(ckpt_r), "--out", "/proc/deeperradar-export/r", *FAST]) == 2
     err = _error(capsys)
     assert "output /proc/deeperradar-export/r" in err and "cannot write" in err
+
+
+def test_a_schema_2_export_is_for_runtimes_that_read_n_rx(ckpt_r: Path, tmp_path: Path) -> None:
+    """--manifest-schema 2 writes the kept count as "n_rx" (what runtimes before the rename
+    read), in manifest.json and in the copy inside the graph alike; the graph is the same."""
+    new, old = tmp_path / "new", tmp_path / "old"
+    assert main([str(ckpt_r), "--out", str(new), "--n-r", "3", *FAST]) == 0
+    args = [str(ckpt_r), "--out", str(old), "--n-r", "3", "--manifest-schema", "2", *FAST]
+    assert main(args) == 0
+    raw = json.loads((old / "manifest.json").read_text())
+    assert raw["schema_version"] == 2 and raw["n_rx"] == 3 and "n_r" not in raw
+    manifest = Manifest.from_json((old / "manifest.json").read_text())
+    manifest.check_onnx((old / "model.onnx").read_bytes())  # the embedded copy is schema 2 too
+    inside = json.loads(
+        {p.key: p.value for p in onnx.load(str(old / "model.onnx")).metadata_props}[METADATA_KEY]
+    )
+    assert inside["schema_version"] == 2 and inside["n_rx"] == 3
+    a, b = onnx.load(str(new / "model.onnx")), onnx.load(str(old / "model.onnx"))
+    assert [n.op_type for n in a.graph.node] == [n.op_type for n in b.graph.node]
+    assert json.loads((new / "manifest.json").read_text())["schema_version"] == 3
+    with pytest.raises(SystemExit):
+        main([str(ckpt_r), "--out", str(tmp_path / "x"), "--manifest-schema", "1", *FAST])
