@@ -51,6 +51,7 @@ from deeperradar.runtime.manifest import (
     steering_for,
     velocity_for,
 )
+from deeperradar.training import splits
 from deeperradar.training.checkpoint import Checkpoint, load_checkpoint
 from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.selection import dataset_for
@@ -77,6 +78,7 @@ log = logging.getLogger(__name__)
 
 ONNX_FILE = "model.onnx"
 VERIFY_SPLIT = "test"  # held out from training
+ACCESS_FILE = "access.jsonl"  # the export's read of the sealed test split (training.splits)
 CALIBRATION_SPLIT = "train"
 
 
@@ -379,5 +381,20 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
             expires_s=signing.expires_s,
             radar=signing.radar,
         )
+    files[ACCESS_FILE] = _test_reads(config, len(frames))  # not signed: no runtime reads it
     out = write_dir(config.out, files, config.force)
     return ExportResult(out, manifest, choice, metrics, tx_choice)
+
+
+def _test_reads(config: ExportConfig, n_frames: int) -> bytes:
+    """The export's read of the sealed test split, as access-log events (``training.splits``):
+    written beside the graph, and to this process's access log when it keeps one."""
+    run = str(config.checkpoint.parent.name)
+    why = "export: ONNX Runtime against PyTorch and the exported model's AP"
+    events = [
+        ("unseal-test", {"run": run, "why": why}),
+        ("read", {"split": VERIFY_SPLIT, "purpose": "final", "run": run, "frames": n_frames}),
+    ]
+    for event, fields in events:
+        splits.record_event(event, **fields)
+    return "".join(splits.event_line(e, **f) + "\n" for e, f in events).encode()

@@ -76,12 +76,17 @@ def seal_test() -> None:
     _state["test_open"] = False
 
 
+def event_line(event: str, **fields: Any) -> str:
+    """One access-log event as its JSON line (time, process, event, fields)."""
+    return json.dumps({"t": time.time(), "pid": os.getpid(), "event": event, **fields})
+
+
 def record_event(event: str, **fields: Any) -> None:
     """Append one event to the access log (one short line: atomic under O_APPEND)."""
     path = _state["log"]
     if path is None:
         return
-    line = json.dumps({"t": time.time(), "pid": os.getpid(), "event": event, **fields})
+    line = event_line(event, **fields)
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
         os.write(fd, (line + "\n").encode())

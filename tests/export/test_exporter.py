@@ -34,6 +34,7 @@ def export_dir(ckpt_r: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_export_dir_holds_a_verified_graph(export_dir: Path, ckpt_r: Path) -> None:
     assert sorted(p.name for p in export_dir.iterdir()) == [
+        "access.jsonl",
         "channels.json",
         "manifest.json",
         "model.onnx",
@@ -205,7 +206,8 @@ def test_force_replaces_and_rx_list_is_honoured(ckpt_r: Path, tmp_path: Path) ->
     out.mkdir()
     (out / "old.txt").write_text("previous export")
     assert main([str(ckpt_r), "--out", str(out), "--rx", "15,0,7", "--force", *FAST]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["channels.json", "manifest.json", "model.onnx"]
+    files = ["access.jsonl", "channels.json", "manifest.json", "model.onnx"]
+    assert sorted(p.name for p in out.iterdir()) == files
     manifest = Manifest.from_json((out / "manifest.json").read_text())
     assert manifest.active_rx == (0, 7, 15)
     assert manifest.channels.rx_mask == (1 << 0) | (1 << 7) | (1 << 15)
@@ -262,6 +264,7 @@ def test_signed_export_is_trusted_only_with_its_key(
     out = tmp_path / "signed"
     assert main([str(ckpt_r), "--out", str(out), "--sign-key", str(tmp_path / "k"), *FAST]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
+        "access.jsonl",  # the export's read of the test split, not part of the signed bundle
         "channels.json",
         "manifest.json",
         "model.onnx",
@@ -327,3 +330,23 @@ def test_a_schema_2_export_is_for_runtimes_that_read_n_rx(ckpt_r: Path, tmp_path
     assert json.loads((new / "manifest.json").read_text())["schema_version"] == 3
     with pytest.raises(SystemExit):
         main([str(ckpt_r), "--out", str(tmp_path / "x"), "--manifest-schema", "1", *FAST])
+
+
+def test_the_exports_read_of_the_test_split_is_logged(
+    export_dir: Path, ckpt_r: Path, tmp_path: Path
+) -> None:
+    """The AP check reads sealed test frames: the export says so in its access.jsonl, and in
+    the access log of the process when it keeps one (an experiment's)."""
+    from deeperradar.training import splits
+
+    events = splits.read_access_log(export_dir / "access.jsonl")
+    assert [e["event"] for e in events] == ["unseal-test", "read"]
+    assert events[1]["split"] == "test" and events[1]["purpose"] == "final"
+    assert events[1]["frames"] == 2 and events[1]["run"] == ckpt_r.parent.name
+    log = tmp_path / "experiment.jsonl"
+    splits.set_access_log(log)
+    try:
+        assert main([str(ckpt_r), "--out", str(tmp_path / "e"), *FAST]) == 0
+    finally:
+        splits.set_access_log(None)
+    assert [e["event"] for e in splits.read_access_log(log)] == ["unseal-test", "read"]
