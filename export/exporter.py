@@ -391,7 +391,7 @@ def _test_reads(config: ExportConfig, n_frames: int) -> bytes:
     written beside the graph, and to this process's access log when it keeps one."""
     run = str(config.checkpoint.parent.name)
     why = "export: ONNX Runtime against PyTorch and the exported model's AP"
-    events = [
+    events: list[tuple[str, dict[str, Any]]] = [
         ("unseal-test", {"run": run, "why": why}),
         ("read", {"split": VERIFY_SPLIT, "purpose": "final", "run": run, "frames": n_frames}),
     ]
