@@ -12,7 +12,7 @@ from deeperradar.hwconfig.errors import DataError
 from deeperradar.training.cli_eval import main as eval_main
 from deeperradar.training.cli_train import main as train_main
 from deeperradar.training.eval.ap import evaluate
-from deeperradar.training.eval.preds import ap_from_dump
+from deeperradar.training.eval.preds import ap_from_dump, read_predictions
 from deeperradar.training.experiments.recipe_report import main as report_main
 from deeperradar.training.experiments.recipe_report import pooled
 
@@ -40,6 +40,9 @@ def test_two_runs_give_a_paired_table_recomputable_from_the_dumps(tmp_path: Path
     for r in doc["runs"]:
         again = ap_from_dump(report / "runs" / r["name"] / "test.jsonl.gz")
         assert r["test"]["ap3d"]["ap"] == again["ap3d"]  # the table is the dump's AP
+        frames = read_predictions(report / "runs" / r["name"] / "test.jsonl.gz")
+        miss = evaluate([f.pred for f in frames], [f.gt for f in frames], ignored="miss")
+        assert r["test_miss"]["ap3d"] == miss["ap3d"]  # misses counted: every box a target
         assert (report / "runs" / r["name"] / "run.json").is_file()
     assert "Learned - heuristic" in (report / "table.md").read_text()
     (pair,) = [p for p in doc["pooled"]["pairs"] if p["kind"] == "learned - heuristic"]

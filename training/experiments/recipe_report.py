@@ -34,6 +34,7 @@ from deeperradar.hwconfig.errors import DataError
 from deeperradar.hwconfig.files import write_atomic
 
 from ..checkpoint import read_payload
+from ..eval.ap import evaluate
 from ..eval.bootstrap import (
     bootstrap_ap,
     frame_draw_aps,
@@ -86,6 +87,8 @@ def report(runs: list[Path], out: Path) -> dict[str, Any]:
         preds, gts, ignore = _load(run)
         boot = bootstrap_ap(preds, gts, n_resamples=N_BOOT, ignore=ignore)
         d["test"] = {k: _interval(boot[k]) for k in KEYS}
+        miss = evaluate(preds, gts, ignore=ignore, ignored="miss")  # every box a target
+        d["test_miss"] = {k: miss[k] for k in ("ap3d", "apbev")}
         d["n_test_frames"] = len(gts)
         dumps[d["name"]] = (preds, gts, ignore)
         dest = out / "runs" / d["name"]
@@ -184,13 +187,18 @@ def _pooled_table(pool: dict[str, Any]) -> list[str]:
             f"{ci(c['apbev'])} | {ci(c['ap3d'])} |"
         )
     lines += ["", "Paired by seed (same test frames), over seeds and frames:", "",
-              "| difference | n_R | seeds | BEV AP diff [95 %] | 3D AP diff [95 %] |",
-              "|---|---|---|---|---|"]  # fmt: skip
+              "| difference | seeds | BEV AP diff [95 %] | 3D AP diff [95 %] |",
+              "|---|---|---|---|"]  # fmt: skip
     for p in pool["pairs"]:
-        name = f"{p['a'][0]} {p['a'][1]} - {p['b'][1]} {p['b'][2]}"
-        lines.append(f"| {name} | {p['a'][2]} | {len(p['seeds'])} | {ci(p['apbev'], '+')} | "
+        name = f"{p['a'][0]}: {p['a'][1]} n_R {p['a'][2]} - {p['b'][1]} n_R {p['b'][2]}"
+        lines.append(f"| {name} | {len(p['seeds'])} | {ci(p['apbev'], '+')} | "
                      f"{ci(p['ap3d'], '+')} |")  # fmt: skip
     return lines
+
+
+def _miss(run: dict[str, Any]) -> str:
+    m = run.get("test_miss")
+    return "-" if not m else f"{m['apbev']:.1f} / {m['ap3d']:.1f}"
 
 
 def _ci(e: dict[str, Any], diff: bool = False) -> str:
@@ -201,19 +209,21 @@ def _ci(e: dict[str, Any], diff: bool = False) -> str:
 
 def table(doc: dict[str, Any]) -> str:
     lines = [
-        "Test split (DontCare protocol), AP@0.5 in percent with a bootstrap 95 % interval over",
-        f"test frames ({N_BOOT} draws). Each run ends on its best validation step.",
+        "Test split, AP@0.5 in percent with a bootstrap 95 % interval over test frames "
+        f"({N_BOOT} draws),",
+        "under the DontCare protocol (boxes the sensors cannot see are neither hits nor misses;",
+        "the last column counts every box as a target). Each run ends on its best validation step.",
         "",
         "| run | Rx | best val step | val BEV / 3D | test BEV AP | test 3D AP | 3D 0-50 m "
-        "| 3D 50-100 m |",
-        "|---|---|---|---|---|---|---|---|",
+        "| 3D 50-100 m | BEV / 3D, misses counted |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in doc["runs"]:
         b, t = r["best_val"] or {}, r["test"]
         lines.append(
             f"| {r['name']} | {r['rx']} | {b.get('step')} | {b.get('apbev', 0):.1f} / "
             f"{b.get('ap3d', 0):.1f} | {_ci(t['apbev'])} | {_ci(t['ap3d'])} | "
-            f"{_ci(t['ap3d_0_50'])} | {_ci(t['ap3d_50_100'])} |"
+            f"{_ci(t['ap3d_0_50'])} | {_ci(t['ap3d_50_100'])} | {_miss(r)} |"
         )
     if doc["pairs"]:
         lines += ["", "Learned - heuristic, same n_R and seed, paired on the same test frames:", "",
