@@ -45,6 +45,10 @@ def test_two_runs_give_a_paired_table_recomputable_from_the_dumps(tmp_path: Path
         assert r["test_miss"]["ap3d"] == miss["ap3d"]  # misses counted: every box a target
         assert (report / "runs" / r["name"] / "run.json").is_file()
     assert "Learned - heuristic" in (report / "table.md").read_text()
+    by_name = {r["name"]: r for r in doc["runs"]}
+    assert by_name["RC-heuristic-3-s0"]["agreement"] is None  # a fixed layout samples nothing
+    agree = by_name["RC-learned-3-s0"]["agreement"]
+    assert 0.0 <= agree["end_of_learning"] <= agree["max"] <= 1.0
     (pair,) = [p for p in doc["pooled"]["pairs"] if p["kind"] == "learned - heuristic"]
     by = {r["name"]: r["test"]["ap3d"]["ap"] for r in doc["runs"]}
     assert pair["ap3d"]["point"] == by["RC-learned-3-s0"] - by["RC-heuristic-3-s0"]

@@ -61,7 +61,19 @@ def describe(run: Path) -> dict[str, Any]:
     return {"name": name, "stack": stack, "mode": mimo["mode"], "n_r": n_r,
             "rx": metrics["mimo"]["rx"], "seed": cfg["seed"], "config": cfg,
             "best_val": metrics.get("best_val"), "weights": metrics.get("weights"),
+            "agreement": agreement(run) if mimo["mode"] != "heuristic" else None,
             "train_provenance": portable_provenance(metrics.get("provenance"))}  # fmt: skip
+
+
+def agreement(run: Path) -> dict[str, float] | None:
+    """The learned design's sample/deploy agreement over its learning phase (the share of
+    training-time samples equal to the subset it deploys): at its end and at its highest;
+    None when its log has no learning phase."""
+    recs = [json.loads(ln) for ln in (run / "metrics.jsonl").read_text().splitlines() if ln]
+    learn = [float(r["agree"]) for r in recs if r.get("phase") == "learn" and "agree" in r]
+    if not learn:
+        return None
+    return {"end_of_learning": learn[-1], "max": max(learn)}
 
 
 def _load(run: Path) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
@@ -225,6 +237,12 @@ def table(doc: dict[str, Any]) -> str:
             f"{b.get('ap3d', 0):.1f} | {_ci(t['apbev'])} | {_ci(t['ap3d'])} | "
             f"{_ci(t['ap3d_0_50'])} | {_ci(t['ap3d_50_100'])} | {_miss(r)} |"
         )
+    agree = [(r["name"], r["agreement"]) for r in doc["runs"] if r.get("agreement")]
+    if agree:
+        lines += ["", "Sample/deploy agreement of the learned designs (share of training-time "
+                  "samples equal to the deployed subset) at the end of the learning phase "
+                  "(its highest): " + ", ".join(f"{n} {a['end_of_learning']:.2f} ({a['max']:.2f})"
+                                                for n, a in agree) + "."]  # fmt: skip
     if doc["pairs"]:
         lines += ["", "Learned - heuristic, same n_R and seed, paired on the same test frames:", "",
                   "| learned | heuristic | BEV AP diff [95 %] | 3D AP diff [95 %] |",
