@@ -47,6 +47,9 @@ TRAIN_ARGS = (
     "--checkpoint-every 500 --mimo-warmup 2000 --hard-steps 2000 --anneal-noise --seed 0 "
     "--steps 10000"
 )
+# The shipped model's test split has 600 frames; simulating them all would make the main job
+# minutes longer, so the demo scores its export on the first 60 (a trained run's on its split).
+SHIPPED_AP_FRAMES = 60
 # What a shipped checkpoint keeps: enough to rebuild, export and describe the model.
 KEEP = ("config", "profile", "model", "step", "metrics", "mimo")
 
@@ -78,6 +81,14 @@ def install_into(run_dir: Path) -> dict[str, Any]:
         shutil.copyfile(SHIPPED / name, run_dir / name)
     metrics: dict[str, Any] = json.loads((run_dir / METRICS).read_text(encoding="utf-8"))
     return metrics
+
+
+def shipped_test_ap(run_dir: Path) -> dict[str, Any] | None:
+    """The shipped run's test AP on its whole test split (``metrics.json``'s ``test``, as
+    installed into a demo run's ``train/``), with its frame count."""
+    metrics = run_dir / METRICS
+    test = json.loads(metrics.read_text()).get("test") if metrics.is_file() else None
+    return test if isinstance(test, dict) and "ap3d" in test else None
 
 
 def slim(run_dir: Path, dest: Path = SHIPPED) -> Path:

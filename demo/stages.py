@@ -36,12 +36,11 @@ from typing import Any
 import numpy as np
 
 from deeperradar.hwconfig.adc import quantize, to_complex, unpack_frame
-from deeperradar.hwconfig.emu.adc_sources import INDEX_NAME, ReplaySource, write_replay
+from deeperradar.hwconfig.emu.adc_sources import ReplaySource, write_replay
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import Profile, load_profile
 from deeperradar.hwconfig.udp_packets import DEFAULT_UDP_PORT
 from deeperradar.runtime import pictures
-from deeperradar.runtime.bundle_trust import SIGNATURE_FILE
 from deeperradar.runtime.dsp import range_azimuth
 from deeperradar.runtime.manifest import Manifest
 from deeperradar.runtime.png import encode_png, ra_image
@@ -51,17 +50,22 @@ from deeperradar.runtime.session import RunReport
 from deeperradar.runtime.sinks import read_boxes
 from deeperradar.training.config import TrainConfig
 
+from .pretrained import SHIPPED_AP_FRAMES, shipped_test_ap
+from .run_dir import (
+    DEMO_FILE,
+    TRUTH_FILE,
+    check_profile,
+    exported,
+    next_stream_dir,
+    read_run,
+    replayed,
+    run_doc,
+    signing_key,
+    trained,
+)
 from .stream import check_udp_port, stream_export
 
 log = logging.getLogger(__name__)
-
-DEMO_FORMAT = "deeperradar-demo"
-DEMO_VERSION = 1
-DEMO_FILE = "demo.json"
-# The shipped model's test split has 600 frames; simulating them all would make the main job
-# minutes longer, so its export is scored on the first 60 (a trained run's on its own split).
-SHIPPED_AP_FRAMES = 60
-TRUTH_FILE = "truth.npz"
 
 
 @dataclass(frozen=True)
@@ -92,80 +96,7 @@ class DemoConfig:
 
 
 # ------------------------------------------------------------------ the run directory
-def _doc(config: TrainConfig, profile: Profile, shipped: bool = False) -> dict[str, Any]:
-    return {
-        "format": DEMO_FORMAT,
-        "version": DEMO_VERSION,
-        "profile": profile.name,
-        "profile_hash": profile.hash,
-        "model": "shipped" if shipped else "trained",
-        "train": json.loads(config.to_json()),
-    }
-
-
-def read_run(directory: Path) -> tuple[TrainConfig, dict[str, Any]]:
-    """The training configuration and document of an earlier demo run (ConfigError if none)."""
-    path = directory / DEMO_FILE
-    if not directory.is_dir():
-        raise ConfigError(f"--reuse {directory}: no such directory")
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as err:
-        raise ConfigError(
-            f"--reuse {directory} is not a deeperradar-demo run (no {DEMO_FILE})"
-        ) from err
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ConfigError(f"--reuse {directory}: cannot read {DEMO_FILE}: {err}") from err
-    if not isinstance(doc, dict) or doc.get("format") != DEMO_FORMAT:
-        raise ConfigError(f"--reuse {directory}: {DEMO_FILE} is not a {DEMO_FORMAT} document")
-    if doc.get("version") != DEMO_VERSION:
-        raise ConfigError(
-            f"--reuse {directory}: demo run version {doc.get('version')}, expected {DEMO_VERSION}"
-        )
-    return TrainConfig.from_json(json.dumps(doc.get("train"))), doc
-
-
-def check_profile(directory: Path, doc: dict[str, Any], profile: Profile) -> None:
-    """A run made for another profile (or another version of this one) is refused."""
-    name, digest = doc.get("profile"), doc.get("profile_hash")
-    if name != profile.name:
-        raise ConfigError(
-            f"--reuse {directory} is a run of profile {name!r}, not {profile.name!r}; give "
-            f"--profile {name} or start a new run with --out"
-        )
-    if digest != profile.hash:
-        raise ConfigError(
-            f"--reuse {directory} was made for profile {name} with hash {digest}; this "
-            f"profile's hash is {profile.hash} (the profile changed): start a new run"
-        )
-
-
 # ------------------------------------------------------------------ stages
-def _trained(out: Path) -> bool:
-    return (out / "train" / "metrics.json").exists() and (out / "train" / "checkpoint.pt").exists()
-
-
-def _exported(out: Path) -> bool:
-    export = out / "export"
-    return (export / "manifest.json").exists() and (export / SIGNATURE_FILE).exists()
-
-
-def _signing_key(out: Path) -> Path:
-    """The demo's own Ed25519 signing key (made once, mode 600): the demo's export is signed
-    and the runtime trusts exactly this key's .pub, as a vehicle trusts its factory's."""
-    from deeperradar.export.signing import write_signing_key
-
-    key = out / "keys" / "demo-signing"
-    if not key.exists():
-        key.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        write_signing_key(key)
-    return key
-
-
-def _replayed(out: Path) -> bool:
-    return (out / "replay" / INDEX_NAME).exists() and (out / "replay" / TRUTH_FILE).exists()
-
-
 def _train(config: DemoConfig, out: Path, profile: Profile) -> dict[str, Any]:
     from deeperradar.training.loop import CHECKPOINT, train
     from deeperradar.training.selection import frames_for
@@ -213,7 +144,7 @@ def design_text(config: TrainConfig) -> str:
 
 def _export(config: DemoConfig, out: Path, profile: Profile) -> Path:
     export_dir = out / "export"
-    if _exported(out):
+    if exported(out):
         return export_dir
     from deeperradar.export.exporter import ExportConfig, run_export
 
@@ -226,7 +157,7 @@ def _export(config: DemoConfig, out: Path, profile: Profile) -> Path:
             out=export_dir,
             ap_frames=ap_frames(config),
             force=export_dir.exists(),
-            sign_key=_signing_key(out),
+            sign_key=signing_key(out),
         ),
         profile,
     )
@@ -238,7 +169,7 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     from deeperradar.training.selection import dataset_for
 
     replay = out / "replay"
-    if _replayed(out):
+    if replayed(out):
         return replay
     if replay.exists():  # a replay cut short: start it again
         for f in replay.iterdir():
@@ -259,15 +190,6 @@ def _replay(config: DemoConfig, out: Path, profile: Profile) -> Path:
     boxes = np.concatenate([np.asarray(s.boxes, np.float32).reshape(-1, 7) for s in samples])
     np.savez(replay / TRUTH_FILE, boxes=boxes, counts=counts)  # (sum M, 7), (n,)
     return replay
-
-
-def _stream_dir(out: Path) -> Path:
-    k = 1
-    while (out / f"stream-{k}").exists():
-        k += 1
-    path = out / f"stream-{k}"
-    path.mkdir()
-    return path
 
 
 # ------------------------------------------------------------------ summary and picture
@@ -305,16 +227,16 @@ def summarise(
     min_score: float,
 ) -> dict[str, Any]:
     """The demo's summary as JSON: budget, AP, boxes per frame, latency, drops."""
-    exported = manifest.exported_metrics
+    measured = manifest.exported_metrics
     latency = np.array([ln["latency_ms"] for ln in boxes], np.float64)
     model = report.summary.get("model") or {}
     drops = {k: v for k, v in report.summary["drops"].items() if v}
     return {
         "n_r": manifest.n_r,
         "rx": list(manifest.active_rx),
-        "ap_onnx": exported.get("ap_onnx"),  # the shipped graph's, at its precision
-        "ap_torch": exported.get("ap_torch"),
-        "ap_frames": exported.get("ap_frames"),
+        "ap_onnx": measured.get("ap_onnx"),  # the shipped graph's, at its precision
+        "ap_torch": measured.get("ap_torch"),
+        "ap_frames": measured.get("ap_frames"),
         "frames_streamed": len(boxes),
         "boxes_per_frame": float(np.mean([len(ln["boxes"]) for ln in boxes])) if boxes else 0.0,
         "min_score": min_score,
@@ -384,18 +306,11 @@ def _start(config: DemoConfig, profile: Profile) -> DemoConfig:
         )
     try:
         out.mkdir(parents=True, exist_ok=True)
-        doc = _doc(config.train, profile, config.shipped)
+        doc = run_doc(config.train, profile, config.shipped)
         (out / DEMO_FILE).write_text(json.dumps(doc, indent=1) + "\n")
     except OSError as err:
         raise ConfigError(f"cannot create the run directory {out}: {err}") from err
     return config
-
-
-def _shipped_test_ap(out: Path) -> dict[str, Any] | None:
-    """The shipped run's test AP (its metrics.json, ``test``) with its frame count."""
-    metrics = out / "train" / "metrics.json"
-    test = json.loads(metrics.read_text()).get("test") if metrics.is_file() else None
-    return test if isinstance(test, dict) and "ap3d" in test else None
 
 
 def _stage_lines(config: DemoConfig, profile: Profile) -> dict[str, str]:
@@ -424,7 +339,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     check_udp_port(config.udp_port)  # before minutes of training, not after
     config = _start(config, profile)
     out = config.out
-    done = {"training": _trained(out), "export": _exported(out), "replay": _replayed(out)}
+    done = {"training": trained(out), "export": exported(out), "replay": replayed(out)}
     reused = [stage for stage, finished in done.items() if finished]
     if reused:
         say(f"reusing the finished {', '.join(reused)} of {out}")
@@ -446,7 +361,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     manifest = read_manifest(export)
 
     t0 = time.perf_counter()
-    stream = _stream_dir(out)
+    stream = next_stream_dir(out)
     say(
         f"[4/4] streaming {config.frames} frames: emulated radar process -> CAN (udp_multicast, "
         f"SecOC) + ADC (udp 127.0.0.1:{config.udp_port}) -> runtime -> {stream}"
@@ -465,7 +380,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     summary["model"] = "shipped" if config.shipped else "trained"
     summary["design"] = design_text(config.train)
     if config.shipped:  # its AP on the whole test split, from the run it was taken from
-        summary["ap_test_split"] = _shipped_test_ap(out)
+        summary["ap_test_split"] = shipped_test_ap(out / "train")
     summary["interrupted"] = report.interrupted
     summary["configured"] = next((e for e in report.summary["events"] if "configured" in e), None)
     if boxes:

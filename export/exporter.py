@@ -51,10 +51,10 @@ from deeperradar.runtime.manifest import (
     steering_for,
     velocity_for,
 )
-from deeperradar.training import splits
 from deeperradar.training.checkpoint import Checkpoint, load_checkpoint
 from deeperradar.training.eval.ap import evaluate
 from deeperradar.training.selection import dataset_for
+from deeperradar.training.splits import event_line, record_event
 
 from .graph import DeployModel, deploy_feeds, source_boxes
 from .graph_passes import optimise
@@ -396,5 +396,5 @@ def _test_reads(config: ExportConfig, n_frames: int) -> bytes:
         ("read", {"split": VERIFY_SPLIT, "purpose": "final", "run": run, "frames": n_frames}),
     ]
     for event, fields in events:
-        splits.record_event(event, **fields)
-    return "".join(splits.event_line(e, **f) + "\n" for e, f in events).encode()
+        record_event(event, **fields)
+    return "".join(event_line(e, **f) + "\n" for e, f in events).encode()

@@ -32,6 +32,7 @@ EXPORT_FROM_TRAINING = {
     "deeperradar.training.model",  # restore: the model the checkpoint rebuilds
     "deeperradar.training.mimo",  # restore: the design module whose mask is folded
     "deeperradar.training.selection",  # the checkpoint's held-out frames to verify on
+    "deeperradar.training.splits",  # the sealed test split's access log, for the AP check's read
     "deeperradar.training.eval.ap",  # the AP both sides are held to
     "deeperradar.training.eval.boxes3d",  # the BEV IoU the INT8 gate matches boxes by
 }

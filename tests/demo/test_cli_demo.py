@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime"))
 from export_fixture import IMAGE_SHAPE, expected_boxes, write_fixture_export  # noqa: E402
 
 from deeperradar.demo import cli as cli_demo  # noqa: E402
+from deeperradar.demo import run_dir  # noqa: E402
 from deeperradar.demo import stages as demo  # noqa: E402
 from deeperradar.demo import stream as demo_stream  # noqa: E402
 from deeperradar.export.signing import SigningConfig, sign_bundle  # noqa: E402
@@ -92,7 +93,7 @@ def _replay(directory: Path, camera: bool = True) -> tuple[SimulatedSource, list
             sidecar.append({"image": image})
         sidecar.close()
     truth = np.array([[20.0, 1.0, 0.8, 1.9, 4.5, 1.5, 0.0]], np.float32)
-    np.savez(directory / demo.TRUTH_FILE, boxes=truth, counts=np.array([1, 0, 0]))
+    np.savez(directory / run_dir.TRUTH_FILE, boxes=truth, counts=np.array([1, 0, 0]))
     return source, images
 
 
@@ -165,8 +166,8 @@ def _finished_run(directory: Path, profile: str = "mini") -> None:
     known-answer fixture (a test of reuse and streaming, not of training)."""
     cfg = TrainConfig(profile=profile)
     directory.mkdir()
-    doc = demo._doc(cfg, load_profile(profile))
-    (directory / demo.DEMO_FILE).write_text(json.dumps(doc))
+    doc = run_dir.run_doc(cfg, load_profile(profile))
+    (directory / run_dir.DEMO_FILE).write_text(json.dumps(doc))
     (directory / "train").mkdir()
     (directory / "train" / "checkpoint.pt").write_bytes(b"(fixture: training is not run)")
     (directory / "train" / "metrics.json").write_text("{}")
@@ -175,7 +176,7 @@ def _finished_run(directory: Path, profile: str = "mini") -> None:
     # signed with the run's own demo key, as the demo's export stage signs: the demo runs
     # only a bundle signed by that key
     files = {n: (export / n).read_bytes() for n in ("model.onnx", "manifest.json", "channels.json")}
-    signer = SigningConfig(key=demo._signing_key(directory)).open()
+    signer = SigningConfig(key=run_dir.signing_key(directory)).open()
     (export / "signature.json").write_bytes(sign_bundle(signer, files, "mini"))
     _replay(directory / "replay")
 
@@ -269,13 +270,13 @@ def test_reuse_of_something_else_is_one_line(tmp_path: Path) -> None:
 def test_run_directory_of_another_profile_is_refused(tmp_path: Path) -> None:
     run = tmp_path / "run"
     run.mkdir()
-    doc = demo._doc(TrainConfig(profile="radial"), load_profile("radial"))
-    (run / demo.DEMO_FILE).write_text(json.dumps(doc))
+    doc = run_dir.run_doc(TrainConfig(profile="radial"), load_profile("radial"))
+    (run / run_dir.DEMO_FILE).write_text(json.dumps(doc))
     _one_line_error(_demo("--reuse", str(run)), "is a run of profile 'radial', not 'mini'")
     doc["profile"], doc["profile_hash"] = "mini", "0" * 16  # mini, but not today's mini
-    (run / demo.DEMO_FILE).write_text(json.dumps(doc))
+    (run / run_dir.DEMO_FILE).write_text(json.dumps(doc))
     _one_line_error(_demo("--reuse", str(run)), "the profile changed")
-    assert sorted(p.name for p in run.iterdir()) == [demo.DEMO_FILE]  # nothing written
+    assert sorted(p.name for p in run.iterdir()) == [run_dir.DEMO_FILE]  # nothing written
 
 
 def test_training_flags_with_reuse_and_a_used_out_are_refused(tmp_path: Path) -> None:

@@ -166,13 +166,13 @@ def test_the_demo_says_which_model_it_runs_and_prints_its_test_split_ap(
     profile = load_profile(DEFAULT_PROFILE)
     line = stages._stage_lines(config, profile)["training"]
     assert "the shipped model (R+C on mini, 10000 steps on 4000 frames, learned 3-Rx subset" in line
-    assert stages.ap_frames(config) == stages.SHIPPED_AP_FRAMES == 60
+    assert stages.ap_frames(config) == pretrained.SHIPPED_AP_FRAMES == 60
     trained = stages.DemoConfig(out=tmp_path / "t", train=cli_demo._train_config(
         cli_demo.build_parser().parse_args(["--train", "--n-test", "8"])))  # fmt: skip
     assert stages.ap_frames(trained) == 8 and "learned budget" in stages._stage_lines(
         trained, profile)["training"]  # fmt: skip
     pretrained.install_into(config.out / "train")
-    test = stages._shipped_test_ap(config.out)
+    test = pretrained.shipped_test_ap(config.out / "train")
     metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
     assert test is not None and test["ap3d"] == metrics["test"]["ap3d"] and test["n_frames"] == 600
     summary = {"design": stages.design_text(train), "n_r": 3, "rx": [0, 3, 5], "ap_onnx": None,
