@@ -163,7 +163,10 @@ class Sample:
     ``image`` uint8 (H, W, 3); ``lidar_points`` float32 (P, 4) x, y, z, intensity in the radar
     frame; ``lidar_grid`` float32 (C, n_angle, n_range) polar pillars; ``boxes`` float32 (M, 7)
     (x, y, z, w, l, h, yaw); ``velocity`` float32 (M,) radial velocity of each box centre
-    (m/s, positive = receding); ``source_frame`` the RADIal frame of the layout (-1 random);
+    relative to the radar (m/s, positive = receding: the Doppler the radar measures,
+    ``box_velocities``); ``ground_velocity`` float32 (M, 2) each car's velocity over ground
+    (vx, vy) in m/s on the radar frame's axes (x forward, y left; a parked car is (0, 0));
+    ``ego_speed_mps`` the radar's own speed along +x; ``source_frame`` the RADIal frame of the layout (-1 random);
     ``saturated`` how many ADC I/Q values clipped; ``ignore`` bool (M,) flags the boxes no
     sensor could observe (``observability``; the evaluation's DontCare), None where unknown
     (RADIal's labels).
@@ -180,6 +183,8 @@ class Sample:
     source_frame: int = -1
     saturated: int = 0
     ignore: npt.NDArray[np.bool_] | None = None
+    ground_velocity: npt.NDArray[np.float32] | None = None
+    ego_speed_mps: float = 0.0
 
 
 class SyntheticDataset:
@@ -336,10 +341,7 @@ class SyntheticDataset:
         scan, ignore = self._scan(scene, rng_lidar, extra[2])
         points = scan if "lidar" in cfg.modalities else np.zeros((0, 4), np.float32)
         grid = polar_pillars(points, p)
-        centre = scene.boxes[:, :3]
-        rel_v = scene.velocity - np.array([scene.ego_speed_mps, 0.0])  # (M, 2)
-        dist = np.maximum(np.linalg.norm(centre, axis=1), 1e-6)
-        v_r = np.einsum("mi,mi->m", centre[:, :2], rel_v) / dist  # (M,)
+        v_r = box_velocities(scene)  # (M,)
         return Sample(
             adc=adc,
             image=image,
@@ -352,4 +354,22 @@ class SyntheticDataset:
             source_frame=scene.source_frame,
             saturated=saturated,
             ignore=ignore,
+            ground_velocity=scene.velocity.astype(np.float32).reshape(-1, 2),
+            ego_speed_mps=float(scene.ego_speed_mps),
         )
+
+
+def box_velocities(scene: Scene) -> npt.NDArray[np.float64]:
+    """Radial velocity (M,) of each box centre relative to the radar, m/s, positive receding.
+
+    The centre's line of sight (its x, y over its 3D range, as ``propagation.radial_velocity``
+    takes it for each scatterer of the car) dotted with the car's velocity over ground less
+    the ego's, ``(ego_speed_mps, 0)``: the Doppler of the car's echo, f_d = 2 v_r / lambda
+    cycles per second, which the signal model (``hwconfig.physics``) puts at Doppler bin
+    ``v_r / profile.velocity_bin_mps``.
+    """
+    centre = scene.boxes[:, :3]
+    rel_v = scene.velocity - np.array([scene.ego_speed_mps, 0.0])  # (M, 2)
+    dist = np.maximum(np.linalg.norm(centre, axis=1), 1e-6)
+    v_r: npt.NDArray[np.float64] = np.einsum("mi,mi->m", centre[:, :2], rel_v) / dist  # (M,)
+    return v_r
