@@ -62,6 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tx-layout", type=int, default=0, help="heuristic Tx pool index 0..8")
     ap.add_argument("--tx-lam", type=float, default=5e-4, help="lambda of the Tx budget term")
     ap.add_argument("--width", type=int, default=16, help="detector feature width")
+    ap.add_argument(
+        "--velocity",
+        action="store_true",
+        help="velocity head: each box also regresses its velocity over ground (vx, vy)",
+    )
     ap.add_argument("--method", default="gap", choices=METHODS, help="DDM decoding")
     ap.add_argument("--data", default="synthetic", choices=DATA_SOURCES)
     ap.add_argument("--radial-root", default=None, help="RADIal download (with --data radial)")
@@ -172,7 +177,10 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     camera = CameraConfig()
     model = ModelConfig(
         detector=DetectorConfig(
-            stack=args.stack, width=args.width, image_size=(camera.height, camera.width)
+            stack=args.stack,
+            width=args.width,
+            image_size=(camera.height, camera.width),
+            velocity=args.velocity,
         ),
         mimo=mimo,
         frontend=FrontendConfig(method=args.method),

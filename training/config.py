@@ -147,11 +147,13 @@ class TrainConfig:
         return replace(self, **changes)
 
     def to_json(self) -> str:
-        """The config as JSON; a clear condition is left out, so a run's JSON (and the resume
-        check on it) is the one it had before conditions existed."""
+        """The config as JSON; a clear condition and an absent velocity head are left out, so
+        a run's JSON (and the resume check on it) is the one it had before they existed."""
         raw = asdict(self)
         if raw["data"]["condition"] == "clear":
             del raw["data"]["condition"]
+        if not raw["model"]["detector"]["velocity"]:  # as before the velocity head, likewise
+            del raw["model"]["detector"]["velocity"]
         return json.dumps(raw, sort_keys=True)
 
     @classmethod

@@ -11,6 +11,12 @@ then reads the cache (memory-mapped ``.npy``), so a sweep over n_R and layouts p
 On disk: ``DIR/{rd,image,lidar,heat,reg,regmask}.npy``, ``DIR/boxes.npz`` (concatenated boxes,
 their ignore flags and per-frame offsets) and ``DIR/meta.json`` (what made it, so a stale
 cache is never reused).
+
+Velocity labels (the velocity head's) are cached only for the runs that ask for them
+(``velocity=True``: ``DIR/vreg.npy``, its targets, and ``DIR/velocity.npz``, each box's
+velocity over ground and radial velocity, and each frame's ego speed), and the request is
+part of the cache's description: a cache is written once by one writer and never grows
+files afterwards, and every cache made without velocity keeps its key and its contents.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from deeperradar.hwconfig.errors import DataError
 from deeperradar.hwconfig.profile import Profile
 
 from .detector.grid import PolarGrid
-from .detector.targets import encode_targets
+from .detector.targets import encode_targets, encode_velocity_targets
 from .frontend import RadarFrontend
 
 log = logging.getLogger(__name__)
@@ -74,6 +80,10 @@ class FrameSet:
     boxes: list[np.ndarray]  # F x (M, 7) float32
     meta: dict[str, Any]
     ignore: list[np.ndarray] = field(default_factory=list)  # F x (M,) bool; [] = none flagged
+    vreg: np.ndarray | None = None  # (F, 2, A', N') velocity targets; None: no velocity labels
+    velocity: list[np.ndarray] | None = None  # F x (M, 2) float32 velocity over ground, m/s
+    radial: list[np.ndarray] | None = None  # F x (M,) float32 radial velocity (Doppler), m/s
+    ego_speed: np.ndarray | None = None  # (F,) float32 the radar's speed along +x, m/s
 
     def __post_init__(self) -> None:
         if not self.ignore and self.boxes:
@@ -111,11 +121,31 @@ def fingerprint(sample: FrameSample) -> str:
     return h.hexdigest()[:16]
 
 
+def velocity_of(sample: FrameSample) -> tuple[np.ndarray, np.ndarray, float]:
+    """A sample's velocity labels: over ground (M, 2), radial (M,) float32 and the ego speed;
+    a DataError for data without them (RADIal's recordings have no 2D velocity)."""
+    ground = getattr(sample, "ground_velocity", None)
+    n = len(np.asarray(sample.boxes).reshape(-1, 7))
+    if ground is None:
+        raise DataError("the velocity head needs frames with velocity labels (the simulator's)")
+    g = np.asarray(ground, np.float32).reshape(-1, 2)
+    radial = np.asarray(getattr(sample, "velocity", np.zeros(0)), np.float32).reshape(-1)
+    if len(g) != n or len(radial) != n:
+        raise DataError(f"{len(g)} velocities and {len(radial)} radial ones for {n} boxes")
+    return g, radial, float(getattr(sample, "ego_speed_mps", 0.0))
+
+
 def _compute(
-    dataset: FrameDataset, indices: Sequence[int], profile: Profile, grid: PolarGrid
+    dataset: FrameDataset,
+    indices: Sequence[int],
+    profile: Profile,
+    grid: PolarGrid,
+    velocity: bool = False,
 ) -> dict[str, Any]:
     frontend = RadarFrontend(profile)
-    out: dict[str, list[Any]] = {k: [] for k in ("rd", "image", "lidar", "heat", "reg", "regmask")}
+    names = ["rd", "image", "lidar", "heat", "reg", "regmask"] + (["vreg"] if velocity else [])
+    out: dict[str, list[Any]] = {k: [] for k in names}
+    vel: dict[str, list[Any]] = {"velocity": [], "radial": [], "ego_speed": []}
     boxes: list[np.ndarray] = []
     ignore: list[np.ndarray] = []
     n_flagged = 0  # samples that carried flags
@@ -134,10 +164,16 @@ def _compute(
             flags = ignore_of(s)
             n_flagged += flags is not None
             ignore.append(np.zeros(len(boxes[-1]), bool) if flags is None else flags)
+            if velocity:
+                for key, value in zip(vel, velocity_of(s), strict=True):
+                    vel[key].append(value)
+                out["vreg"].append(encode_velocity_targets(s.boxes, vel["velocity"][-1], grid))
     stacked: dict[str, Any] = {k: np.stack(v) for k, v in out.items()}
     stacked["boxes"] = boxes
     stacked["ignore"] = ignore
     stacked["n_flagged"] = n_flagged
+    if velocity:
+        stacked.update(vel)
     return stacked
 
 
@@ -153,6 +189,14 @@ def _write(directory: Path, arrays: dict[str, Any], meta: dict[str, Any]) -> Non
         flat = np.concatenate(boxes) if boxes else np.zeros((0, 7), np.float32)
         flags = np.concatenate(arrays["ignore"]) if boxes else np.zeros(0, bool)
         np.savez(tmp / "boxes.npz", boxes=flat.reshape(-1, 7), offsets=offsets, ignore=flags)
+        if "vreg" in arrays:
+            np.save(tmp / "vreg.npy", arrays["vreg"])
+            np.savez(
+                tmp / "velocity.npz",
+                velocity=np.concatenate(arrays["velocity"] + [np.zeros((0, 2), np.float32)]),
+                radial=np.concatenate(arrays["radial"] + [np.zeros(0, np.float32)]),
+                ego_speed=np.asarray(arrays["ego_speed"], np.float32),
+            )
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1, default=str))
         if directory.exists():
             shutil.rmtree(directory)
@@ -177,9 +221,29 @@ def load_frames(directory: Path) -> FrameSet:
     if flags.shape != (len(flat),) or flags.dtype != np.bool_:
         raise DataError(f"frame cache {directory}: {flags.shape} ignore flags, {len(flat)} boxes")
     spans = [slice(offsets[i], offsets[i + 1]) for i in range(len(offsets) - 1)]
+    vel = _load_velocity(directory, spans) if (directory / "vreg.npy").exists() else {}
     return FrameSet(
-        boxes=[flat[s] for s in spans], meta=meta, ignore=[flags[s] for s in spans], **arrays
+        boxes=[flat[s] for s in spans], meta=meta, ignore=[flags[s] for s in spans], **arrays, **vel
     )
+
+
+def _load_velocity(directory: Path, spans: list[slice]) -> dict[str, Any]:
+    """The velocity labels of a cache made with ``velocity=True``."""
+    try:
+        vreg = np.load(directory / "vreg.npy", mmap_mode="r")
+        with np.load(directory / "velocity.npz") as z:
+            ground, radial, ego = z["velocity"], z["radial"], z["ego_speed"]
+    except (OSError, ValueError, KeyError) as err:
+        raise DataError(f"frame cache {directory}: velocity labels unreadable: {err}") from err
+    n_box = spans[-1].stop if spans else 0
+    if ground.shape != (n_box, 2) or radial.shape != (n_box,) or ego.shape != (len(spans),):
+        raise DataError(f"frame cache {directory}: velocity labels do not match its boxes")
+    return {
+        "vreg": vreg,
+        "velocity": [ground[s] for s in spans],
+        "radial": [radial[s] for s in spans],
+        "ego_speed": ego,
+    }
 
 
 def build_frames(
@@ -189,6 +253,7 @@ def build_frames(
     description: dict[str, Any],
     cache_dir: Path | None,
     workers: int = 1,
+    velocity: bool = False,
 ) -> FrameSet:
     """The frame set of ``dataset``, from ``cache_dir`` when a matching cache exists.
 
@@ -196,6 +261,8 @@ def build_frames(
     together with a fingerprint of the first frame (its ADC, image and boxes), so a changed
     simulator or dataset with the same settings never reuses stale frames.
     ``workers`` > 1 simulates in that many processes (the simulator is numpy, single-threaded).
+    ``velocity``: also the velocity labels (named in the description, so in the key, only
+    then: every cache without them keeps its key).
     """
     if len(dataset) == 0:
         raise DataError("the dataset has no frames")
@@ -205,6 +272,9 @@ def build_frames(
         "fingerprint": fingerprint(first),
         "ignore_flags": ignore_of(first) is not None,  # False: the data has none (RADIal)
     }
+    if velocity:
+        velocity_of(first)  # data without velocity labels fails here, before any simulation
+        description["velocity"] = True
     key = cache_key(description)
     meta = {"key": key, "n_frames": len(dataset), **description}
     if cache_dir is not None:
@@ -217,16 +287,17 @@ def build_frames(
                     directory, len(frames), _size_text(directory),
                 )  # fmt: skip
                 return frames
-    parts = _simulate(dataset, profile, grid, workers)
-    arrays: dict[str, Any] = {
-        k: np.concatenate([p[k] for p in parts])
-        for k in ("rd", "image", "lidar", "heat", "reg", "regmask")
-    }
-    arrays["boxes"] = [b for p in parts for b in p["boxes"]]
-    arrays["ignore"] = [f for p in parts for f in p["ignore"]]
+    parts = _simulate(dataset, profile, grid, workers, velocity)
+    stacked = ["rd", "image", "lidar", "heat", "reg", "regmask"] + (["vreg"] if velocity else [])
+    arrays: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in stacked}
+    listed = ["boxes", "ignore"] + (["velocity", "radial", "ego_speed"] if velocity else [])
+    for k in listed:
+        arrays[k] = [b for p in parts for b in p[k]]
     if sum(p["n_flagged"] for p in parts) not in (0, len(dataset)):
         raise DataError("some frames carry ignore flags and others do not")
     if cache_dir is None:
+        if velocity:
+            arrays["ego_speed"] = np.asarray(arrays["ego_speed"], np.float32)
         return FrameSet(meta=meta, **arrays)
     directory = cache_dir / f"frames-{key}"
     _write(directory, arrays, meta)
@@ -241,7 +312,7 @@ PROGRESS_CHUNK = 16
 
 
 def _simulate(
-    dataset: FrameDataset, profile: Profile, grid: PolarGrid, workers: int
+    dataset: FrameDataset, profile: Profile, grid: PolarGrid, workers: int, velocity: bool
 ) -> list[dict[str, Any]]:
     """Compute every frame in chunks (in ``workers`` processes when > 1), logging progress."""
     n = len(dataset)
@@ -259,18 +330,18 @@ def _simulate(
         return part
 
     if workers <= 1 or len(chunks) == 1:
-        return [report(_compute(dataset, c, profile, grid)) for c in chunks]
+        return [report(_compute(dataset, c, profile, grid, velocity)) for c in chunks]
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")  # a fork after torch started its threads can hang
     # Workers ignore the terminal's SIGINT: the parent's KeyboardInterrupt ends the pool,
     # and no worker prints a traceback of its own.
     with ctx.Pool(min(workers, len(chunks)), initializer=_ignore_sigint) as pool:
-        tasks = [(dataset, c, profile, grid) for c in chunks]
+        tasks = [(dataset, c, profile, grid, velocity) for c in chunks]
         return [report(p) for p in pool.imap(_compute_task, tasks)]
 
 
-def _compute_task(task: tuple[Any, Sequence[int], Profile, PolarGrid]) -> dict[str, Any]:
+def _compute_task(task: tuple[Any, Sequence[int], Profile, PolarGrid, bool]) -> dict[str, Any]:
     return _compute(*task)
 
 

@@ -304,7 +304,13 @@ def _step(
     heat, reg, budget = run.step_module(b["rd"], b["image"], b["lidar"], ra)
     if b["heat"] is None or b["reg"] is None or b["regmask"] is None:
         raise ConfigError("training frames carry no heat-map or box targets")
-    terms = {"focal": focal_sum(heat, b["heat"]), "l1": l1_sum(reg, b["reg"], b["regmask"])}
+    n_box = b["reg"].shape[1]  # 8: the velocity head's channels follow
+    terms = {"focal": focal_sum(heat, b["heat"])}
+    terms["l1"] = l1_sum(reg[:, :n_box], b["reg"], b["regmask"])
+    if model.config.detector.velocity:
+        if b["vreg"] is None:
+            raise ConfigError("the velocity head needs frames with velocity labels")
+        terms["l1_vel"] = l1_sum(reg[:, n_box:], b["vreg"], b["regmask"])
     # DDP averages gradients over ranks: scale the local share so the sum is the global loss.
     task = total_loss(terms, n_pos, config.reg_weight) * ctx.world
     in_budget = any(d.config.mode == "budget" for d in designs(model))
@@ -329,10 +335,10 @@ def _log_step(
 ) -> None:
     """One metrics.jsonl record: the global loss, the design's state and its agreement."""
     # Each rank's share of the global loss, its focal and L1 sums: summed over ranks.
-    vals = all_reduce_sum(
-        torch.stack([task.detach() / ctx.world, terms["focal"].detach(), terms["l1"].detach()]),
-        ctx,
-    )
+    parts = [task.detach() / ctx.world, terms["focal"].detach(), terms["l1"].detach()]
+    if "l1_vel" in terms:
+        parts.append(terms["l1_vel"].detach())
+    vals = all_reduce_sum(torch.stack(parts), ctx)
     if not ctx.is_main:
         return
     model = run.model
@@ -349,6 +355,8 @@ def _log_step(
         "elapsed_s": elapsed,
         "ra_cached": run.ra_cache is not None and fixed_masks(model) is not None,
     }
+    if len(vals) > 3:  # the velocity head's L1 sum over the global batch
+        rec["l1_vel"] = float(vals[3])
     if model.mimo.learned:
         rec["agree"] = sample_agreement(model.mimo)
     if model.mimo_tx is not None:

@@ -9,7 +9,7 @@ import torch
 
 from deeperradar.hwconfig.errors import DataError
 
-from .eval.ap import evaluate
+from .eval.ap import PRED_DIM, evaluate
 from .frames import FrameSet
 from .model import DeeperRadarModel
 from .selection import to_tensors
@@ -19,7 +19,8 @@ from .selection import to_tensors
 def predict(
     model: DeeperRadarModel, frames: FrameSet, batch_size: int = 16, device: str = "cpu"
 ) -> list[np.ndarray]:
-    """Deploy-time predictions (hard masks) per frame: a list of (K, 8) arrays.
+    """Deploy-time predictions (hard masks) per frame: a list of (K, 8) arrays, (K, 10) with
+    the velocity head (vx, vy last).
 
     Frames simulated with only some Tx transmitting (``frames.meta["tx"]``, what a deployed
     radar delivers) are decoded as the radar's runtime decodes them (the gap of the silent
@@ -72,8 +73,9 @@ def evaluate_model(
     (``ignore_flags``: False for RADIal's recordings, whose flags are all False).
     """
     preds = predict(model, frames, device=device)
+    boxes = [p[:, :PRED_DIM] for p in preds]  # the AP's columns (velocity apart)
     metrics = evaluate(
-        preds, frames.boxes, protocol=protocol, ignore=frames.ignore, ignored=ignored
+        boxes, frames.boxes, protocol=protocol, ignore=frames.ignore, ignored=ignored
     )
     metrics["ignore_flags"] = bool(frames.meta.get("ignore_flags", False))
     return metrics, preds

@@ -118,7 +118,8 @@ def frames_for(
     if config.data.condition != CLEAR_NAME:
         description["condition"] = repr(condition(config.data.condition))
     grid = PolarGrid.for_profile(profile, config.model.detector.bev_stride)
-    return build_frames(ds, profile, grid, description, cache_dir, workers)
+    velocity = config.model.detector.velocity  # its labels: cached, and keyed, only if asked
+    return build_frames(ds, profile, grid, description, cache_dir, workers, velocity)
 
 
 def data_description(config: TrainConfig) -> dict[str, Any]:
@@ -172,4 +173,5 @@ def to_tensors(
         "heat": t(frames.heat)[:, None],
         "reg": t(frames.reg),
         "regmask": t(frames.regmask),
+        "vreg": t(frames.vreg) if det.velocity and frames.vreg is not None else None,
     }

@@ -166,7 +166,8 @@ class Sample:
     relative to the radar (m/s, positive = receding: the Doppler the radar measures,
     ``box_velocities``); ``ground_velocity`` float32 (M, 2) each car's velocity over ground
     (vx, vy) in m/s on the radar frame's axes (x forward, y left; a parked car is (0, 0));
-    ``ego_speed_mps`` the radar's own speed along +x; ``source_frame`` the RADIal frame of the layout (-1 random);
+    ``ego_speed_mps`` the radar's own speed along +x; ``source_frame`` the RADIal frame of
+    the layout (-1 random);
     ``saturated`` how many ADC I/Q values clipped; ``ignore`` bool (M,) flags the boxes no
     sensor could observe (``observability``; the evaluation's DontCare), None where unknown
     (RADIal's labels).

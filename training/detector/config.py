@@ -25,7 +25,9 @@ class DetectorConfig:
     ``bev_stride`` divides the profile's (azimuth, range) grid into the polar BEV grid the
     queries live on; ``width`` is the feature width everywhere; ``top_k`` the fixed number of
     decoded boxes; ``floor_db`` the bottom of the fixed dB window of the radar map (the ceiling
-    comes from the profile, see ``training.recon.data_range``).
+    comes from the profile, see ``training.recon.data_range``). ``velocity`` adds the velocity
+    head: each box also carries its velocity over ground (vx, vy), boxes (B, K, 10) (off: the
+    model of every checkpoint made before it, boxes (B, K, 8)).
     """
 
     stack: str = "R+C"
@@ -37,6 +39,7 @@ class DetectorConfig:
     floor_db: float = 0.0
     image_size: tuple[int, int] = (128, 256)  # (H, W) the camera branch expects
     lidar_channels: int = 4
+    velocity: bool = False
 
     def __post_init__(self) -> None:
         stack_sensors(self.stack)

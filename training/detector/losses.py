@@ -27,7 +27,10 @@ def l1_sum(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
 
 
 def total_loss(terms: dict[str, Tensor], n_pos: Tensor | float, reg_weight: float) -> Tensor:
-    """(focal + reg_weight * L1) / n_pos, with n_pos the global number of centres (>= 1)."""
+    """(focal + reg_weight * L1) / n_pos, with n_pos the global number of centres (>= 1);
+    with the velocity head its L1 (``terms["l1_vel"]``) joins the box L1, one weight for
+    both: its channels are in units of ``VELOCITY_SCALE_MPS``, near the box channels' scale."""
     norm = torch.clamp(torch.as_tensor(n_pos, dtype=terms["focal"].dtype), min=1.0)
-    out: Tensor = (terms["focal"] + reg_weight * terms["l1"]) / norm
+    l1 = terms["l1"] + terms["l1_vel"] if "l1_vel" in terms else terms["l1"]
+    out: Tensor = (terms["focal"] + reg_weight * l1) / norm
     return out

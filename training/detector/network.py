@@ -73,7 +73,7 @@ class FusionDetector(nn.Module):
             assert isinstance(layer, FusionLayer)
             if layer.radar is not None:
                 layer.radar.rel_bias.data = -0.5 * (d / 2.0) ** 2
-        self.head = PolarHead(c, cfg.decoder_depth)
+        self.head = PolarHead(c, cfg.decoder_depth, cfg.velocity)
 
     # ------------------------------------------------------------------ branches
     def image_columns(self, image: Tensor) -> Tensor:
@@ -120,7 +120,8 @@ class FusionDetector(nn.Module):
         return heat, reg
 
     def decode(self, heat: Tensor, reg: Tensor) -> Tensor:
-        """(B, 1, A', N'), (B, 8, A', N') -> boxes (B, K, 8): score, x, y, z, w, l, h, yaw."""
+        """(B, 1, A', N'), (B, 8, A', N') -> boxes (B, K, 8): score, x, y, z, w, l, h, yaw;
+        with the velocity head (B, 10, A', N') -> (B, K, 10), then vx, vy over ground."""
         return decode_boxes(
             heat,
             reg,
