@@ -3,7 +3,9 @@
 Evaluates the deploy-time model (the design module's hard mask) on the frames the checkpoint's
 own data config describes; ``--dump-preds`` writes one JSON line per frame with predictions,
 ground truth in the radar frame and its ignore flags, so anyone can recompute the AP under
-either protocol (``training.eval.preds.ap_from_dump``). Cars that no sensor could observe
+either protocol (``training.eval.preds.ap_from_dump``); a model with the velocity head adds
+its velocity metrics (``training.eval.velocity``) to the JSON and the velocities to the dump
+(``velocity_from_dump``). Cars that no sensor could observe
 (``Sample.ignore``) are scored as KITTI's DontCare by default; ``--ignored miss`` is the
 earlier protocol, where every car counts. RADIal's recordings carry no flags (all False).
 
@@ -22,6 +24,7 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -30,7 +33,7 @@ from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fai
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .choices import CONDITIONS
-from .eval.ap import IGNORE_MODES, PROTOCOLS
+from .eval.ap import IGNORE_MODES, PRED_DIM, PROTOCOLS
 from .eval.preds import FramePredictions, write_predictions
 
 PROG = "deeperradar-eval"
@@ -119,20 +122,30 @@ def _evaluate(args: argparse.Namespace) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(metrics, indent=1))
         if args.dump_preds is not None:
-            write_predictions(
-                args.dump_preds,
-                (
-                    FramePredictions(i, p, g, ig)
-                    for i, (p, g, ig) in enumerate(
-                        zip(preds, frames.boxes, frames.ignore, strict=True)
-                    )
-                ),
-            )
+            write_predictions(args.dump_preds, _dump_frames(preds, frames))
     except OSError as err:
         return fail(PROG, err)
     keys = ("ap3d", "ap3d_0_50", "ap3d_50_100", "apbev", "ignored", "n_ignored")
-    print(json.dumps({k: metrics[k] for k in keys}))
+    summary = {k: metrics[k] for k in keys}
+    if "velocity" in metrics:
+        summary["velocity"] = {k: metrics["velocity"][k] for k in VELOCITY_SUMMARY}
+    print(json.dumps(summary))
     return 0
+
+
+VELOCITY_SUMMARY = ("ap3d_vel", "err2d_median", "err2d_p90", "err_radial_median", "err_radial_p90")
+
+
+def _dump_frames(preds: list[Any], frames: Any) -> Iterator[FramePredictions]:
+    """The dump's lines: boxes (8 columns), with the velocities where the model has them."""
+    from .predict import velocity_truth
+
+    truth = velocity_truth(frames)
+    for i, (p, g, ig) in enumerate(zip(preds, frames.boxes, frames.ignore, strict=True)):
+        if p.shape[1] > PRED_DIM and truth is not None:
+            yield FramePredictions(i, p[:, :PRED_DIM], g, ig, p[:, PRED_DIM:], truth[i])
+        else:
+            yield FramePredictions(i, p[:, :PRED_DIM], g, ig)
 
 
 def uses_tx_subset(model: Any, tx_frames: str) -> bool:

@@ -10,6 +10,7 @@ import torch
 from deeperradar.hwconfig.errors import DataError
 
 from .eval.ap import PRED_DIM, evaluate
+from .eval.velocity import VelocityTruth, velocity_metrics
 from .frames import FrameSet
 from .model import DeeperRadarModel
 from .selection import to_tensors
@@ -70,7 +71,9 @@ def evaluate_model(
     under ``ignored="dontcare"``; ``"miss"`` is the earlier protocol (every car counts). The
     metrics name the protocol (``ignored``), the flagged cars per band (``n_ignored``,
     ``n_ignored_0_50``, ``n_ignored_50_100``) and whether the data had flags at all
-    (``ignore_flags``: False for RADIal's recordings, whose flags are all False).
+    (``ignore_flags``: False for RADIal's recordings, whose flags are all False). A model
+    with the velocity head, on frames with velocity labels, adds ``velocity``
+    (``training.eval.velocity.velocity_metrics``: errors on true positives, velocity AP).
     """
     preds = predict(model, frames, device=device)
     boxes = [p[:, :PRED_DIM] for p in preds]  # the AP's columns (velocity apart)
@@ -78,4 +81,18 @@ def evaluate_model(
         boxes, frames.boxes, protocol=protocol, ignore=frames.ignore, ignored=ignored
     )
     metrics["ignore_flags"] = bool(frames.meta.get("ignore_flags", False))
+    truth = velocity_truth(frames)
+    if model.config.detector.velocity and truth is not None:
+        ignore = frames.ignore if ignored == "dontcare" else None
+        metrics["velocity"] = velocity_metrics(preds, frames.boxes, truth, ignore=ignore)
     return metrics, preds
+
+
+def velocity_truth(frames: FrameSet) -> list[VelocityTruth] | None:
+    """The frames' velocity labels per frame (None: frames cached without them)."""
+    if frames.velocity is None or frames.radial is None or frames.ego_speed is None:
+        return None
+    return [
+        VelocityTruth(g, r, float(e))
+        for g, r, e in zip(frames.velocity, frames.radial, frames.ego_speed, strict=True)
+    ]
