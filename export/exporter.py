@@ -70,7 +70,7 @@ from .onnx_io import (
 from .quantize import quantize_int8
 from .select import RxChoice, TxChoice, choose_rx, choose_tx
 from .signing import SigningConfig, sign_bundle
-from .verify import AP_TOL, ap_gap, ap_summary, compare_boxes, session
+from .verify import AP_TOL, ap_columns, ap_gap, ap_summary, compare_boxes, session
 
 log = logging.getLogger(__name__)
 
@@ -216,7 +216,7 @@ def build_manifest(
         channels,
         steering_for(p, channels),
         _inputs(deploy),
-        (boxes_output(ckpt.model.config.detector.top_k),),
+        (boxes_output(ckpt.model.config.detector.top_k, ckpt.model.config.detector.velocity),),
         OnnxFile(ONNX_FILE, sha256, opset),
         precision=precision,
         source=_plain(_source(ckpt)),
@@ -247,7 +247,7 @@ def _quantize_and_gate(
     check_deploy_graph(final, deploy)
     q_sess = session(to_bytes(final), config.threads)
     q_boxes = _run(q_sess, feeds)
-    ap_q = ap_summary(evaluate(q_boxes, gts))
+    ap_q = ap_summary(evaluate(ap_columns(q_boxes), gts))
     gate = int8_agreement(q_boxes, fp32_boxes, ap_q, fp32_metrics["ap_onnx_fp32"], config.int8_gate)
     if not gate.ok():
         raise ExportError(
@@ -319,8 +319,8 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
             + "; ".join(agreement.failures())
         )
     gts = [f.boxes for f in frames]
-    ap_torch = ap_summary(evaluate(torch_boxes, gts))
-    ap_onnx = ap_summary(evaluate(onnx_boxes, gts))
+    ap_torch = ap_summary(evaluate(ap_columns(torch_boxes), gts))
+    ap_onnx = ap_summary(evaluate(ap_columns(onnx_boxes), gts))
     gap = ap_gap(ap_onnx, ap_torch)
     if gap > AP_TOL:
         raise ExportError(

@@ -131,7 +131,7 @@ def pair_visible(
     if len(ref) == 0 or len(cand) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     centre = np.linalg.norm(ref[:, None, 1:4] - cand[None, :, 1:4], axis=-1)  # (N, M)
-    near = (iou_bev(ref[:, 1:], cand[:, 1:]) >= gate.match_iou) | (centre <= gate.centre_tol_m)
+    near = (iou_bev(ref[:, 1:8], cand[:, 1:8]) >= gate.match_iou) | (centre <= gate.centre_tol_m)
     rows, cols = linear_sum_assignment(np.where(near, centre, _FAR))
     keep = near[rows, cols]
     return rows[keep], cols[keep]

@@ -3,7 +3,8 @@
 Each frame's boxes (score, x, y, z, w, l, h, yaw) are paired one to one (a minimum-cost
 assignment, ``scipy.optimize.linear_sum_assignment``), so two copies of one box cannot both
 stand for it and a box the other side lost is found. A pair agrees when every field is within
-its tolerance: score, centre distance (x, y, z), each size (w, l, h) and yaw as an angle. The
+its tolerance: score, centre distance (x, y, z), each size (w, l, h), yaw as an angle and,
+for a model with the velocity head (boxes of 10 columns), the velocity (vx, vy). The
 decoder's yaw is a heading (``atan2`` of the regressed sin/cos, wrapped to (-pi, pi]): a box
 turned by pi is another heading, so yaw is compared modulo 2 pi and no finer.
 
@@ -31,8 +32,12 @@ SCORE_TOL = 1e-4  # |score_onnx - score_torch|
 CENTRE_TOL_M = 0.01  # box centre distance (x, y, z), metres
 SIZE_TOL_M = 0.01  # each of w, l, h, metres
 YAW_TOL_RAD = 1e-3  # heading, as an angle (modulo 2 pi)
+# |v_onnx - v_torch|, m/s: the velocity is 10 m/s times a regressed channel (the sizes'
+# exp(log size) of a few metres scale it alike), so it holds the size's tolerance
+VELOCITY_TOL_MPS = 0.01
 AP_TOL = 0.1  # AP points (percent), exported vs PyTorch
 BOX_FIELDS = 8  # score, x, y, z, w, l, h, yaw
+VELOCITY_BOX_FIELDS = 10  # ... yaw, vx, vy
 _NO_PAIR = 1e9  # cost of leaving a box unpaired (any real pair costs less)
 
 
@@ -53,9 +58,12 @@ class BoxTolerance:
     centre_m: float = CENTRE_TOL_M
     size_m: float = SIZE_TOL_M
     yaw_rad: float = YAW_TOL_RAD
+    velocity_mps: float = VELOCITY_TOL_MPS
 
-    def as_array(self) -> np.ndarray:
-        return np.array([self.score, self.centre_m, self.size_m, self.yaw_rad])  # (4,)
+    def as_array(self, velocity: bool = False) -> np.ndarray:
+        """The tolerances (4,) of score, centre, size, yaw; (5,) with the velocity's."""
+        fields = [self.score, self.centre_m, self.size_m, self.yaw_rad]
+        return np.array(fields + [self.velocity_mps] if velocity else fields)
 
 
 @dataclass(frozen=True)
@@ -72,17 +80,20 @@ class Agreement:
     at_cut: int  # pairs excused as near-ties at the top-K cut
     swapped: int  # pairs matched out of score order (near-equal scores)
     tol: BoxTolerance = BoxTolerance()  # what the pairs were held to
+    max_velocity_diff_mps: float | None = None  # boxes with velocity only
 
     def failures(self) -> list[str]:
         """What exceeds the tolerance, one phrase each; empty when the two sides agree."""
         t = self.tol
         out = []
-        checks = (
+        checks = [
             ("score", self.max_score_diff, t.score, ""),
             ("centre", self.max_centre_diff_m, t.centre_m, " m"),
             ("size", self.max_size_diff_m, t.size_m, " m"),
             ("yaw", self.max_yaw_diff_rad, t.yaw_rad, " rad"),
-        )
+        ]
+        if self.max_velocity_diff_mps is not None:
+            checks.append(("velocity", self.max_velocity_diff_mps, t.velocity_mps, " m/s"))
         for name, value, allowed, unit in checks:
             if not value <= allowed:  # NaN fails too
                 out.append(f"max {name} diff {value:.3g}{unit} (allowed {allowed:g}{unit})")
@@ -94,7 +105,10 @@ class Agreement:
         return not self.failures()
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        if self.max_velocity_diff_mps is None:  # the record of an export without velocity
+            del out["max_velocity_diff_mps"], out["tol"]["velocity_mps"]
+        return out
 
 
 def yaw_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -104,39 +118,57 @@ def yaw_diff(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def field_diffs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Boxes a (N, 8) and b (M, 8) -> (N, M, 4): |score|, centre distance, max |size|, |yaw|."""
+    """Boxes a (N, 8) and b (M, 8) -> (N, M, 4): |score|, centre distance, max |size|, |yaw|;
+    boxes of 10 columns -> (N, M, 5), then |v_a - v_b|."""
     score = np.abs(a[:, None, 0] - b[None, :, 0])  # (N, M)
     centre = np.linalg.norm(a[:, None, 1:4] - b[None, :, 1:4], axis=-1)  # (N, M)
     size = np.abs(a[:, None, 4:7] - b[None, :, 4:7]).max(axis=-1)  # (N, M)
     yaw = yaw_diff(a[:, None, 7], b[None, :, 7])  # (N, M)
-    return np.stack([score, centre, size, yaw], axis=-1)
+    diffs = [score, centre, size, yaw]
+    if a.shape[1] == VELOCITY_BOX_FIELDS:
+        diffs.append(np.linalg.norm(a[:, None, 8:10] - b[None, :, 8:10], axis=-1))  # (N, M)
+    return np.stack(diffs, axis=-1)
 
 
 def pair_boxes(a: np.ndarray, b: np.ndarray, tol: BoxTolerance) -> tuple[np.ndarray, np.ndarray]:
     """One-to-one pairs (rows of a, rows of b) of least total cost, cost = worst diff / tol."""
     if len(a) == 0 or len(b) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    cost = (field_diffs(a, b) / tol.as_array()).max(axis=-1)  # (N, M)
+    velocity = a.shape[1] == VELOCITY_BOX_FIELDS
+    cost = (field_diffs(a, b) / tol.as_array(velocity)).max(axis=-1)  # (N, M)
     cost = np.where(np.isfinite(cost), np.minimum(cost, _NO_PAIR), _NO_PAIR)
     rows, cols = linear_sum_assignment(cost)
     return rows, cols
 
 
-def _check_frames(ours: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> None:
+def _check_frames(ours: Sequence[np.ndarray], ref: Sequence[np.ndarray]) -> bool:
+    """Whether the boxes carry velocity (10 columns on both sides; 8: none)."""
     if len(ours) != len(ref) or not ours:
         raise ExportError(f"need the same, non-zero number of frames, got {len(ours)}, {len(ref)}")
+    width = ref[0].shape[1] if ref[0].ndim == 2 else -1
     for a, b in zip(ours, ref, strict=True):
-        if a.ndim != 2 or b.ndim != 2 or a.shape[1] != BOX_FIELDS or b.shape[1] != BOX_FIELDS:
-            raise ExportError(f"boxes must be (K, 8) on both sides, got {a.shape}, {b.shape}")
+        if (
+            a.ndim != 2
+            or b.ndim != 2
+            or width not in (BOX_FIELDS, VELOCITY_BOX_FIELDS)
+            or a.shape[1] != width
+            or b.shape[1] != width
+        ):
+            raise ExportError(
+                f"boxes must be (K, 8) or (K, 10) alike on both sides, got {a.shape}, {b.shape}"
+            )
+    return width == VELOCITY_BOX_FIELDS
 
 
 def compare_boxes(
     ours: Sequence[np.ndarray], ref: Sequence[np.ndarray], tol: BoxTolerance | None = None
 ) -> Agreement:
-    """Compare per-frame (K, 8) boxes ``ours`` with ``ref`` (score, x, y, z, w, l, h, yaw)."""
+    """Compare per-frame (K, 8) boxes ``ours`` with ``ref`` (score, x, y, z, w, l, h, yaw),
+    or (K, 10) boxes with their velocity (vx, vy) too."""
     t = tol or BoxTolerance()
-    _check_frames(ours, ref)
-    worst = np.zeros(4)  # score, centre, size, yaw over the pairs that count
+    velocity = _check_frames(ours, ref)
+    allowed = t.as_array(velocity)
+    worst = np.zeros(len(allowed))  # score, centre, size, yaw (, velocity) over the pairs
     unmatched = at_cut = swapped = n_ref = 0
     for a_raw, b_raw in zip(ours, ref, strict=True):
         a = a_raw[np.argsort(-a_raw[:, 0], kind="stable")].astype(np.float64)
@@ -146,9 +178,9 @@ def compare_boxes(
         unmatched += len(a) + len(b) - 2 * len(rows)
         cut = max(a[:, 0].min(), b[:, 0].min()) + t.score if len(a) and len(b) else -np.inf
         for i, j in zip(rows, cols, strict=True):
-            d = field_diffs(a[i : i + 1], b[j : j + 1])[0, 0]  # (4,)
+            d = field_diffs(a[i : i + 1], b[j : j + 1])[0, 0]  # (4,) or (5,)
             d = np.where(np.isfinite(d), d, np.inf)  # a NaN field fails, never passes
-            if np.all(d <= t.as_array()):
+            if np.all(d <= allowed):
                 swapped += int(i != j)
             elif len(a) == len(b) and d[1] > t.centre_m and a[i, 0] <= cut and b[j, 0] <= cut:
                 at_cut += 1  # two different boxes at the cut: a near-tie chose
@@ -156,8 +188,14 @@ def compare_boxes(
             else:
                 unmatched += 2
             worst = np.maximum(worst, d)
-    s, c, z, y = (float(v) for v in worst)
-    return Agreement(len(ours), n_ref, s, c, z, y, unmatched, at_cut, swapped, t)
+    s, c, z, y = (float(v) for v in worst[:4])
+    v = float(worst[4]) if velocity else None
+    return Agreement(len(ours), n_ref, s, c, z, y, unmatched, at_cut, swapped, t, v)
+
+
+def ap_columns(boxes: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Per-frame boxes as the AP reads them: the first 8 columns (velocity apart)."""
+    return [b[:, :BOX_FIELDS] for b in boxes]
 
 
 def ap_summary(metrics: dict[str, Any]) -> dict[str, float | None]:

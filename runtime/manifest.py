@@ -24,7 +24,10 @@ is version 2 without ``"tx"``)::
 
 ``radar_adc`` is the ``hwconfig.adc`` wire layout (chirp, rx, sample, I/Q) of the active Rx
 exactly as reassembled, with no batch axis; ``image`` is present iff the stack has C,
-``lidar_grid`` iff it has L. ``tx`` repeats the channels' Tx set at a glance with what it
+``lidar_grid`` iff it has L. ``boxes`` of a model with the velocity head are [K, 10], columns
+``VELOCITY_BOX_COLUMNS`` (then ``"vx", "vy"``: each box's velocity over ground, m/s, on the
+radar frame's axes); the columns name the layout, so a manifest from before reads as it was.
+``tx`` repeats the channels' Tx set at a glance with what it
 implies: the virtual array n_T * n_R the graph beamforms over (the steering's column count)
 and the unambiguous radial velocity of its DDM code (``hwconfig.ddm_code.max_velocity_mps``),
 which `check_profile` recomputes from the profile. ``n_r`` is the kept receivers' count n_R
@@ -61,6 +64,8 @@ READABLE_SCHEMAS = (1, 2, 3)
 STACKS = ("R", "C", "L", "R+C", "R+L", "R+C+L")
 PRECISIONS = ("fp32", "int8")
 BOX_COLUMNS = ("score", "x", "y", "z", "w", "l", "h", "yaw")
+# a model with the velocity head: each box's velocity over ground (m/s, radar frame axes)
+VELOCITY_BOX_COLUMNS = (*BOX_COLUMNS, "vx", "vy")
 RADAR_INPUT = "radar_adc"
 IMAGE_INPUT = "image"
 LIDAR_INPUT = "lidar_grid"
@@ -286,17 +291,23 @@ class Manifest:
                 f"manifest must list one output ({BOXES_OUTPUT!r}), got {self.outputs}"
             )
         boxes = self.outputs[0]
+        layouts = (BOX_COLUMNS, VELOCITY_BOX_COLUMNS)
         if (
             boxes.name != BOXES_OUTPUT
             or boxes.dtype != "float32"
             or len(boxes.shape) != 2
-            or boxes.shape[1] != len(BOX_COLUMNS)
-            or boxes.columns != BOX_COLUMNS
+            or boxes.columns not in layouts
+            or boxes.shape[1] != len(boxes.columns or ())
         ):
             raise ExportError(
-                f"output must be {BOXES_OUTPUT!r} float32 [K, {len(BOX_COLUMNS)}] with columns "
-                f"{list(BOX_COLUMNS)}, got {boxes.to_dict()}"
+                f"output must be {BOXES_OUTPUT!r} float32 [K, 8] with columns "
+                f"{list(BOX_COLUMNS)} (or [K, 10], then vx, vy), got {boxes.to_dict()}"
             )
+
+    @property
+    def has_velocity(self) -> bool:
+        """Whether the boxes carry vx, vy (a model with the velocity head)."""
+        return self.outputs[0].columns == VELOCITY_BOX_COLUMNS
 
     def check_profile(self, profile: Profile) -> None:
         """Raise ExportError unless this export was made for exactly ``profile``."""
@@ -445,9 +456,11 @@ def radar_input(profile: Profile, n_r: int) -> TensorSpec:
     return TensorSpec(RADAR_INPUT, (profile.n_chirp, n_r, profile.n_sample, 2), "int16")
 
 
-def boxes_output(top_k: int) -> TensorSpec:
-    """The one output of every export: ``top_k`` rows of `BOX_COLUMNS`."""
-    return TensorSpec(BOXES_OUTPUT, (top_k, len(BOX_COLUMNS)), "float32", BOX_COLUMNS)
+def boxes_output(top_k: int, velocity: bool = False) -> TensorSpec:
+    """The one output of every export: ``top_k`` rows of `BOX_COLUMNS` (of
+    `VELOCITY_BOX_COLUMNS` for a model with the velocity head)."""
+    columns = VELOCITY_BOX_COLUMNS if velocity else BOX_COLUMNS
+    return TensorSpec(BOXES_OUTPUT, (top_k, len(columns)), "float32", columns)
 
 
 def steering_for(profile: Profile, channels: ChannelConfig) -> Steering:

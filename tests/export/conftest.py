@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -52,3 +53,13 @@ def make_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> MakeCheckpoint:
 @pytest.fixture(scope="session")
 def ckpt_r(make_checkpoint: MakeCheckpoint) -> Path:
     return make_checkpoint("R")
+
+
+@pytest.fixture(scope="session")
+def ckpt_r_velocity(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny R checkpoint with the velocity head."""
+    cfg = tiny_config("R")
+    det = replace(cfg.model.detector, velocity=True)
+    cfg = replace(cfg, model=replace(cfg.model, detector=det))
+    root = tmp_path_factory.mktemp("ckpt-vel")
+    return train(cfg, root / "run", cache_dir=root / "cache", evaluate_at_end=False).checkpoint

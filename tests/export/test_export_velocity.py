@@ -1,0 +1,68 @@
+"""Export of a model with the velocity head: the graph's boxes carry vx, vy, the manifest
+names that layout, and ONNX Runtime matches PyTorch on the velocity as on the other fields."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+
+from deeperradar.export.cli import main
+from deeperradar.export.exporter import held_out_frames
+from deeperradar.export.graph import DeployModel, deploy_feeds, source_boxes
+from deeperradar.export.verify import VELOCITY_TOL_MPS, compare_boxes, session
+from deeperradar.runtime.manifest import VELOCITY_BOX_COLUMNS, Manifest
+from deeperradar.training.checkpoint import load_checkpoint
+
+FAST = ["--verify-frames", "2", "--ap-frames", "2", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def ckpt_v(ckpt_r_velocity: Path) -> Path:
+    return ckpt_r_velocity
+
+
+@pytest.fixture(scope="module")
+def export_v(ckpt_v: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("exp-vel") / "r"
+    assert main([str(ckpt_v), "--out", str(out), *FAST]) == 0
+    return out
+
+
+def test_the_graph_outputs_velocity_and_the_manifest_says_so(export_v: Path) -> None:
+    manifest = Manifest.from_json((export_v / "manifest.json").read_text())
+    assert manifest.has_velocity
+    assert manifest.outputs[0].columns == VELOCITY_BOX_COLUMNS
+    assert manifest.outputs[0].shape == (16, 10)
+    model = onnx.load(str(export_v / "model.onnx"))
+    (out,) = model.graph.output
+    assert [d.dim_value for d in out.type.tensor_type.shape.dim] == [16, 10]
+    agreement = manifest.exported_metrics["agreement"]
+    assert agreement["max_velocity_diff_mps"] <= VELOCITY_TOL_MPS
+
+
+def test_onnx_velocity_matches_pytorch_on_fresh_frames(export_v: Path, ckpt_v: Path) -> None:
+    ckpt = load_checkpoint(ckpt_v)
+    manifest = Manifest.from_json((export_v / "manifest.json").read_text())
+    deploy = DeployModel(ckpt.model, manifest.active_rx).eval()
+    sess = session((export_v / "model.onnx").read_bytes())
+    ours, ref = [], []
+    for f in held_out_frames(ckpt, "test", 4)[2:]:  # frames the exporter did not verify on
+        ours.append(sess.run(None, deploy_feeds(deploy, f.iq, f.image, f.lidar))[0])
+        ref.append(source_boxes(ckpt.model, manifest.active_rx, f.iq, f.image, f.lidar))
+    agreement = compare_boxes(ours, ref)
+    assert agreement.ok(), agreement
+    assert agreement.max_velocity_diff_mps is not None
+    assert agreement.max_velocity_diff_mps <= VELOCITY_TOL_MPS
+    # a velocity off by more than the tolerance is a disagreement, the rest alike
+    bent = [b.copy() for b in ref]
+    bent[0][:, 8] += 2 * VELOCITY_TOL_MPS
+    assert not compare_boxes(bent, ref).ok()
+
+
+def test_an_export_without_velocity_records_no_velocity_field() -> None:
+    boxes = [np.array([[0.9, 10.0, 0.0, 0.0, 1.8, 4.5, 1.5, 0.0]])]
+    record = compare_boxes(boxes, boxes).to_dict()
+    assert "max_velocity_diff_mps" not in record and "velocity_mps" not in record["tol"]
