@@ -7,7 +7,8 @@ private foxglove ``Context`` that an MCAP writer and/or the live WebSocket serve
 
 - ``/radar/boxes`` (``foxglove.SceneUpdate``): the frame's boxes scoring at least
   ``min_score`` (what ``--boxes-out`` writes) as cubes in frame ``radar`` (x forward, y left,
-  z up), the score in each entity's metadata;
+  z up), the score in each entity's metadata (and ``vx``, ``vy`` in m/s, over ground, for
+  a model with the velocity head);
 - ``/radar/ra_map`` (``foxglove.RawImage``, rgb8): the RA map (``runtime.dsp``), far range
   on top, +azimuth on the left;
 - ``/camera/image`` (``foxglove.CompressedImage``, png): the camera frame the model saw
@@ -160,13 +161,15 @@ def _rgb(image: npt.NDArray[np.uint8], stamp_ns: int, frame_id: str) -> RawImage
 
 
 def scene_update(boxes: npt.NDArray[np.float32], stamp_ns: int) -> SceneUpdate:
-    """One frame's boxes ``(K, 8)`` score, x, y, z, w, l, h, yaw as a SceneUpdate.
+    """One frame's boxes ``(K, 8)`` score, x, y, z, w, l, h, yaw as a SceneUpdate; boxes
+    ``(K, 10)`` put their vx, vy (m/s) beside the score in each entity's metadata.
 
     The update first deletes every earlier entity, so a viewer shows only this frame's boxes.
     """
     stamp = _stamp(stamp_ns)
     entities = []
-    for k, (score, x, y, z, w, length, h, yaw) in enumerate(boxes.astype(np.float64)):
+    rows = boxes.astype(np.float64)
+    for k, (score, x, y, z, w, length, h, yaw) in enumerate(rows[:, :8]):
         red = float(min(max(score, 0.0), 1.0))
         cube = CubePrimitive(
             pose=Pose(
@@ -182,7 +185,12 @@ def scene_update(boxes: npt.NDArray[np.float32], stamp_ns: int) -> SceneUpdate:
                 frame_id=RADAR_FRAME,
                 id=f"box{k}",
                 cubes=[cube],
-                metadata=[KeyValuePair(key="score", value=f"{score:.4f}")],
+                metadata=[KeyValuePair(key="score", value=f"{score:.4f}")]
+                + [
+                    KeyValuePair(key=key, value=f"{rows[k, col]:.3f}")
+                    for col, key in ((8, "vx"), (9, "vy"))
+                    if rows.shape[1] > col
+                ],
             )
         )
     deletion = SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletionType.All)

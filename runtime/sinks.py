@@ -1,7 +1,9 @@
 """Where the model's boxes go: JSON lines flushed per frame, and CAN object messages.
 
 Both take a `Detections` (the frame's id and timing plus the boxes ``(K, 8)`` = score, x, y,
-z, w, l, h, yaw from `runtime.runner`). ``BoxesJsonl`` writes one line per frame::
+z, w, l, h, yaw from `runtime.runner`; ``(K, 10)``, then vx, vy over ground in m/s, from a
+model with the velocity head: the manifest's columns). ``BoxesJsonl`` writes one line per
+frame, each row the columns of the manifest::
 
     {"frame": 17, "t_ms": 1765731000123.456, "latency_ms": 41.2,
      "boxes": [[0.91, 23.1, -1.8, 0.8, 1.9, 4.5, 1.6, 0.02], ...]}
@@ -11,7 +13,7 @@ Unix epoch, radar clock), ``latency_ms`` the time from the frame's last datagram
 (ADC complete) to this line being written (taken just before the write and flush); rows
 are in the model's order (descending score), only those with a score >= ``min_score``.
 ``CanObjectSink`` sends the same boxes as ``RADAR_OBJECT_HEADER`` + two ``RADAR_OBJECT``
-pages per box (``hwconfig.can_objects``, from ``radar.dbc``).
+pages per box, three with velocity (``hwconfig.can_objects``, from ``radar.dbc``).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ class Detections:
     frame_counter: int
     timestamp_ns: int  # sensor clock, from the frame header
     complete_ns: int  # receiver clock (time.time_ns) of the frame's last datagram
-    boxes: npt.NDArray[np.float32]  # (K, 8): score, x, y, z, w, l, h, yaw
+    boxes: npt.NDArray[np.float32]  # (K, 8): score, x, y, z, w, l, h, yaw (K, 10: vx, vy)
     infer_s: float  # the ONNX Runtime call alone
 
     def latency_s(self, now_ns: int | None = None) -> float:
@@ -159,7 +161,12 @@ class CanObjectSink:
     def _encode(self, det: Detections, rows: npt.NDArray[np.float32]) -> list[tuple[int, bytes]]:
         counters = RollingCounter(self._counter)
         return encode_objects(
-            det.frame_counter, rows[:, 1:8], rows[:, 0], counters, det.latency_s() * 1e3
+            det.frame_counter,
+            rows[:, 1:8],
+            rows[:, 0],
+            counters,
+            det.latency_s() * 1e3,
+            velocity_of(rows),
         )
 
     def write(self, frame: AssembledFrame, result: object) -> None:
@@ -184,7 +191,13 @@ class CanObjectSink:
 def _fits(row: npt.NDArray[np.float32]) -> bool:
     """Whether one box row encodes within the DBC's signal ranges."""
     try:
-        encode_objects(0, row[None, 1:8], row[None, 0], RollingCounter())
+        rows = row[None]  # (1, 8 or 10)
+        encode_objects(0, rows[:, 1:8], rows[:, 0], RollingCounter(), 0.0, velocity_of(rows))
     except CanError:
         return False
     return True
+
+
+def velocity_of(rows: npt.NDArray[np.float32]) -> npt.NDArray[np.float32] | None:
+    """The (vx, vy) columns (M, 2) of box rows with velocity (10 columns), else None."""
+    return rows[:, 8:10] if rows.shape[1] >= 10 else None

@@ -232,6 +232,25 @@ def test_the_recording_keeps_min_score_monotonic_times_tf_and_calibration(
     assert _metadata(tmp_path / "r.mcap") == {"deeperradar": {"profile": "mini"}}
 
 
+def test_the_scene_carries_each_boxs_velocity(tmp_path: Path) -> None:
+    """Boxes of a model with the velocity head: vx, vy (m/s) in each entity's metadata."""
+    from deeperradar.runtime.mcap_sink import FoxgloveSink
+    from deeperradar.runtime.sinks import Detections
+
+    sink = FoxgloveSink(MINI, mcap=tmp_path / "v.mcap", ra_map=False)
+    boxes = np.array([[0.9, 10, 0, 0, 2, 4, 1.5, 0, 12.345, -0.5],
+                      [0.6, 30, -1, 0, 2, 4, 1.5, 0, -3.0, 0.25]], np.float32)  # fmt: skip
+    frame = SimpleNamespace(header=SimpleNamespace(timestamp_ns=1_000), frame_counter=0)
+    sink.write(frame, Detections(0, 1_000, 1_000, boxes, 0.001))  # type: ignore[arg-type]
+    sink.close({"frames": 1})
+    ((_, update),) = _read(tmp_path / "v.mcap")["/radar/boxes"]
+    meta = [{kv.key: float(kv.value) for kv in e.metadata} for e in update.entities]
+    # written with 3 decimals: half a millimetre per second
+    assert [m["vx"] for m in meta] == pytest.approx(boxes[:, 8], abs=5e-4)
+    assert [m["vy"] for m in meta] == pytest.approx(boxes[:, 9], abs=5e-4)
+    assert [m["score"] for m in meta] == pytest.approx(boxes[:, 0], abs=1e-4)
+
+
 def test_mcap_refuses_an_existing_file(tmp_path: Path) -> None:
     existing = tmp_path / "run.mcap"
     existing.write_bytes(b"keep me")
