@@ -3,6 +3,7 @@ names that layout, and ONNX Runtime matches PyTorch on the velocity as on the ot
 
 from __future__ import annotations
 
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,13 @@ from deeperradar.export.cli import main
 from deeperradar.export.exporter import held_out_frames
 from deeperradar.export.graph import DeployModel, deploy_feeds, source_boxes
 from deeperradar.export.verify import VELOCITY_TOL_MPS, compare_boxes, session
+from deeperradar.hwconfig import can_codec as cc
+from deeperradar.hwconfig.can_objects import VELOCITY_RESOLUTION_MPS, decode_objects_with_velocity
+from deeperradar.runtime.can_bus import read_log
+from deeperradar.runtime.config import EmulateConfig, RuntimeConfig
 from deeperradar.runtime.manifest import VELOCITY_BOX_COLUMNS, Manifest
+from deeperradar.runtime.session import run
+from deeperradar.runtime.sinks import read_boxes
 from deeperradar.training.checkpoint import load_checkpoint
 
 FAST = ["--verify-frames", "2", "--ap-frames", "2", "--quiet"]
@@ -66,3 +73,36 @@ def test_an_export_without_velocity_records_no_velocity_field() -> None:
     boxes = [np.array([[0.9, 10.0, 0.0, 0.0, 1.8, 4.5, 1.5, 0.0]])]
     record = compare_boxes(boxes, boxes).to_dict()
     assert "max_velocity_diff_mps" not in record and "velocity_mps" not in record["tol"]
+
+
+def test_the_runtime_sends_the_exported_velocity_on_can(export_v: Path, tmp_path: Path) -> None:
+    """deeperradar-run on the export: the JSON lines' vx, vy are what the CAN log decodes."""
+    boxes_out, can_log = tmp_path / "boxes.jsonl", tmp_path / "can.asc"
+    report = run(
+        RuntimeConfig(
+            export=export_v,
+            allow_unsigned=True,
+            can_channel=uuid.uuid4().hex,
+            udp_port=0,
+            frames=2,
+            boxes_out=boxes_out,
+            can_objects=True,
+            can_log=can_log,
+            emulate=EmulateConfig(seed=0),
+        )
+    )
+    assert report.error is None, report.error
+    lines = {line["frame"]: np.asarray(line["boxes"]) for line in read_boxes(boxes_out)}
+    assert lines and all(b.shape[1] == 10 for b in lines.values())
+    ids = (cc.frame_id("RADAR_OBJECT_HEADER"), cc.frame_id("RADAR_OBJECT"))
+    frames = [
+        (m.arbitration_id, bytes(m.data)) for m in read_log(can_log) if m.arbitration_id in ids
+    ]
+    heads = [i for i, (fid, _) in enumerate(frames) if fid == ids[0]] + [len(frames)]
+    assert len(heads) - 1 == len(lines)
+    for a, b in zip(heads[:-1], heads[1:], strict=True):
+        frame_id, _, _, velocity = decode_objects_with_velocity(frames[a:b])
+        assert velocity is not None
+        # the JSON rounds to 1e-5, the DBC to half a count
+        tol = VELOCITY_RESOLUTION_MPS / 2 + 1e-5
+        np.testing.assert_allclose(velocity, lines[frame_id][:, 8:], atol=tol)
