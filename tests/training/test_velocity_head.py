@@ -57,7 +57,7 @@ def test_velocity_targets_decode_back_to_the_velocity() -> None:
 
 
 def test_velocity_targets_need_one_velocity_per_box() -> None:
-    with pytest.raises(ValueError, match="velocities"):
+    with pytest.raises(DataError, match="velocities"):
         encode_velocity_targets(np.zeros((2, 7)) + 1.0, np.zeros((1, 2)), GRID)
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from deeperradar.hwconfig.errors import DataError
+
 from .grid import PolarGrid
 from .head import VELOCITY_CHANNELS, VELOCITY_SCALE_MPS
 
@@ -82,7 +84,7 @@ def encode_velocity_targets(boxes: npt.ArrayLike, velocity: npt.ArrayLike, grid:
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     v = np.asarray(velocity, dtype=np.float64).reshape(-1, 2)
     if len(v) != len(b):
-        raise ValueError(f"{len(b)} boxes but {len(v)} velocities")
+        raise DataError(f"{len(b)} boxes but {len(v)} velocities")
     out = np.zeros((len(VELOCITY_CHANNELS), *grid.shape), np.float32)
     if len(b) == 0:
         return out
