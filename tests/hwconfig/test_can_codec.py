@@ -42,7 +42,10 @@ SAMPLES: list[tuple[str, dict[str, float]]] = [
     ("RADAR_SESSION", {"PROFILE_ID": 2, "RADAR_NONCE": 0x12_3456_789A}),
     ("RADAR_RAUTH", {"SEQ_LSB": 0x123, "MAC": 0xFE_DCBA_9876}),
     ("RADAR_FRESHNESS", {"FRESHNESS": 0xFFFF_FFFF_FFFE}),
-    ("RADAR_OBJECT_HEADER", {"N_OBJECTS": 3, "FRAME_ID": 123_456_789, "LATENCY": 17}),
+    (
+        "RADAR_OBJECT_HEADER",
+        {"OBJH_VELOCITY": 1, "N_OBJECTS": 3, "FRAME_ID": 123_456_789, "LATENCY": 17},
+    ),
     ("RADAR_OBJECT", {"OBJ_PAGE": 0, "OBJ_INDEX": 2, "OBJ_X": 97.36, "OBJ_Y": -12.5, "OBJ_Z": 0.8}),
     (
         "RADAR_OBJECT",
@@ -56,6 +59,7 @@ SAMPLES: list[tuple[str, dict[str, float]]] = [
             "OBJ_SCORE": 0.87,
         },
     ),
+    ("RADAR_OBJECT", {"OBJ_PAGE": 2, "OBJ_INDEX": 2, "OBJ_VX": -102.4, "OBJ_VY": 102.35}),
 ]
 
 
