@@ -297,6 +297,12 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
             f"checkpoint {config.checkpoint} was trained for stack {model.stack!r}; it has no "
             f"{config.stack!r} model to export"
         )
+    if config.manifest_schema is not None and config.manifest_schema < SCHEMA_VERSION:
+        if ckpt.model.config.detector.velocity:  # its boxes have columns no older runtime reads
+            raise ConfigError(
+                f"a model with the velocity head exports with manifest schema {SCHEMA_VERSION}: "
+                f"a runtime that reads schema {config.manifest_schema} knows 8-column boxes only"
+            )
     choice = choose_rx(model.mimo, config.n_r, config.rx)
     tx_choice = choose_tx(model.mimo_tx, ckpt.profile, config.n_tx, config.tx)
     # the Tx list was checked once, by choose_tx: the stages below take it as checked

@@ -106,3 +106,14 @@ def test_the_runtime_sends_the_exported_velocity_on_can(export_v: Path, tmp_path
         # the JSON rounds to 1e-5, the DBC to half a count
         tol = VELOCITY_RESOLUTION_MPS / 2 + 1e-5
         np.testing.assert_allclose(velocity, lines[frame_id][:, 8:], atol=tol)
+
+
+def test_a_velocity_model_is_refused_in_the_older_manifest_schema(
+    ckpt_v: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Schema 2 runtimes read 8-column boxes: a velocity export in schema 2 would be misread."""
+    out = tmp_path / "old"
+    assert main([str(ckpt_v), "--out", str(out), "--manifest-schema", "2", *FAST]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "velocity head exports with manifest schema 3" in err[0]
+    assert not out.exists()
