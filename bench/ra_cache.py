@@ -59,13 +59,17 @@ def main() -> int:
             )
             print(f"{stack} n_R {n_r}: {cached:.1f} / {plain:.1f} frames/s", flush=True)
     lines = [
-        "| stack | n_R | with the RA-map cache | front-end every step | ratio |",
-        "|---|---|---|---|---|",
+        "| stack | n_R | with the RA-map cache | front-end every step | ratio | each run, cached "
+        "/ plain |",
+        "|---|---|---|---|---|---|",
     ]
     for r in rows:
+        spread = " / ".join(
+            ", ".join(f"{v:.0f}" for v in r["rates"][k]) for k in ("cached", "plain")
+        )
         lines.append(
             f"| {r['stack']} | {r['n_r']} | {r['cached']:.1f} | {r['plain']:.1f} "
-            f"| {r['ratio']:.2f}x |"
+            f"| {r['ratio']:.2f}x | {spread} |"
         )
     table = "\n".join(lines) + "\n"
     print(table)
@@ -74,9 +78,12 @@ def main() -> int:
         **{"steps": args.steps, "repeats": args.repeats, "batch": 8, "profile": "mini"},
         "rows": rows,
     }
+    load = doc["provenance"].get("load_average")
     md = (
         "Training frames/s of fixed-mask runs on `mini` (heuristic layout, batch 8, width 16, "
-        f"one thread; median of {args.repeats} interleaved runs; `python bench/ra_cache.py`)\n\n"
+        f"one thread; median of {args.repeats} interleaved runs; `python bench/ra_cache.py`; "
+        f"load average {load} at the end: a ratio is trusted only where each run's rates do "
+        "not overlap)\n\n"
     )
     write_results("ra_cache", doc, md + table, args.out)
     return 0
