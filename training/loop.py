@@ -47,7 +47,7 @@ from .predict import evaluate_model
 from .progress import Progress, progress_for
 from .provenance import provenance
 from .ra_cache import RaMapCache, fixed_masks
-from .recipe import design_phase, design_temperature, lr_scale, sample_agreement
+from .recipe import apply_phase, design_phase, sample_agreement
 from .selection import batch_order, check_stack_data, to_tensors
 from .train_step import TrainStep, designs, mimo_summary
 
@@ -270,20 +270,6 @@ def _build(
     return _Run(model, step_module, opt, [g["lr"] for g in groups], best)
 
 
-def _set_phase(run: _Run, config: TrainConfig, step: int) -> None:
-    """This step's learning rates, temperature, score noise and deployed-mask phase."""
-    scale = lr_scale(config, step)
-    phase = design_phase(config, step)
-    for i, group in enumerate(run.opt.param_groups):
-        design_frozen = i == 1 and phase != "learn"
-        group["lr"] = 0.0 if design_frozen else run.base_lr[i] * scale
-    tau = design_temperature(config, step)
-    for design in designs(run.model):
-        design.tau = tau
-        design.noise = tau / config.tau_start if design.config.anneal_noise else 1.0
-        design.deployed = phase == "hard"
-
-
 def _step(
     run: _Run,
     config: TrainConfig,
@@ -295,7 +281,7 @@ def _step(
     """One Adam step on the step's global batch; returns the task loss and its terms."""
     model = run.model
     model.train()
-    _set_phase(run, config, step)
+    apply_phase(config, step, run.opt.param_groups, run.base_lr, designs(run.model))
     idx = batch_order(config.seed, step, config.batch_size, len(frames))
     n_pos = float(frames.regmask[np.sort(idx)].sum())  # centres in the global batch
     local = idx[ctx.rank :: ctx.world]

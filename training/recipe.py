@@ -19,7 +19,8 @@ The detector's learning rate warms up linearly over ``lr_warmup`` steps and then
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -70,3 +71,24 @@ def sample_agreement(design: MimoDesign, n: int = AGREEMENT_SAMPLES, seed: int =
     k = design.n_deploy()
     picked = torch.zeros_like(scores).scatter_(1, scores.topk(k, dim=1).indices, 1.0)
     return float((picked == design.hard_mask()[None]).all(dim=1).float().mean())
+
+
+def apply_phase(
+    config: TrainConfig,
+    step: int,
+    param_groups: list[dict[str, Any]],
+    base_lr: Sequence[float],
+    designs: Sequence[MimoDesign],
+) -> None:
+    """Set this step's learning rates (group 0 the detector, group 1 the designs: 0 outside
+    the learning phase), the designs' temperature and score noise, and the hard phase."""
+    scale = lr_scale(config, step)
+    phase = design_phase(config, step)
+    for i, group in enumerate(param_groups):
+        design_frozen = i == 1 and phase != "learn"
+        group["lr"] = 0.0 if design_frozen else base_lr[i] * scale
+    tau = design_temperature(config, step)
+    for design in designs:
+        design.tau = tau
+        design.noise = tau / config.tau_start if design.config.anneal_noise else 1.0
+        design.deployed = phase == "hard"

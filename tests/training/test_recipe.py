@@ -66,3 +66,17 @@ def test_agreement_rises_as_the_noise_shrinks() -> None:
     d.deployed = True  # the last phase trains on the hard mask itself
     assert sample_agreement(d) == 1.0
     assert torch.equal(d.sample(4), d.hard_mask().expand(4, -1))
+
+
+def test_apply_phase_freezes_the_design_outside_learning_and_deploys_in_the_hard_phase() -> None:
+    from deeperradar.training.recipe import apply_phase
+
+    c = _cfg(mimo_warmup=20, hard_steps=30, lr_warmup=0, tau_start=1.0, tau_end=0.1)
+    d = MimoDesign(list(range(16)), MimoConfig(mode="learned", n_active=3, anneal_noise=True))
+    groups: list[dict[str, object]] = [{"lr": None}, {"lr": None}]
+    seen = []
+    for step in (0, 20, 69, 70):
+        apply_phase(c, step, groups, [1e-3, 5e-2], [d])
+        seen.append((groups[0]["lr"], groups[1]["lr"], d.deployed))
+    assert seen == [(1e-3, 0.0, False), (1e-3, 5e-2, False), (1e-3, 5e-2, False), (1e-3, 0.0, True)]
+    assert d.tau == pytest.approx(0.1) and d.noise == pytest.approx(0.1)  # annealed with tau
