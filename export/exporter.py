@@ -292,17 +292,7 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
     signer = None if signing is None else signing.open()  # a wrong passphrase fails here
     ckpt = load_checkpoint(config.checkpoint, profile)
     model = ckpt.model.eval()
-    if config.stack is not None and config.stack != model.stack:
-        raise ConfigError(
-            f"checkpoint {config.checkpoint} was trained for stack {model.stack!r}; it has no "
-            f"{config.stack!r} model to export"
-        )
-    if config.manifest_schema is not None and config.manifest_schema < SCHEMA_VERSION:
-        if ckpt.model.config.detector.velocity:  # its boxes have columns no older runtime reads
-            raise ConfigError(
-                f"a model with the velocity head exports with manifest schema {SCHEMA_VERSION}: "
-                f"a runtime that reads schema {config.manifest_schema} knows 8-column boxes only"
-            )
+    _check_request(config, ckpt)
     choice = choose_rx(model.mimo, config.n_r, config.rx)
     tx_choice = choose_tx(model.mimo_tx, ckpt.profile, config.n_tx, config.tx)
     # the Tx list was checked once, by choose_tx: the stages below take it as checked
@@ -338,14 +328,7 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
             + "; ".join(agreement.failures())
         )
     gts = [f.boxes for f in frames]
-    ap_torch = ap_summary(evaluate(ap_columns(torch_boxes), gts))
-    ap_onnx = ap_summary(evaluate(ap_columns(onnx_boxes), gts))
-    gap = ap_gap(ap_onnx, ap_torch)
-    if gap > AP_TOL:
-        raise ExportError(
-            f"exported AP3D {ap_onnx['ap3d']} differs from PyTorch's {ap_torch['ap3d']} by "
-            f"{gap:.3f} points on {len(frames)} frames (allowed {AP_TOL})"
-        )
+    ap_torch, ap_onnx, gap = _ap_check(torch_boxes, onnx_boxes, gts)
     metrics: dict[str, Any] = {
         "verify_split": VERIFY_SPLIT,
         "verify_frames": nv,
@@ -367,11 +350,59 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
         )
         precision = "int8"
 
-    opset = opset_of(final)
     draft = build_manifest(
-        ckpt, deploy, channels, "0" * 64, opset, precision, metrics, config.manifest_schema
-    )
+        ckpt, deploy, channels, "0" * 64, opset_of(final), precision, metrics,
+        config.manifest_schema,
+    )  # fmt: skip
+    manifest, files = _bundle(final, draft, channels, signer, signing)
+    files[ACCESS_FILE] = _test_reads(config, len(frames))  # not signed: no runtime reads it
+    out = write_dir(config.out, files, config.force)
+    return ExportResult(out, manifest, choice, metrics, tx_choice)
+
+
+def _ap_check(
+    torch_boxes: list[np.ndarray], onnx_boxes: list[np.ndarray], gts: list[np.ndarray]
+) -> tuple[dict[str, Any], dict[str, Any], float]:
+    """The AP of both sides on the held-out frames and their gap; refused above ``AP_TOL``."""
+    ap_torch = ap_summary(evaluate(ap_columns(torch_boxes), gts))
+    ap_onnx = ap_summary(evaluate(ap_columns(onnx_boxes), gts))
+    gap = ap_gap(ap_onnx, ap_torch)
+    if gap > AP_TOL:
+        raise ExportError(
+            f"exported AP3D {ap_onnx['ap3d']} differs from PyTorch's {ap_torch['ap3d']} by "
+            f"{gap:.3f} points on {len(gts)} frames (allowed {AP_TOL})"
+        )
+    return ap_torch, ap_onnx, gap
+
+
+def _check_request(config: ExportConfig, ckpt: Checkpoint) -> None:
+    """Refuse a stack the checkpoint has no model for, and a manifest schema its boxes need
+    a newer runtime for, before any work."""
+    model = ckpt.model
+    if config.stack is not None and config.stack != model.stack:
+        raise ConfigError(
+            f"checkpoint {config.checkpoint} was trained for stack {model.stack!r}; it has no "
+            f"{config.stack!r} model to export"
+        )
+    if config.manifest_schema is not None and config.manifest_schema < SCHEMA_VERSION:
+        if model.config.detector.velocity:  # its boxes have columns no older runtime reads
+            raise ConfigError(
+                f"a model with the velocity head exports with manifest schema {SCHEMA_VERSION}: "
+                f"a runtime that reads schema {config.manifest_schema} knows 8-column boxes only"
+            )
+
+
+def _bundle(
+    final: onnx.ModelProto,
+    draft: Manifest,
+    channels: ChannelConfig,
+    signer: Any,
+    signing: SigningConfig | None,
+) -> tuple[Manifest, dict[str, bytes]]:
+    """The bundle's files: the graph with the manifest inside (no sha256 there), the manifest
+    with the graph's sha256, the channel configuration, and the signature when signing."""
     data = to_bytes(with_metadata(final, draft))  # the copy inside holds no sha256
+    opset = draft.onnx.opset
     manifest = dataclasses.replace(draft, onnx=OnnxFile(ONNX_FILE, sha256_hex(data), opset))
     files = {
         ONNX_FILE: data,
@@ -387,9 +418,7 @@ def run_export(config: ExportConfig, profile: Profile | None = None) -> ExportRe
             expires_s=signing.expires_s,
             radar=signing.radar,
         )
-    files[ACCESS_FILE] = _test_reads(config, len(frames))  # not signed: no runtime reads it
-    out = write_dir(config.out, files, config.force)
-    return ExportResult(out, manifest, choice, metrics, tx_choice)
+    return manifest, files
 
 
 def _test_reads(config: ExportConfig, n_frames: int) -> bytes:
