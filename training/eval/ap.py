@@ -176,14 +176,27 @@ def match_ignoring(
     from their IoU (P, G) with its ground truth, ``ignore`` (G,) marking the boxes that do
     not count: each prediction takes the best free counted box >= threshold, else the best
     free ignored one, which drops it (see the module doc)."""
+    ign = np.asarray(ignore, dtype=bool).reshape(-1)
+    if not ign.any():
+        m = np.asarray(iou, dtype=np.float64)
+        if m.ndim != 2 or ign.shape != (m.shape[1],):
+            raise DataError(f"ignore flags {ign.shape} do not match the IoU matrix {m.shape}")
+        return greedy_match(m, threshold), np.zeros(m.shape[0], dtype=bool)
+    box, dropped = assign(iou, threshold, ign)
+    return (box >= 0) & ~dropped, dropped
+
+
+def assign(
+    iou: npt.ArrayLike, threshold: float, ignore: npt.ArrayLike
+) -> tuple[IntArray, BoolArray]:
+    """The ground-truth box (P,) each prediction (descending score) takes, -1 for none, and
+    whether it took an ignored one (the matching ``match_ignoring`` scores)."""
     m = np.asarray(iou, dtype=np.float64)
     ign = np.asarray(ignore, dtype=bool).reshape(-1)
     if m.ndim != 2 or ign.shape != (m.shape[1],):
         raise DataError(f"ignore flags {ign.shape} do not match the IoU matrix {m.shape}")
-    tp = np.zeros(m.shape[0], dtype=bool)
+    box = np.full(m.shape[0], -1, dtype=np.int64)
     dropped = np.zeros(m.shape[0], dtype=bool)
-    if not ign.any():
-        return greedy_match(m, threshold), dropped
     ok = m >= threshold  # (P, G)
     taken = np.zeros(m.shape[1], dtype=bool)
     for p in np.flatnonzero(ok.any(axis=1)):
@@ -193,9 +206,9 @@ def match_ignoring(
                 row = np.where(free, m[p], -1.0)[::-1]  # equal IoUs go to the later box
                 g = len(row) - 1 - int(np.argmax(row))
                 taken[g] = True
-                tp[p], dropped[p] = not want_ignored, want_ignored
+                box[p], dropped[p] = g, want_ignored
                 break
-    return tp, dropped
+    return box, dropped
 
 
 def _check_ignore(

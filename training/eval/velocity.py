@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from deeperradar.hwconfig.errors import ConfigError, DataError
 
-from .ap import BANDS, PRED_DIM, average_precision
+from .ap import BANDS, PRED_DIM, assign, average_precision
 from .boxes3d import check_boxes, iou_matrices
 
 FloatArray = npt.NDArray[np.float64]
@@ -72,32 +72,6 @@ def radial_of(pred: npt.ArrayLike, ego_speed_mps: float) -> FloatArray:
     rel = p[:, 8:10] - np.array([ego_speed_mps, 0.0])  # (P, 2)
     out: FloatArray = np.einsum("pi,pi->p", los, rel)
     return out
-
-
-def assign(
-    iou: npt.ArrayLike, threshold: float, ignore: npt.ArrayLike
-) -> tuple[IntArray, BoolArray]:
-    """The ground-truth box (P,) each prediction (descending score) takes, -1 for none, and
-    whether it took an ignored one: the matching of ``ap.match_ignoring``, which gives only
-    the flags, with the box it chose."""
-    m = np.asarray(iou, dtype=np.float64)
-    ign = np.asarray(ignore, dtype=bool).reshape(-1)
-    if m.ndim != 2 or ign.shape != (m.shape[1],):
-        raise DataError(f"ignore flags {ign.shape} do not match the IoU matrix {m.shape}")
-    box = np.full(m.shape[0], -1, dtype=np.int64)
-    dropped = np.zeros(m.shape[0], dtype=bool)
-    ok = m >= threshold  # (P, G)
-    taken = np.zeros(m.shape[1], dtype=bool)
-    for p in np.flatnonzero(ok.any(axis=1)):
-        for want_ignored in (False, True):
-            free = ok[p] & ~taken & (ign == want_ignored)  # (G,)
-            if free.any():
-                row = np.where(free, m[p], -1.0)[::-1]  # equal IoUs go to the later box
-                g = len(row) - 1 - int(np.argmax(row))
-                taken[g] = True
-                box[p], dropped[p] = g, want_ignored
-                break
-    return box, dropped
 
 
 def _stats(err: FloatArray) -> dict[str, float | None]:
