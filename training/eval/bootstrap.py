@@ -16,7 +16,7 @@ Draws with no ground truth in a band (AP undefined) are left out and counted (``
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -201,6 +201,28 @@ def seeds_frames_interval(
         "n_seeds": int(s),
         "n_draws": int(values.size),
     }
+
+
+def runs_interval(
+    draws: Mapping[str, Mapping[str, tuple[float | None, npt.ArrayLike]]],
+    key: str,
+    names_a: Sequence[str],
+    names_b: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """``seeds_frames_interval`` of named runs: ``draws[name][key]`` is a run's
+    ``frame_draw_aps`` entry (its AP on all frames, its APs on the shared draws); ``names_a``
+    are the seeds of one cell and ``names_b``, paired with them seed by seed, the other's (an
+    AP undefined on all frames, a band without ground truth, enters as NaN)."""
+
+    def points(names: Sequence[str]) -> list[float]:
+        aps = [draws[n][key][0] for n in names]
+        return [np.nan if ap is None else float(ap) for ap in aps]
+
+    da = np.stack([np.asarray(draws[n][key][1]) for n in names_a])  # (S, B)
+    if names_b is None:
+        return seeds_frames_interval(points(names_a), da)
+    db = np.stack([np.asarray(draws[n][key][1]) for n in names_b])  # (S, B)
+    return seeds_frames_interval(points(names_a), da, points(names_b), db)
 
 
 def equivalence(interval: dict[str, Any], margin: float) -> dict[str, Any]:

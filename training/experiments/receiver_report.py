@@ -18,7 +18,7 @@ import numpy as np
 
 from deeperradar.hwconfig.errors import DataError
 
-from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds_frames_interval
+from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, runs_interval
 from ..provenance import provenance
 from .dumps import read_dump
 from .receiver_plan import Plan, plan_profile
@@ -89,18 +89,6 @@ def cell_of(rec: dict[str, Any]) -> Cell:
     return (r["stack"], r["mode"], r["n_r"], r["lam"])
 
 
-def _interval(
-    names_a: list[str], draws: dict[str, Any], key: str, names_b: list[str] | None = None
-) -> dict[str, Any]:
-    pa = [draws[n][key][0] for n in names_a]
-    da = np.stack([draws[n][key][1] for n in names_a])  # (S, B)
-    if names_b is None:
-        return seeds_frames_interval(pa, da)
-    pb = [draws[n][key][0] for n in names_b]
-    db = np.stack([draws[n][key][1] for n in names_b])  # (S, B)
-    return seeds_frames_interval(pa, da, pb, db)
-
-
 def summarise(
     recs: dict[str, Any], draws: dict[str, Any], n_full: int, tol: float, metric: str
 ) -> dict[str, Any]:
@@ -119,7 +107,7 @@ def summarise(
             "seeds": sorted(seeds),
         }
         for k in keys_of(metric):
-            entry[k] = _interval(names, draws, k)
+            entry[k] = runs_interval(draws, k, names)
         for split in ("train", "val", "test_miss"):
             for k in dict.fromkeys((metric, SECONDARY)):
                 vals = [recs[n][split][k] for n in names if split in recs[n]]
@@ -138,12 +126,12 @@ def summarise(
         for n in sorted({c[2] for c in by_cell if c[0] == stack and c[2] and c[2] < n_full}):
             p = paired((stack, "learned", n, None), (stack, "heuristic", n, None))
             if p:
-                iv = {k: _interval(p[0], draws, k, p[1]) for k in keys_of(metric)}
+                iv = {k: runs_interval(draws, k, p[0], p[1]) for k in keys_of(metric)}
                 lvh.append({"stack": stack, "n_r": n, "seeds": p[2], **iv})
             for mode in ("heuristic", "learned"):
                 p = paired((stack, mode, n, None), full)
                 if p:
-                    ivs = {k: _interval(p[0], draws, k, p[1]) for k in (metric, SECONDARY)}
+                    ivs = {k: runs_interval(draws, k, p[0], p[1]) for k in (metric, SECONDARY)}
                     rvf.append(
                         {
                             "stack": stack,
@@ -158,7 +146,7 @@ def summarise(
             if cell[0] == stack and cell[1] == "budget":
                 p = paired(cell, full)
                 if p:
-                    ivs = {k: _interval(p[0], draws, k, p[1]) for k in (metric, SECONDARY)}
+                    ivs = {k: runs_interval(draws, k, p[0], p[1]) for k in (metric, SECONDARY)}
                     bvf.append(
                         {
                             "stack": stack,

@@ -35,12 +35,7 @@ from deeperradar.hwconfig.files import write_atomic
 
 from ..checkpoint import read_payload
 from ..eval.ap import evaluate
-from ..eval.bootstrap import (
-    bootstrap_ap,
-    frame_draw_aps,
-    resample_counts,
-    seeds_frames_interval,
-)
+from ..eval.bootstrap import bootstrap_ap, frame_draw_aps, resample_counts, runs_interval
 from ..eval.preds import read_predictions
 from ..provenance import portable_provenance, provenance
 from .records import renamed
@@ -146,19 +141,9 @@ def pooled(rows: list[dict[str, Any]], dumps: dict[str, Any]) -> dict[str, Any]:
     counts = resample_counts(n_frames.pop(), N_BOOT, seed=0)
     keys = ("ap3d", "apbev")
     draws = {n: frame_draw_aps(p, g, counts, keys, ignore=i) for n, (p, g, i) in dumps.items()}
-
-    def point(name: str, key: str) -> float:
-        ap = draws[name][key][0]
-        if ap is None:
-            raise DataError(f"run {name}: its test dump has no ground truth for {key}")
-        return ap
-
-    def interval(a: list[str], b: list[str] | None, key: str) -> dict[str, Any]:
-        pa, da = [point(n, key) for n in a], np.stack([draws[n][key][1] for n in a])
-        if b is None:
-            return seeds_frames_interval(pa, da)
-        pb, db = [point(n, key) for n in b], np.stack([draws[n][key][1] for n in b])
-        return seeds_frames_interval(pa, da, pb, db)
+    undefined = [f"{n} {k}" for n, d in draws.items() for k in keys if d[k][0] is None]
+    if undefined:
+        raise DataError(f"test dumps without ground truth for: {', '.join(undefined)}")
 
     def pair(a: Cell, b: Cell, kind: str) -> dict[str, Any] | None:
         common = sorted(set(by_cell.get(a, {})) & set(by_cell.get(b, {})))
@@ -166,10 +151,10 @@ def pooled(rows: list[dict[str, Any]], dumps: dict[str, Any]) -> dict[str, Any]:
             return None
         na, nb = [by_cell[a][s] for s in common], [by_cell[b][s] for s in common]
         return {"kind": kind, "a": list(a), "b": list(b), "seeds": common,
-                **{k: interval(na, nb, k) for k in keys}}  # fmt: skip
+                **{k: runs_interval(draws, k, na, nb) for k in keys}}  # fmt: skip
 
     cells = [{"stack": c[0], "mode": c[1], "n_r": c[2], "seeds": sorted(seeds),
-              **{k: interval([seeds[s] for s in sorted(seeds)], None, k) for k in keys}}
+              **{k: runs_interval(draws, k, [seeds[s] for s in sorted(seeds)]) for k in keys}}
              for c, seeds in sorted(by_cell.items())]  # fmt: skip
     n_full = max(c[2] for c in by_cell)
     pairs = []

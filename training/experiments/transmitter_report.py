@@ -18,7 +18,7 @@ from deeperradar.hwconfig.ddm_code import max_velocity_mps
 from deeperradar.hwconfig.errors import DataError
 from deeperradar.hwconfig.profile import Profile
 
-from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, seeds_frames_interval
+from ..eval.bootstrap import equivalence, frame_draw_aps, resample_counts, runs_interval
 from ..provenance import provenance
 from .dumps import read_dump
 from .receiver_report import _same_frames, keys_of
@@ -82,17 +82,6 @@ def _cell(rec: dict[str, Any]) -> Cell:
     return (r["stack"], r["tx_mode"], r["n_tx"], r["rx_mode"], r["n_r"])
 
 
-def _iv(
-    draws: dict[str, Any], key: str, a: list[str], b: list[str] | None = None
-) -> dict[str, Any]:
-    pa = [draws[n][key][0] for n in a]
-    da = np.stack([draws[n][key][1] for n in a])
-    if b is None:
-        return seeds_frames_interval(pa, da)
-    pb = [draws[n][key][0] for n in b]
-    return seeds_frames_interval(pa, da, pb, np.stack([draws[n][key][1] for n in b]))
-
-
 def summarise(
     recs: dict[str, Any], draws: dict[str, Any], plan: TxPlan, profile: Profile
 ) -> dict[str, Any]:
@@ -109,11 +98,13 @@ def summarise(
         )
         entry["seeds"] = sorted(seeds)
         for k in keys:
-            entry[k] = _iv(draws, k, [f"{n}/test" for n in names])
+            entry[k] = runs_interval(draws, k, [f"{n}/test" for n in names])
         twin = [f"{n}/test_twin" for n in names if f"{n}/test_twin" in draws]
         if len(twin) == len(names):
-            entry["twin_" + metric] = _iv(draws, metric, twin)
-            entry["deploy_minus_twin"] = _iv(draws, metric, [f"{n}/test" for n in names], twin)
+            entry["twin_" + metric] = runs_interval(draws, metric, twin)
+            entry["deploy_minus_twin"] = runs_interval(
+                draws, metric, [f"{n}/test" for n in names], twin
+            )
         for split in ("train", "val"):
             vals = [recs[n][split][metric] for n in names if split in recs[n]]
             entry[f"{split}_{metric}"] = float(np.mean(vals)) if vals else None
@@ -138,7 +129,7 @@ def summarise(
     def compare(kind: str, a: Cell, b: Cell) -> None:
         p = paired(a, b)
         if p:
-            ivs = {k: _iv(draws, k, p[0], p[1]) for k in (metric, "ap3d")}
+            ivs = {k: runs_interval(draws, k, p[0], p[1]) for k in (metric, "ap3d")}
             comparisons.append(
                 {
                     "kind": kind,
