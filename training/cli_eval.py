@@ -35,6 +35,7 @@ from deeperradar.hwconfig.errors import DeeperRadarError
 from .choices import CONDITIONS
 from .eval.ap import IGNORE_MODES, PRED_DIM, PROTOCOLS
 from .eval.preds import FramePredictions, write_predictions
+from .provenance import provenance
 
 PROG = "deeperradar-eval"
 
@@ -118,6 +119,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             step=ck.step,
             tx=frames.meta.get("tx"),  # the Tx the frames' radar ran (None: all)
             dataset=None if spec is None else spec.to_json(),  # what rescoring regenerates
+            provenance=provenance(),  # the code, versions, CPU and threads that scored it
         )
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(metrics, indent=1))

@@ -40,6 +40,8 @@ def test_eval_writes_metrics_and_a_dump_that_recomputes_them(run: Path, tmp_path
     )
     metrics = json.loads(out.read_text())
     assert metrics["n_frames"] == 5 and metrics["split"] == "test"
+    prov = metrics["provenance"]  # what scored it: code, versions, CPU
+    assert prov["versions"]["numpy"] and prov["cpu_model"] and "commit" in prov
     frames = read_predictions(dump)
     assert len(frames) == 5 and all(f.pred.shape == (32, 8) for f in frames)
     again = ap_from_dump(dump)
