@@ -4,8 +4,8 @@
     OMP_NUM_THREADS=1 python bench/tx_cost.py --profiles mini --repeats 30
     python bench/tx_cost.py --markdown-only                   # re-render the table
 
-Per profile, n_R in ``--n-r`` and n_T in ``--n-tx``, with the Tx subset the greedy rule of
-``first_decodable`` takes from a fixed spread-out ranking
+Per profile, n_R in ``--n-r`` and n_T in ``--n-tx``, with the Tx subset the Tx design's greedy rule
+(``training.mimo.admissible_topk``, in ``first_decodable``) takes from a fixed spread-out ranking
 (azimuth-only Tx first, so a set never repeats its slot pattern):
 
 - ADC bytes per frame (``hwconfig.adc.frame_nbytes``): under DDM every Rx hears all enabled
@@ -64,6 +64,7 @@ from deeperradar.hwconfig.emu.adc_sources import default_scene
 from deeperradar.hwconfig.physics import simulate_adc
 from deeperradar.hwconfig.profile import Profile
 from deeperradar.runtime.dsp import FFT_BACKEND, log_compress, range_azimuth, set_fft_workers
+from deeperradar.training.mimo import admissible_topk
 
 FLOOR_DB = 0.0
 # Spread along the azimuth line first (Tx 3..11 are azimuth-only), the elevated Tx last.
@@ -150,17 +151,11 @@ def round_robin(jobs: dict[Any, Callable[[], object]], repeats: int) -> dict[Any
 
 
 def first_decodable(p: Profile, ranked: tuple[int, ...], n_tx: int) -> tuple[int, ...]:
-    """The first ``n_tx`` Tx of ``ranked`` that the radar can decode: the top ``n_tx``, or with
-    its lowest-ranked members swapped one at a time for the next ones (the Tx design's rule,
-    ``training.mimo.admissible_topk``, on a fixed ranking)."""
-    top = list(ranked[:n_tx])
-    trials = [top] + [
-        [*top[:i], *top[i + 1 :], c] for i in range(n_tx - 1, -1, -1) for c in ranked[n_tx:]
-    ]
-    for t in trials:
-        if is_decodable(p, sorted(t)):
-            return tuple(sorted(t))
-    raise SystemExit(f"no decodable set of {n_tx} Tx in profile {p.name!r}")
+    """The first ``n_tx`` Tx of ``ranked`` that the radar can decode: the Tx design's own
+    rule (``training.mimo.admissible_topk``) on scores that follow the ranking."""
+    scores = torch.tensor([-float(ranked.index(t)) for t in range(p.n_tx)])
+    mask = admissible_topk(scores, n_tx, lambda tx: is_decodable(p, list(tx)))
+    return tuple(int(i) for i in torch.nonzero(mask).flatten())
 
 
 def run_case(p: Profile, n_r: int, n_txs: list[int], repeats: int, threads: int) -> dict:
