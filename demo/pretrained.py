@@ -83,11 +83,10 @@ def install_into(run_dir: Path) -> dict[str, Any]:
     return metrics
 
 
-def shipped_test_ap(run_dir: Path) -> dict[str, Any] | None:
-    """The shipped run's test AP on its whole test split (``metrics.json``'s ``test``, as
-    installed into a demo run's ``train/``), with its frame count."""
-    metrics = run_dir / METRICS
-    test = json.loads(metrics.read_text()).get("test") if metrics.is_file() else None
+def shipped_test_ap(metrics: dict[str, Any]) -> dict[str, Any] | None:
+    """The shipped run's test AP on its whole test split, with its frame count: the ``test``
+    of its metrics (what ``install_into`` returns), None when they hold none."""
+    test = metrics.get("test")
     return test if isinstance(test, dict) and "ap3d" in test else None
 
 

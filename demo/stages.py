@@ -345,6 +345,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
         say(f"reusing the finished {', '.join(reused)} of {out}")
     lines = _stage_lines(config, profile)
     took: dict[str, float] = {}
+    results: dict[str, Any] = {}
     stages: list[tuple[str, str, Callable[[], Any]]] = [
         ("training", "train_s", lambda: _train(config, out, profile)),
         ("export", "export_s", lambda: _export(config, out, profile)),
@@ -355,7 +356,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
             t0 = time.perf_counter()
             if not done[stage]:
                 say(lines[stage])
-            body()
+            results[stage] = body()
             took[key] = time.perf_counter() - t0
     export, replay = out / "export", out / "replay"
     manifest = read_manifest(export)
@@ -380,7 +381,7 @@ def run_demo(config: DemoConfig, say: Callable[[str], None] = lambda _s: None) -
     summary["model"] = "shipped" if config.shipped else "trained"
     summary["design"] = design_text(config.train)
     if config.shipped:  # its AP on the whole test split, from the run it was taken from
-        summary["ap_test_split"] = shipped_test_ap(out / "train")
+        summary["ap_test_split"] = shipped_test_ap(results["training"])  # its metrics
     summary["interrupted"] = report.interrupted
     summary["configured"] = next((e for e in report.summary["events"] if "configured" in e), None)
     if boxes:

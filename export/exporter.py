@@ -424,7 +424,7 @@ def _bundle(
 def _test_reads(config: ExportConfig, n_frames: int) -> bytes:
     """The export's read of the sealed test split, as access-log events (``training.splits``):
     written beside the graph, and to this process's access log when it keeps one."""
-    run = str(config.checkpoint.parent.name)
+    run = config.checkpoint.parent.name
     why = "export: ONNX Runtime against PyTorch and the exported model's AP"
     events: list[tuple[str, dict[str, Any]]] = [
         ("unseal-test", {"run": run, "why": why}),

@@ -171,8 +171,7 @@ def test_the_demo_says_which_model_it_runs_and_prints_its_test_split_ap(
         cli_demo.build_parser().parse_args(["--train", "--n-test", "8"])))  # fmt: skip
     assert stages.ap_frames(trained) == 8 and "learned budget" in stages._stage_lines(
         trained, profile)["training"]  # fmt: skip
-    pretrained.install_into(config.out / "train")
-    test = pretrained.shipped_test_ap(config.out / "train")
+    test = pretrained.shipped_test_ap(pretrained.install_into(config.out / "train"))
     metrics = json.loads((pretrained.SHIPPED / pretrained.METRICS).read_text())
     assert test is not None and test["ap3d"] == metrics["test"]["ap3d"] and test["n_frames"] == 600
     summary = {"design": stages.design_text(train), "n_r": 3, "rx": [0, 3, 5], "ap_onnx": None,
