@@ -33,19 +33,29 @@ from deeperradar.training.data.rain_radar import (
     specific_attenuation_db_per_km,
     two_way_amplitude,
 )
-from deeperradar.training.frames import fingerprint
+from deeperradar.training.frames import cache_key, fingerprint
 from deeperradar.training.selection import frames_for
 
 MINI = load_profile("mini")
 # Mini test frames 0-2 (seed 0, default scenes) as the simulator made them on main at 6e028b2,
 # before conditions existed: the boxes, and the ADC, image and LiDAR grid summarised at fixed
 # cells (what a changed draw order or a stray effect would move by whole counts), and the frame
-# cache key of the small config below. Values, not digests: the ADC is float64 physics rounded
-# to int16 counts, and a CPU whose sin/exp kernels round differently may move a count by one.
+# cache's description of the small config below. Values, not digests: the ADC is float64 physics
+# rounded to int16 counts, and a CPU whose sin/exp kernels round differently, or BLAS summing
+# in another order on another thread count, may move a count by one.
 ADC_CELLS = [(0, 0, 0), (3, 17, 2), (10, 40, 5), (20, 100, 9), (31, 63, 12), (63, 127, 15)]
 BEFORE_CONDITIONS = json.loads((Path(__file__).with_name("clear_frames_6e028b2.json")).read_text())
 
-BEFORE_CACHE_KEY = "ab49d87f6885f55c"
+# The cache key hashes that description and frame 0's content fingerprint; the fingerprint
+# moves with such a count (2 of frame 0's ADC cells differ between 1 and 2 BLAS threads), so
+# what is pinned is the description's own digest (the key without the fingerprint).
+BEFORE_DESCRIPTION_KEY = "e009fc9776c23f3f"
+
+
+def description_key(meta: dict[str, object]) -> str:
+    """The digest of a frame set's description without its content fingerprint."""
+    skip = ("key", "n_frames", "fingerprint")
+    return cache_key({k: v for k, v in meta.items() if k not in skip})
 
 
 def _frame(name: str, index: int = 0) -> object:
@@ -83,7 +93,9 @@ def test_clear_draws_the_frames_made_before_conditions() -> None:
 
 def test_clear_keeps_the_cache_key_and_the_run_json() -> None:
     cfg = TrainConfig(data=DataConfig(n_train=2, n_test=2), batch_size=2)
-    assert frames_for(cfg, MINI, "test", None).meta["key"] == BEFORE_CACHE_KEY
+    meta = frames_for(cfg, MINI, "test", None).meta
+    assert description_key(meta) == BEFORE_DESCRIPTION_KEY
+    assert meta["key"] == cache_key({k: v for k, v in meta.items() if k not in ("key", "n_frames")})
     assert '"condition"' not in cfg.to_json()  # the JSON (and resume check) of before
     assert TrainConfig.from_json(cfg.to_json()) == cfg
 
@@ -94,10 +106,10 @@ def test_another_condition_has_another_cache_key_and_keeps_its_name() -> None:
     for name in ("fog", "night"):
         cfg = base.with_(data=DataConfig(n_train=2, n_test=2, condition=name))
         frames = frames_for(cfg, MINI, "test", None)
-        keys[name] = frames.meta["key"]
+        keys[name] = description_key(frames.meta)
         assert frames.meta["data"]["condition"] == name and name in frames.meta["condition"]
         assert TrainConfig.from_json(cfg.to_json()).data.condition == name
-    assert len({BEFORE_CACHE_KEY, *keys.values()}) == 3
+    assert len({BEFORE_DESCRIPTION_KEY, *keys.values()}) == 3
 
 
 def test_unknown_condition_and_recordings_are_refused() -> None:
