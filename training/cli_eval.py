@@ -14,8 +14,9 @@ transmits only its kept Tx, so by default it is evaluated on frames simulated wi
 Tx (decoded as the runtime decodes them); ``--tx-frames all`` evaluates it on frames of every
 Tx instead (the training data, its hard Tx mask applied). RADIal's recordings had every Tx
 transmitting: a Tx-design checkpoint on RADIal needs ``--tx-frames all``.
-``--condition NAME`` evaluates on the frames of that condition (``training.data.conditions``)
-instead of the run's own, e.g. a model trained in clear weather on fog.
+``--condition NAME`` evaluates on the frames of that condition (``training.data.conditions``,
+or ``mixed``: each in turn) instead of the run's own, e.g. a model trained in clear weather
+on fog.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from typing import Any
 from deeperradar.hwconfig.cli_common import OneLineParser, add_version_flag, fail, guarded
 from deeperradar.hwconfig.errors import DeeperRadarError
 
-from .choices import CONDITIONS
+from .choices import DATA_CONDITIONS
 from .eval.ap import IGNORE_MODES, PRED_DIM, PROTOCOLS
 from .eval.preds import FramePredictions, write_predictions
 from .provenance import provenance
@@ -58,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--profile", default=None, help="refuse a checkpoint of another profile")
     ap.add_argument(
         "--condition",
-        choices=CONDITIONS,
+        choices=DATA_CONDITIONS,
         default=argparse.SUPPRESS,  # the checkpoint's data config owns the default
         help="evaluate on the frames of this condition (default: the run's own)",
     )

@@ -26,7 +26,7 @@ from deeperradar.hwconfig.cli_common import (
 from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
-from .choices import CONDITIONS, DATA_SOURCES, DEVICES, METHODS, MODES, STACKS
+from .choices import DATA_CONDITIONS, DATA_SOURCES, DEVICES, METHODS, MODES, STACKS
 from .config import LR_SCHEDULES, DataConfig, TrainConfig
 
 # The run's defaults from the dataclasses' fields: building a TrainConfig would import the
@@ -78,9 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--condition",
-        choices=CONDITIONS,
+        choices=DATA_CONDITIONS,
         default=argparse.SUPPRESS,  # the config owns the default
-        help=f"simulated weather, road and light of every split ({DATA_DEFAULTS.condition})",
+        help="simulated weather, road and light of every split, or mixed: each in turn "
+        f"({DATA_DEFAULTS.condition})",
     )
     ap.add_argument("--n-train", type=int, default=DATA_DEFAULTS.n_train)
     ap.add_argument("--n-test", type=int, default=DATA_DEFAULTS.n_test)

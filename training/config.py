@@ -10,12 +10,20 @@ from typing import TYPE_CHECKING, Any
 from deeperradar.hwconfig.errors import ConfigError
 from deeperradar.hwconfig.profile import DEFAULT_PROFILE
 
-from .choices import CONDITIONS, DATA_SOURCES, DEVICES
+from .choices import CONDITIONS, DATA_CONDITIONS, DATA_SOURCES, DEVICES
 
 if TYPE_CHECKING:  # the model's config lives beside torch code: imported when a run is built
     from .model import ModelConfig
 
-__all__ = ["CONDITIONS", "DATA_SOURCES", "DEVICES", "LR_SCHEDULES", "DataConfig", "TrainConfig"]
+__all__ = [
+    "CONDITIONS",
+    "DATA_CONDITIONS",
+    "DATA_SOURCES",
+    "DEVICES",
+    "LR_SCHEDULES",
+    "DataConfig",
+    "TrainConfig",
+]
 
 LR_SCHEDULES = ("constant", "cosine")
 
@@ -33,7 +41,8 @@ class DataConfig:
     ``radial_layouts`` draws synthetic scene layouts from the real RADIal labels.
     ``radial_root`` / ``radial_labels`` point at a real RADIal download for ``source="radial"``.
     ``condition`` names the simulated weather, road and light of every split
-    (``training.data.conditions``; ``clear`` is the simulator as it was before conditions).
+    (``training.data.conditions``; ``clear`` is the simulator as it was before conditions),
+    or ``mixed``: frame i under the i-th named condition in turn (``training.data.mixed``).
     """
 
     source: str = "synthetic"
@@ -47,9 +56,9 @@ class DataConfig:
     condition: str = "clear"
 
     def __post_init__(self) -> None:
-        if self.condition not in CONDITIONS:
+        if self.condition not in DATA_CONDITIONS:
             raise ConfigError(
-                f"unknown condition {self.condition!r}; known: {', '.join(CONDITIONS)}"
+                f"unknown condition {self.condition!r}; known: {', '.join(DATA_CONDITIONS)}"
             )
         if self.source != "synthetic" and self.condition != "clear":
             raise ConfigError(

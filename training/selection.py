@@ -22,7 +22,8 @@ from deeperradar.hwconfig.profile import Profile
 
 from .config import TrainConfig
 from .data import SceneConfig, SyntheticDataset
-from .data.conditions import CLEAR_NAME, condition
+from .data.conditions import CLEAR_NAME, Condition, condition
+from .data.mixed import MIXED_NAME, MixedConditions, describe_mix
 from .detector.grid import PolarGrid
 from .frames import FrameSet, build_frames
 from .model import DeeperRadarModel
@@ -39,10 +40,16 @@ def dataset_for(
     data = config.data
     size = {"train": data.n_train, "val": data.n_val, "test": data.n_test}[split]
     if data.source == "synthetic":
-        scene = SceneConfig(
-            use_radial_labels=data.radial_layouts, condition=condition(data.condition)
-        )
-        return SyntheticDataset(profile, split, seed=data.data_seed, size=size, config=scene, tx=tx)
+
+        def simulator(cond: Condition) -> SyntheticDataset:
+            scene = SceneConfig(use_radial_labels=data.radial_layouts, condition=cond)
+            return SyntheticDataset(
+                profile, split, seed=data.data_seed, size=size, config=scene, tx=tx
+            )
+
+        if data.condition == MIXED_NAME:
+            return MixedConditions(simulator)
+        return simulator(condition(data.condition))
     if tx is not None:
         raise ConfigError(
             f"frames with Tx {list(tx)} transmitting need the simulator: RADIal's recordings "
@@ -115,7 +122,9 @@ def frames_for(
     }
     if tx_list is not None:
         description["tx"] = tx_list
-    if config.data.condition != CLEAR_NAME:
+    if config.data.condition == MIXED_NAME:
+        description["condition"] = describe_mix()
+    elif config.data.condition != CLEAR_NAME:
         description["condition"] = repr(condition(config.data.condition))
     grid = PolarGrid.for_profile(profile, config.model.detector.bev_stride)
     velocity = config.model.detector.velocity  # its labels: cached, and keyed, only if asked

@@ -30,6 +30,7 @@ import numpy as np
 from deeperradar.hwconfig.errors import ConfigError, DataError
 from deeperradar.hwconfig.profile import Profile
 
+from .choices import DATA_CONDITIONS
 from .config import TrainConfig
 from .frames import FrameSet
 
@@ -42,18 +43,25 @@ _state: dict[str, Any] = {"test_open": False, "log": None}
 
 @dataclass(frozen=True)
 class SplitPlan:
-    """Sizes and data seed of the three splits (validation >= 1 frame, test >= 1 frame)."""
+    """Sizes, data seed and simulated condition of the three splits (validation >= 1 frame,
+    test >= 1 frame; ``condition``: ``training.data.conditions`` or ``mixed``, the same for all
+    three)."""
 
     n_train: int
     n_val: int
     n_test: int
     data_seed: int = 0
+    condition: str = "clear"
 
     def __post_init__(self) -> None:
         if self.n_train < 1 or self.n_val < 1 or self.n_test < 1:
             raise ConfigError(
                 f"every split needs frames, got train {self.n_train}, val {self.n_val}, "
                 f"test {self.n_test}"
+            )
+        if self.condition not in DATA_CONDITIONS:
+            raise ConfigError(
+                f"unknown condition {self.condition!r}; known: {', '.join(DATA_CONDITIONS)}"
             )
 
     def seed_space(self, split: str) -> list[int]:
@@ -177,6 +185,8 @@ def split_manifest(plan: SplitPlan, frames: dict[str, FrameSet]) -> dict[str, An
     when a frame appears in two splits."""
     seen: dict[str, str] = {}
     out: dict[str, Any] = {"data_seed": plan.data_seed}
+    if plan.condition != "clear":  # clear: the manifest of the splits made before conditions
+        out["condition"] = plan.condition
     for split, fs in frames.items():
         hashes = frame_hashes(fs)
         for h in hashes:

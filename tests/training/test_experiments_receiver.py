@@ -162,3 +162,12 @@ def test_committed_access_log_reads_test_only_after_every_choice(results_dir: Pa
     assert {events[i]["what"] for i in chose} == {"training", "lambdas", "n_rx_star"}
     assert tests and min(tests) > max(chose)
     assert all(events[i]["purpose"] == "final" for i in tests)
+
+
+def test_a_plan_under_a_condition_trains_every_run_on_its_frames() -> None:
+    fog = receiver_plan.under_condition(TINY, "fog")
+    run = receiver_plan.Run("R+C", "heuristic", 3, 0)
+    assert receiver_plan.train_config(run, fog, 4, 0.0, 2).data.condition == "fog"
+    assert receiver_plan.train_config(run, TINY, 4, 0.0, 2).data.condition == "clear"
+    assert str(receiver_plan.condition_path("runs/receiver", "fog")) == "runs/receiver_fog"
+    assert str(receiver_plan.condition_path("runs/receiver", "clear")) == "runs/receiver"

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from test_experiments_receiver import TINY  # the tiny receiver plan this one builds on
 
+from deeperradar.hwconfig.errors import DeeperRadarError
 from deeperradar.training import splits
 from deeperradar.training.experiments import receiver, transmitter
 from deeperradar.training.experiments.dumps import ap_of_dump
@@ -119,3 +120,9 @@ def test_committed_access_log_chose_before_reading_test() -> None:
     for e in (events[i] for i in tests if "tx" in events[i]):
         rec = json.loads((RESULTS / "runs" / e["run"] / "run.json").read_text())
         assert e["tx"] == rec["tx"]
+
+
+def test_the_transmitter_refuses_receiver_runs_of_another_condition(tmp_path: Path) -> None:
+    (tmp_path / "splits.json").write_text(json.dumps({"data_seed": 0, "condition": "fog"}))
+    with pytest.raises(DeeperRadarError, match="ran under 'fog', this plan under 'clear'"):
+        transmitter.receiver_choice(tmp_path, "clear")

@@ -68,3 +68,12 @@ def test_the_manifest_finds_a_frame_shared_by_two_splits(tmp_path: Path) -> None
     assert m["disjoint"] and m["train"]["n_frames"] == 3 and m["val"]["seed_space"] == [0, 1]
     with pytest.raises(DataError, match="also appears"):
         splits.split_manifest(plan, {"train": train, "val": train})
+
+
+def test_a_split_plan_names_its_condition_and_its_manifest_shows_any_but_clear() -> None:
+    with pytest.raises(ConfigError, match="unknown condition 'snow'"):
+        splits.SplitPlan(3, 2, 2, condition="snow")
+    assert splits.SplitPlan(3, 2, 2).condition == "clear"
+    assert "condition" not in splits.split_manifest(splits.SplitPlan(3, 2, 2), {})
+    fog = splits.split_manifest(splits.SplitPlan(3, 2, 2, condition="fog"), {})
+    assert fog["condition"] == "fog"

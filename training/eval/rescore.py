@@ -12,7 +12,7 @@ The dataset is a :class:`DumpDataset`, read by :func:`dataset_from_json` from on
 
 - its own fields: ``{"profile": "mini", "split": "test", "seed": 0, "preset": "realistic"}``
   (optional ``radial_layouts``, ``start``: the dataset index of frame id 0, ``condition``:
-  ``training.data.conditions``, default clear);
+  ``training.data.conditions`` or ``mixed``, default clear);
 - ``{"dataset": {...}}`` with those fields (the metrics JSON of ``deeperradar-eval``);
 - a run record or checkpoint config ``{"config": {"profile": ..., "data": {...}}}`` (a
   training config: ``data.data_seed``, ``data.radial_layouts``; synthetic source only),
@@ -31,6 +31,7 @@ import numpy as np
 
 from deeperradar.hwconfig.errors import ConfigError, DataError
 from deeperradar.training.data.conditions import CLEAR_NAME, condition
+from deeperradar.training.data.mixed import MIXED_NAME, MixedConditions
 from deeperradar.training.data.radar_scene import PRESETS
 from deeperradar.training.data.scenes import SPLITS
 from deeperradar.training.eval.preds import FramePredictions
@@ -51,7 +52,8 @@ class DumpDataset:
     condition: str = CLEAR_NAME
 
     def __post_init__(self) -> None:
-        condition(self.condition)  # an unknown name: ConfigError
+        if self.condition != MIXED_NAME:
+            condition(self.condition)  # an unknown name: ConfigError
         if self.split not in SPLITS:
             raise ConfigError(f"split must be one of {SPLITS}, got {self.split!r}")
         if self.preset not in PRESETS:
@@ -119,10 +121,15 @@ def dataset_spec(config: Any, split: str) -> DumpDataset | None:
 def _simulator(spec: DumpDataset, size: int) -> Any:
     from deeperradar.training.data import SceneConfig, SyntheticDataset
 
-    scene = SceneConfig.preset(
-        spec.preset, use_radial_labels=spec.radial_layouts, condition=condition(spec.condition)
-    )
-    return SyntheticDataset(spec.profile, spec.split, seed=spec.seed, size=size, config=scene)
+    def simulator(cond: Any) -> Any:
+        scene = SceneConfig.preset(
+            spec.preset, use_radial_labels=spec.radial_layouts, condition=cond
+        )
+        return SyntheticDataset(spec.profile, spec.split, seed=spec.seed, size=size, config=scene)
+
+    if spec.condition == MIXED_NAME:
+        return MixedConditions(simulator)
+    return simulator(condition(spec.condition))
 
 
 def regenerate_labels(

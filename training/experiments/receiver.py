@@ -38,15 +38,18 @@ from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
+from ..choices import DATA_CONDITIONS
 from .receiver_plan import (
     PLANS,
     Plan,
     Run,
     budget_runs,
+    condition_path,
     key_runs,
     other_runs,
     plan_profile,
     train_config,
+    under_condition,
 )
 from .receiver_report import report
 from .records import read_json, write_json
@@ -454,16 +457,25 @@ def main(argv: list[str] | None = None) -> int:
         "the receiver question: splits, runs, statistics",
     )
     ap.add_argument("--plan", default="receiver", choices=sorted(PLANS))
-    ap.add_argument("--out", type=Path, default=Path("docs/results/receiver"))
-    ap.add_argument("--work", type=Path, default=Path("runs/receiver"), help="checkpoints")
+    ap.add_argument(
+        "--condition",
+        default="clear",
+        choices=DATA_CONDITIONS,
+        help="simulate every split under it (default clear)",
+    )
+    ap.add_argument("--out", type=Path, default=None, help="default docs/results/receiver[_COND]")
+    ap.add_argument("--work", type=Path, default=None, help="checkpoints (runs/receiver[_COND])")
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))
     ap.add_argument("--jobs", type=int, default=2, help="runs at once (1: in this process)")
     ap.add_argument("--train-until", default=None, help="HH:MM: start no run after it")
     ap.add_argument("--report-only", action="store_true", help="only re-aggregate")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    plan = PLANS[args.plan]
-    dirs = Dirs(args.out, args.work, args.cache_dir)
+    plan = under_condition(PLANS[args.plan], args.condition)
+    args.out = args.out or condition_path("docs/results/receiver", args.condition)
+    dirs = Dirs(
+        args.out, args.work or condition_path("runs/receiver", args.condition), args.cache_dir
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     try:
         if not args.report_only:

@@ -8,6 +8,7 @@ that validation chose (``receiver.py``). Heuristic layouts are the uniform ones 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 from typing import Any
 
 from deeperradar.hwconfig.errors import ConfigError
@@ -164,6 +165,18 @@ def other_runs(plan: Plan, n_full: int, lam: float) -> list[Run]:
     return runs
 
 
+def under_condition(plan: Any, condition: str) -> Any:
+    """``plan`` (a receiver or transmitter plan) with every split simulated under
+    ``condition`` (``training.data.conditions``)."""
+    return replace(plan, splits=replace(plan.splits, condition=condition))
+
+
+def condition_path(path: str, condition: str) -> Path:
+    """An experiment's default folder for a condition: ``path`` in clear, ``path_<condition>``
+    otherwise (the clear results keep their place)."""
+    return Path(path if condition == "clear" else f"{path}_{condition}")
+
+
 def train_config(run: Run, plan: Plan, steps: int, weight_decay: float, every: int) -> Any:
     """The TrainConfig of a run (every split's size is in it, so all runs share the caches)."""
     from ..config import DataConfig, TrainConfig
@@ -177,7 +190,13 @@ def train_config(run: Run, plan: Plan, steps: int, weight_decay: float, every: i
         mimo = MimoConfig(mode="budget", lam=PAPER_LAMBDA if run.lam is None else run.lam)
     s = plan.splits
     model = ModelConfig(detector=DetectorConfig(stack=run.stack, width=plan.width), mimo=mimo)
-    data = DataConfig(n_train=s.n_train, n_val=s.n_val, n_test=s.n_test, data_seed=s.data_seed)
+    data = DataConfig(
+        n_train=s.n_train,
+        n_val=s.n_val,
+        n_test=s.n_test,
+        data_seed=s.data_seed,
+        condition=s.condition,
+    )
     return TrainConfig(
         model=model,
         data=data,

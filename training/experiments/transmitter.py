@@ -34,6 +34,7 @@ from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
+from ..choices import DATA_CONDITIONS
 from .receiver import (
     Dirs,
     process_pool,
@@ -42,6 +43,7 @@ from .receiver import (
     train_run,
     until_clock,
 )
+from .receiver_plan import condition_path, under_condition
 from .records import read_json, write_json
 from .transmitter_plan import (
     PLANS,
@@ -57,8 +59,16 @@ from .transmitter_plan import (
 log = logging.getLogger(__name__)
 
 
-def receiver_choice(receiver: Path) -> dict[str, Any]:
-    """The receiver experiment's training choice and pilot full-array validation AP."""
+def receiver_choice(receiver: Path, condition: str = "clear") -> dict[str, Any]:
+    """The receiver experiment's training choice and pilot full-array validation AP; refused
+    when its splits were simulated under another condition than ``condition``."""
+    manifest = read_json(receiver / "splits.json") or {}
+    theirs = manifest.get("condition", "clear")
+    if theirs != condition:
+        raise DeeperRadarError(
+            f"{receiver} ran under {theirs!r}, this plan under {condition!r}: pass the "
+            "receiver experiment of the same condition (--receiver)"
+        )
     sel = read_json(receiver / "selection.json")
     if not sel or "training" not in sel or "lambdas" not in sel:
         raise DeeperRadarError(f"{receiver}/selection.json holds no finished receiver choice")
@@ -187,7 +197,7 @@ def run_experiment(
     reused = reused_records(plan, receiver, n_full)
     sel: dict[str, Any] = read_json(dirs.selection) or {}
     sel["plan"] = asdict(plan)
-    sel["training"] = receiver_choice(receiver)
+    sel["training"] = receiver_choice(receiver, plan.splits.condition)
     choice = sel["training"]
     cfg0 = tx_train_config(TxRun("R+C", "all", None, "budget", None, 0), plan, 1, 0.0, 1)
     from ..selection import frames_for
@@ -240,9 +250,15 @@ def main(argv: list[str] | None = None) -> int:
         "the transmitter question: Tx subsets and budgets",
     )
     ap.add_argument("--plan", default="transmitter", choices=sorted(PLANS))
-    ap.add_argument("--out", type=Path, default=Path("docs/results/transmitter"))
-    ap.add_argument("--receiver", type=Path, default=Path(RECEIVER_RESULTS))
-    ap.add_argument("--work", type=Path, default=Path("runs/transmitter"), help="checkpoints")
+    ap.add_argument(
+        "--condition",
+        default="clear",
+        choices=DATA_CONDITIONS,
+        help="simulate every split under it (default clear)",
+    )
+    ap.add_argument("--out", type=Path, default=None, help="docs/results/transmitter[_COND]")
+    ap.add_argument("--receiver", type=Path, default=None, help=f"{RECEIVER_RESULTS}[_COND]")
+    ap.add_argument("--work", type=Path, default=None, help="runs/transmitter[_COND]")
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))
     ap.add_argument("--jobs", type=int, default=2, help="runs at once (1: in this process)")
     ap.add_argument("--train-until", default=None, help="HH:MM: start no run after it")
@@ -250,8 +266,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-dir", type=Path, default=None, help="report into (default --out)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    plan = PLANS[args.plan]
-    dirs = Dirs(args.out, args.work, args.cache_dir)
+    plan = under_condition(PLANS[args.plan], args.condition)
+    args.receiver = args.receiver or condition_path(RECEIVER_RESULTS, args.condition)
+    args.out = args.out or condition_path("docs/results/transmitter", args.condition)
+    dirs = Dirs(
+        args.out, args.work or condition_path("runs/transmitter", args.condition), args.cache_dir
+    )
     from .transmitter_report import report
 
     try:
