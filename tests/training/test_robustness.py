@@ -69,7 +69,8 @@ def test_report_tables_are_the_compacted_dumps_aps(scored: Path, tmp_path: Path)
             assert cell["ap"][cond]["apbev"]["point"] == pytest.approx(ap[name, cond])
     drop = next(d for d in doc["drops"] if d["label"] == "C")
     assert drop["apbev"]["point"] == pytest.approx(ap["C-s0", "fog"] - ap["C-s0", "clear"])
-    gain = next(g for g in doc["fusion_gain"] if g["cell"][2] == 16)
+    gain = next(g for g in doc["comparisons"] if g["a"] == "R+C heuristic n_R 16")
+    assert gain["kind"] == "over C" and gain["b"] == "C"
     full = "RC-heuristic-16-s0"
     want = ap[full, "fog"] - ap["C-s0", "fog"] - (ap[full, "clear"] - ap["C-s0", "clear"])
     assert gain["change_from_clear"]["fog"]["apbev"]["point"] == pytest.approx(want)
@@ -79,7 +80,7 @@ def test_report_tables_are_the_compacted_dumps_aps(scored: Path, tmp_path: Path)
     assert read["val_ap"] == {"3": pytest.approx(val["RC-heuristic-3-s0"])}  # JSON keys
     assert read["n_r_star"] == (3 if val["RC-heuristic-3-s0"] >= val[full] - 2.0 else 16)
     table = (out / "table.md").read_text()
-    assert "per stack x condition" in table and "fusion gain" in table
+    assert "per stack x condition" in table and "What a sensor or the mix adds" in table
     assert (out / "robustness.png").stat().st_size > 1000
     # again from the committed folder alone: the same numbers
     again = report(out, ("clear", "fog"))
@@ -124,10 +125,12 @@ def _frames(seed: int, jitter: float, miss: float, n_frames: int = 40) -> list[F
 
 
 def _fake_run(out: Path, stack: str, mode: str | None, n_r: int | None, seed: int,
-              quality: dict[tuple[str, str], tuple[float, float, str]]) -> str:  # fmt: skip
-    tag = stack.replace("+", "")
+              quality: dict[tuple[str, str], tuple[float, float, str]],
+              trained_on: str = "clear") -> str:  # fmt: skip
+    tag = stack.replace("+", "") + ("" if trained_on == "clear" else f"-{trained_on}")
     name = f"{tag}-s{seed}" if mode is None else f"{tag}-{mode}-{n_r}-s{seed}"
-    rec = {"name": name, "stack": stack, "mode": mode, "n_r": n_r, "seed": seed}
+    rec = {"name": name, "stack": stack, "mode": mode, "n_r": n_r, "seed": seed,
+           "trained_on": trained_on}  # fmt: skip
     (out / "runs" / name).mkdir(parents=True)
     write_json(out / "runs" / name / "run.json", rec)
     for (split, cond), (jitter, miss, noise) in quality.items():  # noise: the draws' name
@@ -147,10 +150,17 @@ def test_gains_drops_and_n_r_star_follow_the_dumps(tmp_path: Path) -> None:
         names["full", s] = _fake_run(tmp_path, "R+C", "heuristic", 16, s, {
             ("test", "clear"): (0.2, 0.05, "full"), ("test", "fog"): (0.2, 0.1, "full"),
             ("val", "clear"): (0.2, 0.05, "full"), ("val", "fog"): (0.2, 0.1, "full")})  # fmt: skip
+        names["R", s] = _fake_run(tmp_path, "R", "heuristic", 16, s, {
+            ("test", "clear"): (0.4, 0.3, "R"), ("test", "fog"): (0.4, 0.3, "R")})  # fmt: skip
         # n_R 3 is the full array in clear (the same boxes), far worse in fog
         names["three", s] = _fake_run(tmp_path, "R+C", "heuristic", 3, s, {
             ("test", "clear"): (0.2, 0.05, "full"), ("test", "fog"): (0.2, 0.5, "3"),
             ("val", "clear"): (0.2, 0.05, "full"), ("val", "fog"): (0.2, 0.5, "3")})  # fmt: skip
+    # one seed trained on the mix: its own cell, compared with clear's, kept out of n_R*
+    names["mixed", 0] = _fake_run(tmp_path, "R+C", "heuristic", 16, 0, {
+        ("test", "clear"): (0.2, 0.05, "m"), ("test", "fog"): (0.2, 0.05, "m"),
+        ("val", "clear"): (0.2, 0.9, "m"), ("val", "fog"): (0.2, 0.9, "m")},
+        trained_on="mixed")  # fmt: skip
     doc = report(tmp_path, conds)
     ap = {(k, s, split, c): ap_from_dump(tmp_path / "runs" / n / f"{split}-{c}.jsonl.gz")["apbev"]
           for (k, s), n in names.items() for split in ("test", "val") for c in conds
@@ -159,17 +169,30 @@ def test_gains_drops_and_n_r_star_follow_the_dumps(tmp_path: Path) -> None:
     def mean(kind: str, cond: str, split: str = "test") -> float:
         return float(np.mean([ap[kind, s, split, cond] for s in (0, 1, 2)]))
 
+    cells = [c["label"] for c in doc["cells"]]
+    assert cells[-1] == "R+C heuristic n_R 16, trained on mixed"  # after the clear-trained
+
     assert 10.0 < mean("C", "fog") < mean("C", "clear") - 10.0  # the fixture is not trivial
     cam = next(c for c in doc["cells"] if c["label"] == "C")
     assert cam["ap"]["fog"]["apbev"]["point"] == pytest.approx(mean("C", "fog"))
     drop = next(d for d in doc["drops"] if d["label"] == "C")
     assert drop["apbev"]["point"] == pytest.approx(mean("C", "fog") - mean("C", "clear"))
     assert drop["apbev"]["ci95"][1] < 0.0  # a real drop: the interval excludes 0
-    gain = next(g for g in doc["fusion_gain"] if g["cell"] == ["R+C", "heuristic", 16])
+    by_name = {(g["kind"], g["a"]): g for g in doc["comparisons"]}
+    gain = by_name["over C", "R+C heuristic n_R 16"]
     want = mean("full", "fog") - mean("C", "fog") - (mean("full", "clear") - mean("C", "clear"))
     change = gain["change_from_clear"]["fog"]["apbev"]
     assert change["point"] == pytest.approx(want) and change["ci95"][0] > 0.0
-    assert "the gain grows under fog" in "\n".join(statement(doc))
+    said = "\n".join(statement(doc))
+    assert (
+        "R+C heuristic n_R 16 - C (apbev, seeds [0, 1, 2]): the difference grows under fog" in said
+    )
+    over_r = by_name["over R", "R+C heuristic n_R 16"]["diff"]["fog"]["apbev"]["point"]
+    assert over_r == pytest.approx(mean("full", "fog") - mean("R", "fog"))
+    mix = by_name["mix over clear", "R+C heuristic n_R 16, trained on mixed"]
+    assert mix["seeds"] == [0]
+    want = ap["mixed", 0, "test", "fog"] - ap["full", 0, "test", "fog"]
+    assert mix["diff"]["fog"]["apbev"]["point"] == pytest.approx(want)
     by = doc["n_r_star"]["by_condition"]
     assert set(by["fog"]["read_off"]) == {"R+C heuristic"}  # no learned design was trained
     assert by["clear"]["read_off"]["R+C heuristic"]["n_r_star"] == 3

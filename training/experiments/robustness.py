@@ -42,6 +42,7 @@ import numpy as np
 from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DataError
 
+from ..choices import DATA_CONDITIONS
 from ..data.conditions import CLEAR_NAME, CONDITION_NAMES
 from ..eval.bootstrap import frame_draw_aps, resample_counts, runs_interval, seeds_frames_interval
 from ..provenance import provenance
@@ -56,18 +57,23 @@ N_BOOT = 1000
 TOL_AP = 2.0  # the receiver experiment's tolerance of "no loss" (receiver_plan.Plan.tol_ap)
 METRIC = "apbev"  # and its metric (receiver_plan.Plan.metric)
 
-Cell = tuple[str, str | None, int | None]  # stack, design mode, n_R (None without the radar)
+# stack, design mode, n_R (None without the radar), the condition it was trained under
+Cell = tuple[str, str | None, int | None, str]
 
 
 # --------------------------------------------------------------------------- collect
 def describe(run: Path) -> dict[str, Any]:
     """The run's record: stack, design mode and n_R (None for a stack without the radar,
-    whose design module is idle), seed and the condition it was trained under."""
+    whose design module is idle), seed and the condition it was trained under (in the name
+    when it is not clear)."""
     d = describe_recipe(run)
     d["trained_on"] = d["config"]["data"].get("condition", CLEAR_NAME)
     if "R" not in d["stack"].split("+"):
         d.update(mode=None, n_r=None, rx=None, agreement=None)
         d["name"] = f"{d['stack'].replace('+', '')}-s{d['seed']}"
+    if d["trained_on"] != CLEAR_NAME:  # e.g. RC-mixed-heuristic-16-s0
+        tag = d["stack"].replace("+", "")
+        d["name"] = d["name"].replace(tag, f"{tag}-{d['trained_on']}", 1)
     del d["config"]
     return d
 
@@ -165,12 +171,19 @@ def _load_split(
 def _cells(recs: dict[str, dict[str, Any]]) -> dict[Cell, dict[int, str]]:
     by: dict[Cell, dict[int, str]] = {}
     for name, r in recs.items():
-        by.setdefault((r["stack"], r["mode"], r["n_r"]), {})[r["seed"]] = name
-    return dict(sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1] or "", kv[0][2] or 0)))
+        cell = (r["stack"], r["mode"], r["n_r"], r.get("trained_on", CLEAR_NAME))
+        by.setdefault(cell, {})[r["seed"]] = name
+    order = {c: i for i, c in enumerate(DATA_CONDITIONS)}
+    return dict(
+        sorted(
+            by.items(), key=lambda kv: (order[kv[0][3]], kv[0][0], kv[0][1] or "", kv[0][2] or 0)
+        )
+    )
 
 
 def _label(c: Cell) -> str:
-    return c[0] if c[1] is None else f"{c[0]} {c[1]} n_R {c[2]}"
+    base = c[0] if c[1] is None else f"{c[0]} {c[1]} n_R {c[2]}"
+    return base if c[3] == CLEAR_NAME else f"{base}, trained on {c[3]}"
 
 
 def report(out: Path, conditions: tuple[str, ...], tol: float = TOL_AP) -> dict[str, Any]:
@@ -191,35 +204,17 @@ def report(out: Path, conditions: tuple[str, ...], tol: float = TOL_AP) -> dict[
     drops: list[dict[str, Any]] = []
     for cell, seeds in cells.items():
         names = [seeds[s] for s in sorted(seeds)]
-        entry: dict[str, Any] = {
-            "cell": list(cell),
-            "label": _label(cell),
-            "seeds": sorted(seeds),
-            "ap": {},
+        entry: dict[str, Any] = {"cell": list(cell), "label": _label(cell), "seeds": sorted(seeds)}
+        entry["ap"] = {
+            cond: {k: runs_interval(draws, k, [f"{n}@{cond}" for n in names]) for k in KEYS}
+            for cond in conditions
         }
-        for cond in conditions:
-            entry["ap"][cond] = {
-                k: runs_interval(draws, k, [f"{n}@{cond}" for n in names]) for k in KEYS
-            }
-            if cond != CLEAR_NAME:
-                drops.append(
-                    {
-                        "cell": list(cell),
-                        "label": _label(cell),
-                        "condition": cond,
-                        **{
-                            k: runs_interval(
-                                draws,
-                                k,
-                                [f"{n}@{cond}" for n in names],
-                                [f"{n}@{CLEAR_NAME}" for n in names],
-                            )
-                            for k in KEYS
-                        },
-                    }
-                )
         table_cells.append(entry)
-    doc.update(cells=table_cells, drops=drops, fusion_gain=fusion_gain(cells, draws, conditions))
+        for cond in conditions[1:]:
+            at, clear = [f"{n}@{cond}" for n in names], [f"{n}@{CLEAR_NAME}" for n in names]
+            drops.append({"cell": list(cell), "label": _label(cell), "condition": cond,
+                          **{k: runs_interval(draws, k, at, clear) for k in KEYS}})  # fmt: skip
+    doc.update(cells=table_cells, drops=drops, comparisons=comparisons(cells, draws, conditions))
     doc["n_r_star"] = n_r_star(out, recs, cells, conditions, tol)
     write_json(out / "results.json", doc)
     (out / "table.md").write_text(table(doc))
@@ -227,44 +222,57 @@ def report(out: Path, conditions: tuple[str, ...], tol: float = TOL_AP) -> dict[
     return doc
 
 
-def fusion_gain(
+def comparisons(
     cells: dict[Cell, dict[int, str]], draws: dict[str, Any], conditions: tuple[str, ...]
 ) -> list[dict[str, Any]]:
-    """Each cell with the radar and the camera minus the camera alone, paired by seed: per
-    condition, and its change from clear (gain under the condition - gain in clear)."""
-    cam = next((seeds for c, seeds in cells.items() if c[0] == "C"), None)
-    if cam is None:
-        return []
+    """Paired by seed, per condition and as a change from clear (the double difference):
+    each cell with the radar and the camera minus the camera alone ("over C"), each cell with
+    the radar and another sensor minus the full-array radar alone ("over R"), both among runs
+    trained under the same condition; and each cell trained on a mix minus the same cell
+    trained on clear ("mix over clear")."""
     out = []
+    n_full = max((c[2] for c in cells if c[2] is not None), default=None)
     for cell, seeds in cells.items():
-        parts = cell[0].split("+")
-        if "R" not in parts or "C" not in parts:
-            continue
-        common = sorted(set(seeds) & set(cam))
-        if not common:
-            continue
-        a, b = [seeds[s] for s in common], [cam[s] for s in common]
-        entry: dict[str, Any] = {
-            "cell": list(cell),
-            "label": _label(cell),
-            "seeds": common,
-            "gain": {},
-            "change_from_clear": {},
-        }
-        for cond in conditions:
-            at = [f"{n}@{cond}" for n in a], [f"{n}@{cond}" for n in b]
-            entry["gain"][cond] = {k: runs_interval(draws, k, *at) for k in KEYS}
-            if cond == CLEAR_NAME:
-                continue
-            clear = [f"{n}@{CLEAR_NAME}" for n in a], [f"{n}@{CLEAR_NAME}" for n in b]
-            change = {}
-            for k in KEYS:
-                (pa, da), (pb, db) = _arrays(draws, k, at[0]), _arrays(draws, k, at[1])
-                (pc, dc), (pd, dd) = _arrays(draws, k, clear[0]), _arrays(draws, k, clear[1])
-                change[k] = seeds_frames_interval(pa - pb, da - db, pc - pd, dc - dd)
-            entry["change_from_clear"][cond] = change
-        out.append(entry)
+        parts, trained = cell[0].split("+"), cell[3]
+        pairs: list[tuple[str, Cell]] = []
+        if "R" in parts and "C" in parts:
+            pairs.append(("over C", ("C", None, None, trained)))
+        if "R" in parts and len(parts) > 1:
+            pairs.append(("over R", ("R", "heuristic", n_full, trained)))
+        if trained != CLEAR_NAME:
+            pairs.append(("mix over clear", (cell[0], cell[1], cell[2], CLEAR_NAME)))
+        for kind, other in pairs:
+            if other in cells and set(seeds) & set(cells[other]):
+                out.append(_paired(kind, cell, other, seeds, cells[other], draws, conditions))
     return out
+
+
+def _paired(
+    kind: str,
+    a: Cell,
+    b: Cell,
+    seeds_a: dict[int, str],
+    seeds_b: dict[int, str],
+    draws: dict[str, Any],
+    conditions: tuple[str, ...],
+) -> dict[str, Any]:
+    common = sorted(set(seeds_a) & set(seeds_b))
+    na, nb = [seeds_a[s] for s in common], [seeds_b[s] for s in common]
+    entry: dict[str, Any] = {"kind": kind, "a": _label(a), "b": _label(b), "seeds": common,
+                             "diff": {}, "change_from_clear": {}}  # fmt: skip
+    for cond in conditions:
+        at = [f"{n}@{cond}" for n in na], [f"{n}@{cond}" for n in nb]
+        entry["diff"][cond] = {k: runs_interval(draws, k, *at) for k in KEYS}
+        if cond == CLEAR_NAME:
+            continue
+        clear = [f"{n}@{CLEAR_NAME}" for n in na], [f"{n}@{CLEAR_NAME}" for n in nb]
+        change = {}
+        for k in KEYS:
+            (pa, da), (pb, db) = _arrays(draws, k, at[0]), _arrays(draws, k, at[1])
+            (pc, dc), (pd, dd) = _arrays(draws, k, clear[0]), _arrays(draws, k, clear[1])
+            change[k] = seeds_frames_interval(pa - pb, da - db, pc - pd, dc - dd)
+        entry["change_from_clear"][cond] = change
+    return entry
 
 
 def n_r_star(
@@ -274,8 +282,10 @@ def n_r_star(
     conditions: tuple[str, ...],
     tol: float,
 ) -> dict[str, Any]:
-    """Per condition: n_R* of each stack with the radar and design mode, read off validation
-    (``receiver.read_off``), beside every n_R's test AP and reduced - full on test."""
+    """Per condition: n_R* of each stack with the radar and design mode trained on clear, read
+    off validation (``receiver.read_off``), beside reduced - full on test."""
+    recs = {n: r for n, r in recs.items() if r.get("trained_on", CLEAR_NAME) == CLEAR_NAME}
+    cells = {c: s for c, s in cells.items() if c[3] == CLEAR_NAME}
     draws, _ = _load_split(out, recs, "val", conditions)
     test_draws, _ = _load_split(out, recs, "test", conditions)
     n_full = max((c[2] for c in cells if c[2] is not None), default=None)
@@ -292,7 +302,7 @@ def n_r_star(
         per = {who: r for who, r in per.items() if r["val_ap"]}  # designs that were trained
         reduced = []
         for cell, seeds in cells.items():
-            full = cells.get((cell[0], "heuristic", n_full))
+            full = cells.get((cell[0], "heuristic", n_full, CLEAR_NAME))
             if cell[2] is None or cell[2] == n_full or full is None:
                 continue
             common = sorted(set(seeds) & set(full))
@@ -339,10 +349,11 @@ def _grid(
 
 
 def statement(doc: dict[str, Any], key: str = METRIC) -> list[str]:
-    """Where the radar's fusion gain over the camera grows under shift, from the intervals of
-    its change from clear (whatever the outcome)."""
+    """For each comparison: under which conditions its difference grows, shrinks or stays
+    within the noise against clear (the interval of the double difference), whatever the
+    outcome."""
     lines = []
-    for g in doc["fusion_gain"]:
+    for g in doc["comparisons"]:
         grows: list[str] = []
         shrinks: list[str] = []
         unresolved: list[str] = []
@@ -350,7 +361,7 @@ def statement(doc: dict[str, Any], key: str = METRIC) -> list[str]:
             lo, hi = ch[key]["ci95"]
             (grows if lo > 0 else shrinks if hi < 0 else unresolved).append(cond)
         lines.append(
-            f"{g['label']} over C ({key}, seeds {g['seeds']}): the gain grows under "
+            f"- {g['a']} - {g['b']} ({key}, seeds {g['seeds']}): the difference grows under "
             f"{', '.join(grows) or 'no condition'}; shrinks under {', '.join(shrinks) or 'none'};"
             f" the change is within the noise under {', '.join(unresolved) or 'none'}."
         )
@@ -361,8 +372,9 @@ def table(doc: dict[str, Any]) -> str:
     conds = doc["conditions"]
     lines = [
         f"Test AP@0.5 (percent, DontCare protocol), mean over seeds with a 95 % interval whose "
-        f"{doc['n_draws']} draws resample the test frames and the seeds; every model trained on "
-        "clear and scored on each condition's test split (its frames' scenes "
+        f"{doc['n_draws']} draws resample the test frames and the seeds; each model trained "
+        "under one condition (clear unless named) and scored on every condition's test split "
+        "(its frames' scenes "
         + ", ".join(
             f"{c}: {'same as clear' if s else 'own layout'}"
             for c, s in doc["same_scenes_as_clear"].items()
@@ -388,33 +400,23 @@ def table(doc: dict[str, Any]) -> str:
             drops,
             "+",
         )
-    if doc["fusion_gain"]:
+    if doc["comparisons"]:
         for key, name in (("apbev", "BEV AP"), ("ap3d", "3D AP")):
             rows = []
-            for g in doc["fusion_gain"]:
-                rows.append(
-                    (
-                        f"{g['label']} - C",
-                        {"n": len(g["seeds"]), "by": {c: v[key] for c, v in g["gain"].items()}},
-                    )
-                )
-                rows.append(
-                    (
-                        "change from clear",
-                        {
-                            "n": len(g["seeds"]),
-                            "by": {c: v[key] for c, v in g["change_from_clear"].items()},
-                        },
-                    )
-                )
+            for g in doc["comparisons"]:
+                n = len(g["seeds"])
+                by = {c: v[key] for c, v in g["diff"].items()}
+                rows.append((f"{g['a']} - {g['b']}", {"n": n, "by": by}))
+                by = {c: v[key] for c, v in g["change_from_clear"].items()}
+                rows.append(("its change from clear", {"n": n, "by": by}))
             lines += _grid(
-                f"**The radar's fusion gain over the camera, {name}** (paired by seed; "
-                "its change from clear is the double difference):",
+                f"**What a sensor or the mix adds, {name}** (paired by seed and frame; the "
+                "change from clear is the double difference):",
                 rows,
                 conds,
                 "+",
             )
-        lines += [""] + statement(doc)
+        lines += ["", f"Read off the {METRIC} intervals:", ""] + statement(doc)
     lines += _n_r_lines(doc.get("n_r_star") or {})
     return "\n".join(lines) + "\n"
 
