@@ -16,8 +16,14 @@ the machine's load, unlike wall time):
 - paced runs at 10 Hz n_R 16 and 20 Hz n_R 7 (``--paced-s``): streamer -> receiver -> ORT
   in this process, fps, drops, latency p50/p99;
 - ONNX Runtime, the whole exported graph with the runtime's ``SessionConfig``: CPU and wall
-  per run at intra-op 1 and 2 threads, interleaved; the per-op profile (1 thread) by op type
-  and its top ops.
+  per run at intra-op 1 and 2 threads, and ``OLD_COMMIT``'s graph of the same checkpoint (its
+  own export, bench/graph_speed.py's) at 1 thread, interleaved in every round; the per-op
+  profile (1 thread) by op type and its top ops.
+
+The old total is ``OLD_COMMIT`` whole: its receive path, its reassembler and its graph; the new
+total is today's receive path (MAC on), reassembler and graph. This tree's graph is exported
+afresh on every run (a cached export would time the graph of whichever tree made it); the old
+commit's is cached under ``--work``.
 
 Writes bench/results/runtime_cpu.{json,md} with provenance and the load average.
 """
@@ -32,6 +38,7 @@ import json
 import multiprocessing
 import os
 import resource
+import shutil
 import socket
 import statistics
 import subprocess
@@ -69,7 +76,9 @@ from deeperradar.runtime.stats import DropReason, LinkStats
 from deeperradar.runtime.udp_receiver import UdpReceiver
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import runtime as rt_bench  # noqa: E402  (bench/runtime.py: its cached exports)
+import graph_speed as gs_bench  # noqa: E402  (bench/graph_speed.py: the old commit's export)
+
+import runtime as rt_bench  # noqa: E402  (bench/runtime.py: its cached checkpoint)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parent.parent
@@ -80,7 +89,7 @@ def _cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-OLD_COMMIT = "31441bc"  # the receive path before the batch reassembler (issue 25)
+OLD_COMMIT = "31441bc"  # the receive path and graph before issue 25
 
 
 def old_reassembler(work: Path) -> Any:
@@ -373,35 +382,44 @@ def _feeds(sess: ort.InferenceSession) -> dict[str, np.ndarray]:
     return feeds
 
 
-def ort_threads(model: bytes, rounds: int) -> dict[str, Any]:
-    """CPU and wall ms per run of the whole graph at intra-op 1 and 2, interleaved."""
+ORT_RUNS = {"threads_1": ("new", 1), "threads_2": ("new", 2), "old_threads_1": ("old", 1)}
+
+
+def ort_threads(model: bytes, old_model: bytes, rounds: int) -> dict[str, Any]:
+    """CPU and wall ms per run of the whole graph at intra-op 1 and 2 and of ``OLD_COMMIT``'s
+    graph at 1, one run of each per round (the same load for all three); the median over rounds
+    of the per-round CPU ratio new / old at 1 thread."""
+    graphs = {"new": model, "old": old_model}
     sess = {
-        t: ort.InferenceSession(
-            model,
+        key: ort.InferenceSession(
+            graphs[which],
             SessionConfig(intra_op_threads=t).session_options(),
             providers=["CPUExecutionProvider"],
         )
-        for t in (1, 2)
+        for key, (which, t) in ORT_RUNS.items()
     }
-    feeds = _feeds(sess[1])
+    feeds = _feeds(sess["threads_1"])
     for s in sess.values():
         s.run(None, feeds)
-    wall: dict[int, list[float]] = {1: [], 2: []}
-    cpu: dict[int, list[float]] = {1: [], 2: []}
+    wall: dict[str, list[float]] = {key: [] for key in sess}
+    cpu: dict[str, list[float]] = {key: [] for key in sess}
     for _ in range(rounds):
-        for t, s in sess.items():
+        for key, s in sess.items():
             c0, t0 = _cpu(), time.perf_counter()
             s.run(None, feeds)
-            wall[t].append(1e3 * (time.perf_counter() - t0))
-            cpu[t].append(1e3 * (_cpu() - c0))
-    return {
-        f"threads_{t}": {
-            "wall_ms_median": statistics.median(wall[t]),
-            "wall_ms_min": min(wall[t]),
-            "cpu_ms_median": statistics.median(cpu[t]),
+            wall[key].append(1e3 * (time.perf_counter() - t0))
+            cpu[key].append(1e3 * (_cpu() - c0))
+    out: dict[str, Any] = {
+        key: {
+            "wall_ms_median": statistics.median(wall[key]),
+            "wall_ms_min": min(wall[key]),
+            "cpu_ms_median": statistics.median(cpu[key]),
         }
-        for t in (1, 2)
+        for key in sess
     }
+    pairs = zip(cpu["threads_1"], cpu["old_threads_1"], strict=True)
+    out["new_over_old_cpu"] = statistics.median(n / o for n, o in pairs if o > 0)
+    return out
 
 
 def ort_ops(model: bytes, repeats: int) -> dict[str, Any]:
@@ -431,17 +449,20 @@ def markdown(doc: dict[str, Any]) -> str:
     for case in doc["cases"]:
         lines += [f"**{case['stack']}, n_R {case['n_r']}**", "", "| step | CPU ms / frame |"]
         lines += ["|---|---:|"] + [f"| {k} | {v:.1f} |" for k, v in case["link"].items()]
-        for t in (1, 2):
-            r = case["ort"][f"threads_{t}"]
+        for key, (which, t) in ORT_RUNS.items():
+            r = case["ort"][key]
+            graph = f"old {OLD_COMMIT}: its graph" if which == "old" else "whole graph"
             lines.append(
-                f"| ONNX Runtime, whole graph, intra-op {t} (wall median {r['wall_ms_median']:.0f}"
+                f"| ONNX Runtime, {graph}, intra-op {t} (wall median {r['wall_ms_median']:.0f}"
                 f", min {r['wall_ms_min']:.0f} ms) | {r['cpu_ms_median']:.1f} |"
             )
         old, new, ratio = _totals(case)
         lines += [
             "",
             f"Runtime CPU per frame (recv + reassembly + ORT 1 thread): old {OLD_COMMIT} "
-            f"{old:.1f} ms, new {new:.1f} ms (MAC on), new/old = {ratio:.2f}.",
+            f"{old:.1f} ms (its receive path, reassembler and graph), new {new:.1f} ms (MAC on), "
+            f"new/old = {ratio:.2f}; ORT alone new/old = {case['ort']['new_over_old_cpu']:.2f} "
+            "(median of the per-round ratios).",
         ]
         ops = case["ops"]
         lines += [
@@ -479,9 +500,12 @@ def markdown(doc: dict[str, Any]) -> str:
 
 
 def _totals(case: dict[str, Any]) -> tuple[float, float, float]:
-    link, ort1 = case["link"], case["ort"]["threads_1"]["cpu_ms_median"]
-    old = sum(v for k, v in link.items() if k.startswith("old ")) + ort1
-    new = sum(v for k, v in link.items() if k.startswith("new") and "MAC" in k) + ort1
+    """Old and new runtime CPU per frame: each side's link steps and its own graph at 1 thread."""
+    link, ort_ms = case["link"], case["ort"]
+    old = sum(v for k, v in link.items() if k.startswith("old "))
+    old += ort_ms["old_threads_1"]["cpu_ms_median"]
+    new = sum(v for k, v in link.items() if k.startswith("new") and "MAC" in k)
+    new += ort_ms["threads_1"]["cpu_ms_median"]
     return old, new, new / old
 
 
@@ -516,20 +540,30 @@ def main() -> int:
         "cpu": cpu_info(),
     }
     work = Path(tempfile.mkdtemp(prefix="runtime_cpu_old_"))
+    try:
+        return _run(args, prov, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _run(args: argparse.Namespace, prov: dict[str, Any], work: Path) -> int:
     old = old_reassembler(work)
+    tree = gs_bench.baseline_tree(OLD_COMMIT, work / "tree")
     cases = []
     models: dict[int, bytes] = {}
     for stack in args.stacks.split(","):
         ckpt = rt_bench.checkpoint(args.work, "radial", stack)
         for n_r in (int(v) for v in args.n_r.split(",")):
-            model = rt_bench.export(args.work, ckpt, "radial", stack, n_r) / "model.onnx"
-            onnx_bytes = model.read_bytes()
+            onnx_bytes = gs_bench.export(ckpt, n_r, work / f"new_{stack}_{n_r}", None)
+            old_bytes = gs_bench.export(
+                ckpt, n_r, args.work / f"old_{OLD_COMMIT}_{stack}_{n_r}", tree
+            )
             models.setdefault(n_r, onnx_bytes)
             case = {
                 "stack": stack,
                 "n_r": n_r,
                 "link": link_costs(n_r, args.frames, old),
-                "ort": ort_threads(onnx_bytes, args.rounds),
+                "ort": ort_threads(onnx_bytes, old_bytes, args.rounds),
                 "ops": ort_ops(onnx_bytes, 5),
             }
             cases.append(case)
