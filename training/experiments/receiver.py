@@ -30,7 +30,7 @@ import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
-from dataclasses import asdict, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -48,6 +48,7 @@ from .receiver_plan import (
     key_runs,
     other_runs,
     plan_profile,
+    plan_record,
     train_config,
     under_condition,
 )
@@ -405,7 +406,7 @@ def run_experiment(plan: Plan, dirs: Dirs, jobs: int, until: float | None) -> di
     for s in ("train", "val"):  # simulated once here, in parallel, before the runs share them
         frames_for(cfg0, profile, s, dirs.cache, max(1, jobs))
     sel: dict[str, Any] = read_json(dirs.selection) or {}
-    sel["plan"] = asdict(plan)  # the plan of the latest call: the runs it lists
+    sel["plan"] = plan_record(plan)  # the plan of the latest call: the runs it lists
     with process_pool(jobs) as pool:
         _choose(plan, dirs, pool, sel)
         choice = sel["training"]

@@ -165,6 +165,15 @@ def other_runs(plan: Plan, n_full: int, lam: float) -> list[Run]:
     return runs
 
 
+def plan_record(plan: Any) -> dict[str, Any]:
+    """A receiver or transmitter plan as its selection records it: every field, the splits'
+    condition only where it is not clear (the record of the plans made before conditions)."""
+    rec = asdict(plan)
+    if rec["splits"].get("condition") == "clear":
+        del rec["splits"]["condition"]
+    return rec
+
+
 def under_condition(plan: Any, condition: str) -> Any:
     """``plan`` (a receiver or transmitter plan) with every split simulated under
     ``condition`` (``training.data.conditions``)."""

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import logging
 import sys
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +37,15 @@ from .receiver import (
     manifest,
     read_off,
 )
-from .receiver_plan import PLANS, Plan, budget_runs, key_runs, other_runs, plan_profile
+from .receiver_plan import (
+    PLANS,
+    Plan,
+    budget_runs,
+    key_runs,
+    other_runs,
+    plan_profile,
+    plan_record,
+)
 from .records import read_json, renamed, write_json
 
 log = logging.getLogger(__name__)
@@ -79,7 +86,7 @@ def selection(plan: Plan, dirs: Dirs) -> dict[str, Any]:
     lams = tuple(lambdas["lambdas"])
     planned = key_runs(plan, n_full) + budget_runs(plan, lams) + other_runs(plan, n_full, lams[0])
     new = {
-        "plan": asdict(plan),
+        "plan": plan_record(plan),
         "lambdas": lambdas,
         "training": training,
         "n_r_star": read_off(recs, n_full, plan.tol_ap, plan.metric),

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import logging
 import sys
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +42,7 @@ from .receiver import (
     train_run,
     until_clock,
 )
-from .receiver_plan import condition_path, under_condition
+from .receiver_plan import condition_path, plan_record, under_condition
 from .records import read_json, write_json
 from .transmitter_plan import (
     PLANS,
@@ -196,7 +195,7 @@ def run_experiment(
     n_full = int(profile.n_rx)
     reused = reused_records(plan, receiver, n_full)
     sel: dict[str, Any] = read_json(dirs.selection) or {}
-    sel["plan"] = asdict(plan)
+    sel["plan"] = plan_record(plan)
     sel["training"] = receiver_choice(receiver, plan.splits.condition)
     choice = sel["training"]
     cfg0 = tx_train_config(TxRun("R+C", "all", None, "budget", None, 0), plan, 1, 0.0, 1)
