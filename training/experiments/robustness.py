@@ -44,6 +44,7 @@ from deeperradar.hwconfig.errors import DataError
 
 from ..choices import DATA_CONDITIONS
 from ..data.conditions import CLEAR_NAME, CONDITION_NAMES
+from ..eval.ap import evaluate
 from ..eval.bootstrap import frame_draw_aps, resample_counts, runs_interval, seeds_frames_interval
 from ..provenance import provenance
 from .dumps import read_dump, score_frames, write_dump
@@ -142,10 +143,15 @@ def _arrays(draws: dict[str, Any], key: str, names: list[str]) -> tuple[np.ndarr
 
 
 def _load_split(
-    out: Path, recs: dict[str, dict[str, Any]], split: str, conditions: tuple[str, ...]
+    out: Path,
+    recs: dict[str, dict[str, Any]],
+    split: str,
+    conditions: tuple[str, ...],
+    with_draws: bool = True,
 ) -> tuple[dict[str, Any], dict[str, bool]]:
-    """Frame-draw APs of every ``<run>@<condition>`` dump of ``split``, and per condition
-    whether its frames show the clear frames' scenes (the same ground truth)."""
+    """Frame-draw APs of every ``<run>@<condition>`` dump of ``split`` (``with_draws`` False:
+    the APs on all frames alone, draws None), and per condition whether its frames show the
+    clear frames' scenes (the same ground truth)."""
     dumps = {}
     for name in recs:
         for cond in conditions:
@@ -157,8 +163,13 @@ def _load_split(
     sizes = {len(g) for _, g, _ in dumps.values()}
     if len(sizes) != 1:
         raise DataError(f"the {split} dumps hold different frame counts: {sorted(sizes)}")
-    counts = resample_counts(sizes.pop(), N_BOOT, seed=0)
-    draws = {n: frame_draw_aps(p, g, counts, KEYS, ignore=i) for n, (p, g, i) in dumps.items()}
+    draws: dict[str, Any]
+    if with_draws:
+        counts = resample_counts(sizes.pop(), N_BOOT, seed=0)
+        draws = {n: frame_draw_aps(p, g, counts, KEYS, ignore=i) for n, (p, g, i) in dumps.items()}
+    else:
+        aps = {n: evaluate(p, g, ignore=i) for n, (p, g, i) in dumps.items()}
+        draws = {n: {k: (ap[k], None) for k in KEYS} for n, ap in aps.items()}
     first = next(iter(recs))
     same = {}
     for cond in conditions:
@@ -215,7 +226,7 @@ def report(out: Path, conditions: tuple[str, ...], tol: float = TOL_AP) -> dict[
             drops.append({"cell": list(cell), "label": _label(cell), "condition": cond,
                           **{k: runs_interval(draws, k, at, clear) for k in KEYS}})  # fmt: skip
     doc.update(cells=table_cells, drops=drops, comparisons=comparisons(cells, draws, conditions))
-    doc["n_r_star"] = n_r_star(out, recs, cells, conditions, tol)
+    doc["n_r_star"] = n_r_star(out, recs, cells, draws, conditions, tol)
     write_json(out / "results.json", doc)
     (out / "table.md").write_text(table(doc))
     plot(doc, out / "robustness.png")
@@ -279,15 +290,16 @@ def n_r_star(
     out: Path,
     recs: dict[str, dict[str, Any]],
     cells: dict[Cell, dict[int, str]],
+    test_draws: dict[str, Any],
     conditions: tuple[str, ...],
     tol: float,
 ) -> dict[str, Any]:
     """Per condition: n_R* of each stack with the radar and design mode trained on clear, read
-    off validation (``receiver.read_off``), beside reduced - full on test."""
+    off validation (``receiver.read_off``: the validation APs on all frames), beside reduced -
+    full on test (``test_draws``: the test dumps' frame-draw APs)."""
     recs = {n: r for n, r in recs.items() if r.get("trained_on", CLEAR_NAME) == CLEAR_NAME}
     cells = {c: s for c, s in cells.items() if c[3] == CLEAR_NAME}
-    draws, _ = _load_split(out, recs, "val", conditions)
-    test_draws, _ = _load_split(out, recs, "test", conditions)
+    draws, _ = _load_split(out, recs, "val", conditions, with_draws=False)
     n_full = max((c[2] for c in cells if c[2] is not None), default=None)
     if n_full is None:
         return {}
