@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 
 import can
 
@@ -200,8 +200,10 @@ class HostEndpoint:
         last_reason: cc.AckReason | None = None
         tries = 1 + self.retries if tries is None else tries
         self._ours.clear()
+        sent: list[int] = []  # this frame's tries: an OK to any of them is the frame applied
         for attempt in range(tries):
             counter = self._counter.next()
+            sent.append(counter)
             self._ours.add((int(acked), counter))
             arbitration_id, payload = cc.encode(name, signals, counter)
             auth = None
@@ -214,7 +216,7 @@ class HostEndpoint:
             self.send(arbitration_id, payload)
             if auth is not None:
                 self.send(*auth)
-            ack = self._wait_ack(acked, counter)
+            ack = self._wait_ack(acked, counter, sent)
             if ack is None:
                 log.warning("no ack for %s %s (try %d)", name, what, attempt + 1)
                 # Its ack may still come, late: that one is ours, not another node's.
@@ -222,7 +224,7 @@ class HostEndpoint:
                 continue
             reason = cc.AckReason(ack.int("REASON"))
             if ack.int("RESULT") == cc.AckResult.OK:
-                return counter
+                return ack.int("CFG_COUNTER_ECHO")
             if reason not in TRANSIENT:
                 raise RadarRejectedError(
                     f"radar rejected {name} ({what}){self.context}: {reason.name}{_hint(reason)}",
@@ -246,11 +248,18 @@ class HostEndpoint:
         out, self._foreign = self._foreign, []
         return out
 
-    def _wait_ack(self, acked: cc.AckedMsg, counter: int) -> cc.Decoded | None:
+    def _wait_ack(
+        self, acked: cc.AckedMsg, counter: int, tries: Sequence[int] = ()
+    ) -> cc.Decoded | None:
+        """The ack of try ``counter``, or a late OK of an earlier try of the same frame
+        (``tries``): the radar applied that one, so a retry it refuses (START while already
+        RUNNING: WRONG_STATE) is not a failure. A late refusal of an earlier try is skipped."""
         deadline = time.monotonic() + self.ack_timeout_s
         while True:
             for ack in self._acks:
-                if ack.int("ACKED_MSG") == acked and ack.int("CFG_COUNTER_ECHO") == counter:
+                echo = ack.int("CFG_COUNTER_ECHO")
+                late_ok = echo in tries and ack.int("RESULT") == cc.AckResult.OK
+                if ack.int("ACKED_MSG") == acked and (echo == counter or late_ok):
                     self._acks.clear()  # older acks answer frames we no longer wait for
                     return ack
             remaining = deadline - time.monotonic()

@@ -118,6 +118,7 @@ class EmulatorFaults:
 
     refuse_all: bool = False  # reject every RADAR_CFG_CHANNELS with REFUSED
     never_ack: bool = False  # process host frames but send no RADAR_CFG_ACK
+    ack_delay_s: float = 0.0  # send each RADAR_CFG_ACK this late (a loaded radar or bus)
     apply_rx_mask: int | None = None  # ack OK but run this Rx mask instead
     apply_tx_mask: int | None = None  # ack OK but transmit with this Tx mask instead
     drop_heartbeats: bool = False  # no periodic STATUS (state-change STATUS still sent)
@@ -516,7 +517,13 @@ class RadarEmulator:
             return
         result = cc.AckResult.OK if reason == cc.AckReason.NONE else cc.AckResult.REJECTED
         values = {"CFG_COUNTER_ECHO": echo, "ACKED_MSG": acked, "RESULT": result, "REASON": reason}
-        self._send(*cc.encode("RADAR_CFG_ACK", values, self._ack_counter.next()), signer)
+        frame = cc.encode("RADAR_CFG_ACK", values, self._ack_counter.next())
+        if self.faults.ack_delay_s > 0:
+            later = threading.Timer(self.faults.ack_delay_s, self._send, (*frame, signer))
+            later.daemon = True
+            later.start()
+            return
+        self._send(*frame, signer)
 
     def _send_status(self) -> None:
         if self.faults.drop_all_status:

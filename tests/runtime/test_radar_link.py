@@ -499,3 +499,18 @@ def test_late_ack_of_own_try_is_not_a_foreign_frame(rig: Rig) -> None:
     assert foreign == [
         "radar answered RADAR_CFG_CHANNELS counter 9 that this host did not send: OK NONE"
     ]
+
+
+def test_a_late_ok_to_an_earlier_try_is_the_command_applied(rig: Rig) -> None:
+    """Under load a radar's ack can come after the host has resent: START applied by the first
+    try, the retry refused as WRONG_STATE (already RUNNING). The late OK of the first try is
+    the answer; the refusal of the retry is not a failure."""
+    link = rig.link(ack_timeout_s=0.2, retries=1)
+    link.configure()
+    rig.emu.faults.ack_delay_s = 0.3  # every ack after its try's timeout, before the retry's
+    link.start()
+    assert rig.rec.running
+    assert rig.emu.rejected.get("WRONG_STATE") == 1  # the retry was refused, and that is fine
+    rig.emu.faults.ack_delay_s = 0.0
+    link.stop()  # the link goes on: no stale ack is taken for a later command
+    assert not rig.rec.running
