@@ -107,6 +107,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         if args.split == "test":  # the test split is sealed: one logged read, by request
             log_path = args.checkpoint.parent / "access.jsonl"
             why = "deeperradar-eval --split test"
+            if hasattr(args, "condition"):  # the log says which condition's frames were read
+                why += f" --condition {args.condition}"
             frames = read_test_outside_experiment(cfg, ck.profile, cache, run, log_path, why, tx=tx)
         else:
             frames = load_split(cfg, ck.profile, args.split, "report", cache, run, tx=tx)

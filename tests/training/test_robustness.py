@@ -45,6 +45,10 @@ def scored(tmp_path_factory: pytest.TempPathFactory) -> Path:
         assert train_main([*TINY, *flags, "--out", str(run), "--cache-dir", str(cache)]) == 0
         _score(run, cache, "test", None)  # the run's own condition: the plain names
         _score(run, cache, "test", "fog")
+        why = [json.loads(ln).get("why") for ln in (run / "access.jsonl").read_text().splitlines()]
+        # each read of the sealed split is logged, naming the condition it read
+        assert "deeperradar-eval --split test" in why
+        assert "deeperradar-eval --split test --condition fog" in why
         for cond in ("clear", "fog"):
             _score(run, cache, "val", cond)
     return root
