@@ -204,3 +204,28 @@ def test_gains_drops_and_n_r_star_follow_the_dumps(tmp_path: Path) -> None:
     assert by["fog"]["read_off"]["R+C heuristic"]["val_ap"][3] == pytest.approx(
         mean("three", "fog", "val")
     )
+
+
+COMMITTED = Path(__file__).resolve().parents[2] / "docs" / "results" / "robustness"
+
+
+@pytest.mark.skipif(not (COMMITTED / "results.json").is_file(), reason="no committed report")
+def test_the_committed_report_is_its_dumps() -> None:
+    doc = json.loads((COMMITTED / "results.json").read_text())
+    mixed = next(c for c in doc["cells"] if c["label"].endswith("trained on mixed"))
+    (name,) = [r["name"] for r in doc["runs"] if r.get("trained_on") == "mixed"]
+    for cond in ("clear", "fog"):
+        dump = COMMITTED / "runs" / name / f"test-{cond}.jsonl.gz"
+        ap = ap_from_dump(dump)
+        assert mixed["ap"][cond]["apbev"]["point"] == pytest.approx(ap["apbev"])
+        run = json.loads((COMMITTED / "runs" / name / "run.json").read_text())
+        assert run["scored"][f"test-{cond}"]["compact"]["apbev"] == pytest.approx(ap["apbev"])
+    # every read of a sealed test split is in the run's own access log: the training run's own
+    # at its end, then one per condition
+    log = [
+        json.loads(ln)
+        for ln in (COMMITTED / "runs" / name / "access.jsonl").read_text().splitlines()
+    ]
+    whys = [e["why"] for e in log if e["event"] == "unseal-test"]
+    assert whys == ["end of a training run"] + ["deeperradar-eval --split test"] * 5
+    assert sum(e["event"] == "read" and e["split"] == "test" for e in log) == 6
