@@ -38,11 +38,11 @@ from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
-from ..choices import DATA_CONDITIONS
 from .receiver_plan import (
     PLANS,
     Plan,
     Run,
+    add_condition_flag,
     budget_runs,
     condition_path,
     key_runs,
@@ -458,12 +458,7 @@ def main(argv: list[str] | None = None) -> int:
         "the receiver question: splits, runs, statistics",
     )
     ap.add_argument("--plan", default="receiver", choices=sorted(PLANS))
-    ap.add_argument(
-        "--condition",
-        default="clear",
-        choices=DATA_CONDITIONS,
-        help="simulate every split under it (default clear)",
-    )
+    add_condition_flag(ap)
     ap.add_argument("--out", type=Path, default=None, help="default docs/results/receiver[_COND]")
     ap.add_argument("--work", type=Path, default=None, help="checkpoints (runs/receiver[_COND])")
     ap.add_argument("--cache-dir", type=Path, default=Path("runs/cache"))

@@ -174,6 +174,18 @@ def plan_record(plan: Any) -> dict[str, Any]:
     return rec
 
 
+def add_condition_flag(ap: Any) -> None:
+    """The experiments' ``--condition``: every split simulated under it (default clear)."""
+    from ..choices import DATA_CONDITIONS
+
+    ap.add_argument(
+        "--condition",
+        default="clear",
+        choices=DATA_CONDITIONS,
+        help="simulate every split under it (default clear)",
+    )
+
+
 def under_condition(plan: Any, condition: str) -> Any:
     """``plan`` (a receiver or transmitter plan) with every split simulated under
     ``condition`` (``training.data.conditions``)."""

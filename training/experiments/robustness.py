@@ -487,7 +487,7 @@ def plot(doc: dict[str, Any], path: Path) -> None:
         )
     ax.set_xticks(np.arange(len(conds)), conds)
     ax.set_ylabel("test BEV AP@0.5 (%)")
-    ax.set_title("trained on clear, scored under each condition")
+    ax.set_title("each model scored under each condition (trained on clear unless named)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()

@@ -33,7 +33,6 @@ from deeperradar.hwconfig.cli_common import module_parser
 from deeperradar.hwconfig.errors import DeeperRadarError
 
 from .. import splits
-from ..choices import DATA_CONDITIONS
 from .receiver import (
     Dirs,
     process_pool,
@@ -42,7 +41,7 @@ from .receiver import (
     train_run,
     until_clock,
 )
-from .receiver_plan import condition_path, plan_record, under_condition
+from .receiver_plan import add_condition_flag, condition_path, plan_record, under_condition
 from .records import read_json, write_json
 from .transmitter_plan import (
     PLANS,
@@ -249,12 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         "the transmitter question: Tx subsets and budgets",
     )
     ap.add_argument("--plan", default="transmitter", choices=sorted(PLANS))
-    ap.add_argument(
-        "--condition",
-        default="clear",
-        choices=DATA_CONDITIONS,
-        help="simulate every split under it (default clear)",
-    )
+    add_condition_flag(ap)
     ap.add_argument("--out", type=Path, default=None, help="docs/results/transmitter[_COND]")
     ap.add_argument("--receiver", type=Path, default=None, help=f"{RECEIVER_RESULTS}[_COND]")
     ap.add_argument("--work", type=Path, default=None, help="runs/transmitter[_COND]")
