@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,17 +122,20 @@ def test_rejected_can_frames_reach_the_stats(
     arb, data = cc.encode("RADAR_STATUS", values, 0)
 
     def spoof() -> None:
+        # Once the radar runs, the host is configured and listening (a fixed delay was lost
+        # on a loaded machine, where configuring took longer than it).
+        deadline = time.monotonic() + 30.0
+        while radar.emu.state != cc.RadarState.RUNNING and time.monotonic() < deadline:
+            time.sleep(0.005)
         bus = open_bus("virtual", radar.channel)
         for bad in (bytes([data[0] ^ 1]) + data[1:], bytes([data[0] ^ 2]) + data[1:], data[:5]):
             bus.send(can.Message(arbitration_id=arb, data=bad, is_extended_id=False))
         bus.shutdown()
 
-    timer = threading.Timer(0.3, spoof)
-    timer.start()
-    try:
-        code, stats = _run(radar, tmp_path, "--key-file", str(radar.key_file), "--frames", "8")
-    finally:
-        timer.cancel()
+    sender = threading.Thread(target=spoof, daemon=True)
+    sender.start()
+    code, stats = _run(radar, tmp_path, "--key-file", str(radar.key_file), "--frames", "8")
+    sender.join(timeout=30.0)
     out = capsys.readouterr().out
     assert code == 0
     assert stats["can_rejected"] == {"BAD_CRC": 2, "BAD_DLC": 1}
